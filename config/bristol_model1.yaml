@@ -1,0 +1,24 @@
+# University of Bristol pitch-plunge flutter rig, model-1 parameters identified by
+# K. H. Lee, D. A. W. Barton, L. Renson ("Analysis of self-excited flutter oscillations
+# with control-based continuation"); see shared/data/bristol-flutter-rig/README.md.
+name: bristol_model1
+description: Bristol flutter rig, model 1 (identified parameters)
+rig:
+  b: 0.15          # m
+  a: -0.5          # semi-chords
+  rho: 1.204       # kg/m^3
+  m_w: 5.3         # kg
+  m_T: 16.9        # kg
+  I_a: 0.1724      # kg m^2
+  c_a: 0.5628      # kg m^2/s
+  c_h: 14.5756     # kg/s
+  k_a0: 54.1162    # N m/rad
+  k_h: 3529.4      # N/m
+  x_a: 0.24        # semi-chords
+  span: 1.0        # m (not used by the section model)
+aerodynamics:
+  model: unsteady
+  indicial: jones
+effects:
+  pitch_quadratic_stiffness: {k_a1: 751.6}   # N m/rad^2
+  pitch_cubic_stiffness: {k_a2: 5006.7}      # N m/rad^3
