@@ -121,3 +121,35 @@ def simulate(model: AeroelasticModel, duration: float, Z0: np.ndarray | None = N
                 f"reduce dt = {h:.3g} s or check the parameters."
             )
     return Trajectory(t=t_out, Z=Z_out, U=U_out, state_names=model.state_names)
+
+
+def step_block(model: AeroelasticModel, Z0: np.ndarray, dt: float, U: np.ndarray,
+               w_g: np.ndarray | None = None, substeps: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Advance one state through len(U) consecutive samples of step ``dt`` (s).
+
+    Speed U[k] (m/s) and gust w_g[k] (m/s) are held over sample interval k (zero-order
+    hold, as a sampled tunnel would apply them). Returns (Z, dZ): the states at the end
+    of each interval, shape (len(U), n), and their rates (for accelerations such as h'').
+    This is the streaming entry point used by the simulator, one block at a time.
+    """
+    U = np.asarray(U, dtype=float)
+    w = np.zeros_like(U) if w_g is None else np.asarray(w_g, dtype=float)
+    if U.ndim != 1 or w.shape != U.shape:
+        raise ValueError("U and w_g must be 1-D arrays of the same length (one per sample).")
+    Z = np.array(Z0, dtype=float)
+    h = dt / substeps
+    Z_out = np.empty((U.size, model.n_states))
+    dZ_out = np.empty_like(Z_out)
+    for k in range(U.size):
+        u, g = U[k], w[k]
+        for _ in range(substeps):
+            k1 = model.rhs(Z, u, g)
+            k2 = model.rhs(Z + h / 2 * k1, u, g)
+            k3 = model.rhs(Z + h / 2 * k2, u, g)
+            k4 = model.rhs(Z + h * k3, u, g)
+            Z = Z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        Z_out[k] = Z
+        dZ_out[k] = model.rhs(Z, u, g)
+    if not np.all(np.isfinite(Z_out)):
+        raise SolverError("integration diverged (state no longer finite); check the parameters.")
+    return Z_out, dZ_out

@@ -1,0 +1,1 @@
+"""Subcommands of ``aeroelastic-twin``: one module each, each with ``register(subparsers)``."""
