@@ -56,6 +56,11 @@ class RootLocus:
         return np.abs(self.eigenvalues.imag) / (2 * np.pi)
 
     @property
+    def natural_frequencies_hz(self) -> np.ndarray:
+        """Undamped natural frequency |lambda| / 2 pi (Hz), (N, 2)."""
+        return np.abs(self.eigenvalues) / (2 * np.pi)
+
+    @property
     def damping_ratios(self) -> np.ndarray:
         """zeta = -Re lambda / |lambda| (-), (N, 2); negative means growing."""
         return -self.eigenvalues.real / np.abs(self.eigenvalues)

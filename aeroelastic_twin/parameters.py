@@ -106,6 +106,17 @@ class RigParameters:
             raise ParameterError(
                 f"rig.a = {self.a} semi-chords: the elastic axis must lie on the chord, |a| < 1."
             )
+        if self.m_w > self.m_T:
+            raise ParameterError(
+                f"rig.m_w = {self.m_w} kg exceeds rig.m_T = {self.m_T} kg: the wing is part of "
+                "the plunging mass."
+            )
+        static = self.m_w * (self.x_a * self.b) ** 2
+        if self.I_a < static:
+            raise ParameterError(
+                f"rig.I_a = {self.I_a} kg m^2 is below m_w (x_a b)^2 = {static:.6g} kg m^2: "
+                "the inertia about the elastic axis cannot be less than its point-mass part."
+            )
         if self.aero not in AERO_MODELS:
             raise ParameterError(
                 f"aerodynamics.model = {self.aero!r}: expected one of {', '.join(AERO_MODELS)}."
