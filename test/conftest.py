@@ -1,0 +1,83 @@
+"""Shared pytest fixtures and per-test ROS 2 isolation.
+
+Every test runs with its own ``ROS_DOMAIN_ID`` (1..101, never the same as the
+previous test's) and with discovery limited to this machine
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``), so DDS traffic of one test (or of
+a ROS system the developer has running) cannot leak into another.
+``ROS_LOCALHOST_ONLY`` (deprecated in Jazzy, conflicts with the range setting)
+and ``ROS_STATIC_PEERS`` are removed. The settings are applied to ``os.environ``
+with ``monkeypatch``: in-process ``rclpy.init()`` sees them, and ``ros_env``
+hands a copy to subprocesses.
+"""
+from __future__ import annotations
+
+import os
+import random
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+#: Domain IDs handed out to tests: 1..101 keeps every Fast DDS port in range.
+DOMAIN_ID_RANGE = range(1, 102)
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _domain_ids() -> Iterator[int]:
+    """Yield domain IDs forever, in shuffled rounds, never one twice in a row."""
+    rng = random.Random()  # seeded from OS entropy: parallel runs differ
+    previous = None
+    while True:
+        ids = list(DOMAIN_ID_RANGE)
+        rng.shuffle(ids)
+        if ids[0] == previous:
+            ids.append(ids.pop(0))
+        yield from ids
+        previous = ids[-1]
+
+
+_DOMAIN_IDS = _domain_ids()
+
+
+@pytest.fixture(autouse=True)
+def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> int:
+    """The ROS_DOMAIN_ID of this test; also isolates DDS discovery to localhost."""
+    domain_id = next(_DOMAIN_IDS)
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
+    return domain_id
+
+
+@pytest.fixture
+def ros_env(ros_domain_id: int) -> dict[str, str]:
+    """A copy of ``os.environ`` with this test's ROS settings, for subprocesses."""
+    env = dict(os.environ)
+    assert env["ROS_DOMAIN_ID"] == str(ros_domain_id)
+    return env
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    """The repository (source tree) root."""
+    return REPO_ROOT
+
+
+@pytest.fixture(scope="session")
+def shared_dir(repo_root: Path) -> Path:
+    """The team's shared folder beside the repository (``<repo>/../shared``)."""
+    path = repo_root.parent / "shared"
+    if not path.is_dir():
+        pytest.skip(f"shared folder not found at {path} (expected beside the repository)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def bristol_dir(shared_dir: Path) -> Path:
+    """Measured data of the Bristol flutter rig (``shared/data/bristol-flutter-rig``)."""
+    path = shared_dir / "data" / "bristol-flutter-rig"
+    if not path.is_dir():
+        pytest.skip(f"Bristol flutter-rig data not found at {path}")
+    return path
