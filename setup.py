@@ -30,6 +30,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
         ('share/' + PACKAGE_NAME, ['package.xml']),
         ('share/' + PACKAGE_NAME + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + PACKAGE_NAME + '/config/mappings', sorted(glob('config/mappings/*.yaml'))),
     ],
     install_requires=['setuptools'],
     python_requires='>=3.11',

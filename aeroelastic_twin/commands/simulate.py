@@ -1,0 +1,168 @@
+"""``aeroelastic-twin simulate``: write a simulated tunnel session straight to a rosbag2.
+
+The rig and its sensors are simulated by ``rig_simulator.RigSimulator`` (the code the
+simulator node runs), block by block, faster than real time, and written with the fixed
+sensor topics (encoder/pitch, accelerometer/plunge, plunge, tunnel/airspeed; /clock with
+``--clock``). Header stamps and receive times are the simulation time.
+
+Schedule: a YAML file (a list of segments, or a mapping with ``segments:``), each
+``{speed: m/s, dwell: s}`` or ``{ramp_to: m/s, duration: s}``; or a shorthand:
+
+- ``steps:8,9,10,11:20``     dwell 20 s at 8, 9, 10 and 11 m/s (instant steps);
+- ``steps:8,9,10,11:20:2``   the same with 2 s linear ramps between dwells;
+- ``constant:10.5:60``       60 s at 10.5 m/s.
+A sweep up and down is a list that comes back down: ``steps:8,10,12,10,8:30:3``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from ..errors import ConfigFileError, ParameterError
+
+#: Simulated seconds per block written (bounds memory on long sessions).
+BLOCK_S = 20.0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="simulate a tunnel session into a rosbag2 folder",
+                       description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", required=True, help="rig YAML (path or shipped name)")
+    p.add_argument("--schedule", required=True,
+                   help="speed schedule: YAML file or shorthand 'steps:8,9,10:20[:ramp]' / "
+                        "'constant:U:T' (m/s, s)")
+    p.add_argument("--out", required=True, help="bag folder to create (must not exist)")
+    p.add_argument("--turbulence", type=float, default=0.0, metavar="SIGMA",
+                   help="Dryden vertical gust intensity (m/s, default 0)")
+    p.add_argument("--turbulence-length", type=float, default=0.5, metavar="L",
+                   help="Dryden length scale (m, default 0.5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of sensor noise and gust")
+    p.add_argument("--pluck", action="append", default=[], metavar="T:H0",
+                   help="pluck at time T (s): plunge set to H0 (m), rate 0; repeatable")
+    p.add_argument("--pluck-each-dwell", type=float, default=None, metavar="H0",
+                   help="pluck with H0 (m) at the start of every constant-speed dwell")
+    p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
+    p.add_argument("--clock", action="store_true", help="also write /clock at the encoder rate")
+    p.add_argument("--namespace", default="", help="namespace pushed onto the sensor topics")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.set_defaults(func=run)
+
+
+def parse_schedule(text: str):
+    """A SpeedSchedule from a YAML file path or the shorthand described in the module doc."""
+    from ..schedule import SpeedSchedule
+
+    path = Path(text)
+    if path.suffix in (".yaml", ".yml") or path.is_file():
+        import yaml
+
+        if not path.is_file():
+            raise FileNotFoundError(f"schedule file {path} does not exist")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            raise ConfigFileError(f"schedule {path}: bad YAML: {exc}") from exc
+        if isinstance(data, dict):
+            data = data.get("segments", data.get("schedule"))
+        return SpeedSchedule.from_segments(data)
+    kind, _, rest = text.partition(":")
+    parts = rest.split(":")
+    try:
+        if kind == "steps" and len(parts) in (2, 3):
+            speeds = [float(u) for u in parts[0].split(",") if u.strip()]
+            ramp = float(parts[2]) if len(parts) == 3 else 0.0
+            return SpeedSchedule.steps(speeds, float(parts[1]), ramp)
+        if kind == "constant" and len(parts) == 2:
+            return SpeedSchedule.constant(float(parts[0]), float(parts[1]))
+    except ValueError as exc:
+        raise ParameterError(f"schedule {text!r}: {exc}") from exc
+    raise ParameterError(f"schedule {text!r}: not a YAML file nor 'steps:U1,U2,...:DWELL[:RAMP]' "
+                         "or 'constant:U:DURATION' (m/s, s)")
+
+
+def parse_plucks(items: list[str]) -> list[tuple[float, float]]:
+    out = []
+    for item in items:
+        try:
+            t, h0 = (float(x) for x in item.split(":"))
+        except ValueError as exc:
+            raise ParameterError(f"--pluck {item!r}: expected T:H0 (s:m), e.g. 0:0.01") from exc
+        out.append((t, h0))
+    return out
+
+
+def simulate_to_bag(params, schedule, out: Path, *, turbulence: float = 0.0,
+                    turbulence_length: float = 0.5, seed: int = 0,
+                    plucks: list[tuple[float, float]] = (), storage: str = "mcap",
+                    clock: bool = False, namespace: str = "", sensors=None,
+                    show_progress: bool | None = None) -> dict:
+    """Simulate ``schedule`` and write the bag ``out``; returns a summary dict."""
+    import time
+
+    import numpy as np
+
+    from .. import bagio
+    from ..progress import progress
+    from ..rig_simulator import RigSimulator
+    from ..sensors import SensorConfig
+
+    sensors = sensors or SensorConfig()
+    sim = RigSimulator(params, sensors, schedule, turbulence_intensity_mps=turbulence,
+                       turbulence_length_m=turbulence_length, plucks=plucks, seed=seed)
+    duration = float(schedule.duration)
+    n_total = int(round(duration * sensors.encoder_rate_hz))
+    block = int(round(BLOCK_S * sensors.encoder_rate_hz))
+    wall = time.perf_counter()
+    with bagio.BagWriter(out, storage=storage, namespace=namespace) as bag:
+        starts = range(0, n_total, block)
+        for k0 in progress(starts, "simulating", total=len(starts), enabled=show_progress):
+            b = sim.advance(min(block, n_total - k0))
+            series = {
+                "encoder/pitch": (np.round(b.t * 1e9), bagio.jointstate_cdr(b.t, "pitch", b.pitch, b.pitch_rate)),
+                "accelerometer/plunge": (np.round(b.accel_t * 1e9), bagio.imu_cdr(b.accel_t, b.accel)),
+                "plunge": (np.round(b.accel_t * 1e9),
+                           bagio.jointstate_cdr(b.accel_t, "plunge", b.plunge, b.plunge_rate)),
+                "tunnel/airspeed": (np.round(b.airspeed_t * 1e9),
+                                    bagio.twist_stamped_cdr(b.airspeed_t, b.airspeed)),
+            }
+            if clock:
+                series["/clock"] = (np.round(b.t * 1e9), bagio.clock_cdr(b.t))
+            bag.write_interleaved(series)
+        count = bag.message_count
+    wall = time.perf_counter() - wall
+    return {"bag": str(out), "duration_s": duration, "messages": count,
+            "wall_time_s": wall, "real_time_factor": duration / wall if wall > 0 else math.inf,
+            "storage": storage, "config": getattr(params, "name", ""),
+            "encoder_rate_hz": sensors.encoder_rate_hz,
+            "accelerometer_rate_hz": sensors.accelerometer_rate_hz}
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..cli import print_json
+    from ..parameters import load_parameters
+
+    params = load_parameters(args.config)
+    schedule = parse_schedule(args.schedule)
+    for key, unit in (("turbulence", "m/s"), ("turbulence_length", "m")):
+        v = getattr(args, key)
+        if not math.isfinite(v) or v < 0 or (key == "turbulence_length" and v == 0):
+            raise ParameterError(f"--{key.replace('_', '-')} = {v} {unit}: must be a finite "
+                                 f"{'positive' if key == 'turbulence_length' else 'non-negative'} number")
+    plucks = parse_plucks(args.pluck)
+    if args.pluck_each_dwell is not None:
+        plucks += [(start, args.pluck_each_dwell) for _u, start, _e in schedule.dwells()]
+    out = Path(args.out)
+    if out.exists():
+        raise FileExistsError(f"--out {out} exists already; not writing over it")
+    summary = simulate_to_bag(params, schedule, out, turbulence=args.turbulence,
+                              turbulence_length=args.turbulence_length, seed=args.seed,
+                              plucks=plucks, storage=args.storage, clock=args.clock,
+                              namespace=args.namespace)
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"wrote {summary['messages']} messages ({summary['duration_s']:.1f} s simulated, "
+              f"{summary['real_time_factor']:.0f}x real time) to {out}")
+    return 0
