@@ -41,6 +41,8 @@ class AnalysisSettings:
     min_segment_s : shortest segment analysed (s), after the split (before settle).
     speed_tolerance_mps, speed_relative_tolerance : airspeed band of one segment (m/s, -).
     id_rate_hz : rate the signals are bin-averaged to before identification (Hz).
+    lco_rate_hz : faster signals are bin-averaged to this rate before LCO characterisation
+        (Hz; 250 Hz keeps the 5th harmonic of a 3 Hz LCO within 0.5 %, and is 4-20x faster).
     block_rows : SSI-cov Toeplitz block rows. id_segments : jackknife segments.
     lco_pitch_threshold_rad, lco_plunge_threshold_m : amplitude above which a sustained
         oscillation is an LCO (rad, m).
@@ -56,6 +58,7 @@ class AnalysisSettings:
     speed_tolerance_mps: float = 0.05
     speed_relative_tolerance: float = 0.002
     id_rate_hz: float = 100.0
+    lco_rate_hz: float = 250.0
     block_rows: int = 30
     id_segments: int = 8
     lco_pitch_threshold_rad: float = 0.005
@@ -72,7 +75,7 @@ class AnalysisSettings:
             v = getattr(self, key)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ParameterError(f"analysis.{key} = {v!r} {unit}: must be a finite number >= 0")
-        for key, unit in {"id_rate_hz": "Hz", "rho": "kg/m^3"}.items():
+        for key, unit in {"id_rate_hz": "Hz", "lco_rate_hz": "Hz", "rho": "kg/m^3"}.items():
             v = getattr(self, key)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ParameterError(f"analysis.{key} = {v!r} {unit}: must be positive")
@@ -213,8 +216,9 @@ def analyse_segment(session: SessionData, seg: Segment, settings: AnalysisSettin
         w = sig.window(t0, t1)
         if len(w) < 16:
             continue
+        tw, xw = _decimated(w.t, w[key], settings.lco_rate_hz)
         try:
-            c = characterize(w.t, w[key])
+            c = characterize(tw, xw)
         except DataError as exc:
             lco[key] = {"state": "none", "note": str(exc)}
             continue
@@ -252,6 +256,20 @@ def analyse_segment(session: SessionData, seg: Segment, settings: AnalysisSettin
                 except (DataError, SolverError, np.linalg.LinAlgError) as exc1:
                     note = f"identification failed: {exc1}"
     return SegmentResult(seg, (t0, t1), id_window, lco, is_lco, modes, note)
+
+
+def _decimated(t: np.ndarray, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t, x) bin-averaged to ``rate_hz`` (stamps at bin centres) if they are much faster."""
+    from .modal_id import resample_uniform
+
+    native = (t.size - 1) / (t[-1] - t[0]) if t.size > 1 and t[-1] > t[0] else 0.0
+    if native < 1.5 * rate_hz:
+        return t, x
+    n = int(np.floor((t[-1] - t[0]) * rate_hz))
+    y = resample_uniform(t, x, float(t[0]), rate_hz, n)
+    tc = t[0] + (np.arange(n) + 0.5) / rate_hz
+    ok = np.isfinite(y)
+    return tc[ok], y[ok]
 
 
 def _model_reference(model: Any, speed: float) -> np.ndarray | None:

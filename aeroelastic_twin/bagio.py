@@ -120,6 +120,20 @@ class BagWriter:
             writer, self._writer = self._writer, None
             writer.close()
 
+    def flush(self) -> None:
+        """Push buffered messages to disk (closes the open MCAP chunk / commits SQLite3), so
+        a process killed later leaves a bag that ``read_session`` salvages up to here."""
+        storage = getattr(self._writer, "storage", None)
+        if storage is None:
+            return
+        chunk = getattr(storage, "chunk", None)
+        if chunk is not None and hasattr(storage, "close_chunk"):
+            if chunk.bio.tell():
+                storage.close_chunk()
+            storage.bio.flush()
+        elif hasattr(storage, "conn"):
+            storage.conn.commit()
+
     def add_topic(self, topic: str, msgtype: str | None = None) -> str:
         """Register a topic (type defaults to the fixed one of ``TOPICS``); returns its full name."""
         if self._writer is None:

@@ -72,7 +72,7 @@ class DiagnoseSettings:
     holdout_speeds: tuple[float, ...] | None = None
     max_candidates: int = 2
     try_pairs: bool = True
-    none_gap: float = 2.5
+    none_gap: float = 1.0
     min_improvement: float = 0.5
     aic_margin: float = 10.0
     max_nfev: int = 6
@@ -607,7 +607,8 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
 
     for c in progress(cands, progress_desc or "screening candidates"):
         obj = _Objective(c, baseline, exp, measured, train_names, settings)
-        obj.cache[tuple([0.0] * c.n_params)] = (r0, ev_base)
+        if c.n_params:  # theta = 0 is the baseline itself (not so for a model choice)
+            obj.cache[tuple([0.0] * c.n_params)] = (r0, ev_base)
         objectives[c.name] = obj
         if c.n_params == 0:
             r = obj(np.zeros(0))
@@ -631,6 +632,8 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
 
     results: dict[str, CandidateResult] = {}
     fitted_theta: dict[str, np.ndarray] = {}
+
+    scores = {c.name: sc for sc, c, _ in screened}
 
     def fit(c: Candidate, x0: np.ndarray, note: str = "") -> None:
         obj = objectives.get(c.name) or _Objective(c, baseline, exp, measured, train_names, settings)
@@ -657,7 +660,8 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
             c.name, c.effects, c.physical(theta),
             {e: {k: float(u * s) for (ee, k), s, u in zip(c.keys, c.scales, unc) if ee == e}
              for e in dict.fromkeys(x[0] for x in c.keys)},
-            chi, len(r), c.n_params, chi + 2 * c.n_params, gap_tr, fitted=True, note=note)
+            chi, len(r), c.n_params, chi + 2 * c.n_params, gap_tr, score=scores.get(c.name, math.nan),
+            fitted=True, note=note)
 
     top = [c for score, c, th in screened[: settings.max_candidates] if score > 0]
     for score, c, th in screened:

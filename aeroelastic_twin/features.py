@@ -33,7 +33,6 @@ from typing import Any
 
 import numpy as np
 import yaml
-from scipy.optimize import minimize_scalar
 
 from .errors import DataError, ParameterError
 from .lco import spectral_frequency
@@ -244,8 +243,8 @@ def fit_window(t: np.ndarray, x: np.ndarray, f_min: float = 0.3, f_max: float = 
     """Least-squares fit of mean + 3 harmonics at the refined dominant frequency.
 
     The spectral peak comes from :func:`aeroelastic_twin.lco.spectral_frequency`; it is
-    refined by minimising the fit residual within half a spectral bin of
-    the peak, so it is not limited to the FFT grid.
+    refined by two parabolic steps on the fit residual, so it is not limited to the FFT
+    grid.
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -263,10 +262,14 @@ def fit_window(t: np.ndarray, x: np.ndarray, f_min: float = 0.3, f_max: float = 
         r = x - A @ c
         return float(r @ r)
 
-    half = 0.6 / max(T, 1e-9)
-    res = minimize_scalar(rss, bounds=(max(f_min, f0 - half), f0 + half), method="bounded",
-                          options={"xatol": 1e-4 * max(f0, 1.0)})
-    f = float(res.x) if res.success else f0
+    # Two parabolic refinements of the residual around the peak (a few lstsq solves).
+    f, step = f0, 0.15 / max(T, 1e-9)
+    for _ in range(2):
+        e = [rss(f - step), rss(f), rss(f + step)]
+        den = e[0] - 2 * e[1] + e[2]
+        if den > 0:
+            f = f + float(np.clip(0.5 * (e[0] - e[2]) / den, -1.0, 1.0)) * step
+        step *= 0.25
     A = _harmonic_design(tc, f)
     c, *_ = np.linalg.lstsq(A, x, rcond=None)
     r = x - A @ c
@@ -467,3 +470,64 @@ def load_summary(path: str | Path) -> MeasuredExperiment:
         flutter_frequency_hz=None if data.get("flutter_frequency_hz") is None
         else float(data["flutter_frequency_hz"]),
         name=str(data.get("name", p.stem)), source=str(p))
+
+
+# --------------------------------------------------------------------------------------
+# recorded sessions (SessionData from bagio.read_session or the lab importer)
+def experiment_from_session(session: Any, *, controlled: bool | None = None, branch: str | None = None,
+                            min_duration_s: float = 2.0, name: str | None = None) -> MeasuredExperiment:
+    """Constant-speed segments of a recorded session as a MeasuredExperiment.
+
+    ``session`` is a :class:`aeroelastic_twin.session_data.SessionData`. Each segment
+    starts from the measured state: h, h' from the plunge topic and alpha, alpha' from
+    the encoder, averaged over the first 5 ms. ``controlled`` marks LCOs held by
+    control-based continuation; None guesses it from the source name ('cbc' in it),
+    and ``branch`` None takes 'unstable' or 'stable' from the name likewise.
+    """
+    s = session.cleaned()
+    src = str(getattr(s, "source", "") or "")
+    low = Path(src).name.lower() if src else ""
+    if controlled is None:
+        controlled = "cbc" in low
+    if branch is None and controlled:
+        branch = "unstable" if "unstable" in low else "stable"
+    segs = []
+    for seg in s.segments(min_duration_s=min_duration_s):
+        p = s.pitch.window(seg.start_s, seg.end_s)
+        h = s.plunge.window(seg.start_s, seg.end_s)
+        if len(p) < 64 and len(h) < 64:
+            continue
+
+        def first(sig: Any, key: str) -> float:
+            if len(sig) == 0:
+                return 0.0
+            sel = sig.t <= sig.t[0] + 0.005
+            return float(np.mean(sig[key][sel]))
+
+        start = (first(h, "h"), first(h, "h_dot"), first(p, "alpha"), first(p, "alpha_dot"))
+        segs.append(MeasuredSegment(
+            seg.speed_mps, p.t - seg.start_s, p["alpha"], h.t - seg.start_s, h["h"],
+            start_state=None if controlled else start, controlled=bool(controlled),
+            branch=branch if controlled else None, direction=seg.direction,
+            label=f"{Path(src).name or 'session'} {seg.start_s:.1f}-{seg.end_s:.1f} s"))
+    if not segs:
+        raise DataError(f"session {src or '(arrays)'}: no constant-speed segment of at least "
+                        f"{min_duration_s} s with pitch or plunge samples.")
+    return MeasuredExperiment(segments=tuple(segs), name=name or (Path(src).name or "session"), source=src)
+
+
+def merge_experiments(parts: Sequence[MeasuredExperiment], name: str | None = None) -> MeasuredExperiment:
+    """One experiment from several (segments and LCO points concatenated; the first
+    flutter point given wins)."""
+    if not parts:
+        raise DataError("no measured data given.")
+    if len(parts) == 1:
+        return parts[0]
+    fl = next((p for p in parts if p.flutter_speed_mps), None)
+    return MeasuredExperiment(
+        segments=tuple(s for p in parts for s in p.segments),
+        lco_points=tuple(q for p in parts for q in p.lco_points),
+        flutter_speed_mps=fl.flutter_speed_mps if fl else None,
+        flutter_speed_range_mps=fl.flutter_speed_range_mps if fl else None,
+        flutter_frequency_hz=fl.flutter_frequency_hz if fl else None,
+        name=name or "+".join(p.name for p in parts), source="; ".join(p.source for p in parts))

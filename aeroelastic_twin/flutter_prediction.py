@@ -15,11 +15,15 @@ Two classical sub-critical predictors, both fitted against dynamic pressure q = 
   (Zimmerman & Weissenburger). Fitting F(q) = B0 + B1 q + B2 q^2 and taking its first
   positive root gives q_f, hence U_f = sqrt(2 q_f / rho).
 - Damping extrapolation: the decay rate beta (1/s) of the least-stable mode fitted by a
-  quadratic in q (linear with only two speeds) and extrapolated to zero.
+  quadratic (linear with only two speeds) and extrapolated to zero, once against q and
+  once against U; neither is exact, so the estimate is the mean of the two roots and the
+  band the union of the two bands (a model-form allowance).
 
 Uncertainty: Monte Carlo propagation of each speed's identified eigenvalue standard
 deviations (independent Gaussian decay rates and frequencies per mode and speed), the
-fit repeated per draw; the band is the 2.5 and 97.5 percentiles (95 %). Draws whose fit
+fit repeated per draw, widened by the Birge ratio sqrt(chi^2/dof) of the weighted fit
+when the points scatter more than their standard deviations allow (R. T. Birge, Phys.
+Rev. 40:207, 1932); the band is the 2.5 and 97.5 percentiles (95 %). Draws whose fit
 has no positive root in range are counted; they widen the band to infinity when more
 than 2.5 % of draws fail.
 """
@@ -65,9 +69,11 @@ class FlutterPrediction:
     flutter_speed_mps : best estimate (m/s), NaN if the fit has no root ahead.
     low_mps, high_mps : 2.5 and 97.5 percentiles of the Monte Carlo draws (m/s);
         high is inf when too many draws predict no flutter.
-    coefficients : polynomial in q, highest power first (numpy.polyval order).
+    coefficients : polynomial in q (Pa), highest power first (numpy.polyval order).
     speeds_mps : speeds used. margins : F (1/s^4) or decay rate (1/s) at those speeds.
     failed_fraction : share of Monte Carlo draws without a root.
+    birge_ratio : sqrt(chi^2/dof) of the weighted fit (>= 1), the factor the draws were
+        widened by.
     """
 
     method: str
@@ -78,6 +84,7 @@ class FlutterPrediction:
     speeds_mps: np.ndarray
     margins: np.ndarray
     failed_fraction: float
+    birge_ratio: float = 1.0
 
     def margin_at(self, speed_mps: float, rho: float) -> float:
         """The fitted margin (F or decay rate) at a speed (m/s)."""
@@ -192,33 +199,52 @@ def predict_flutter(speeds_mps: np.ndarray, eigenvalues: np.ndarray, decay_rate_
 
     m0 = margins(lam)
     w = 1.0 / np.maximum(sd_of(lam), 1e-12 * np.max(np.abs(m0)))
-    coeffs = _fit_rows(q, m0[None, :], w, degree)[0]
-    q_f = _first_root_ahead(coeffs, 0.0, q_max)[0]
     rng = np.random.default_rng(seed)
-    draws = (lam[None] + (-s_sig[None] * rng.standard_normal((n_draws,) + lam.shape)
-                          + 1j * 2 * np.pi * f_sig[None] * rng.standard_normal((n_draws,) + lam.shape)))
-    M = margins(draws)
-    C = _fit_rows(q, M, w, degree)
-    q_draws = _first_root_ahead(C, 0.0, q_max)
-    failed = ~np.isfinite(q_draws)
-    U_draws = np.sqrt(2 * q_draws[~failed] / rho)
-    frac = float(failed.mean())
-    if U_draws.size:
-        lo, hi = np.percentile(U_draws, [2.5, 97.5])
+    noise = (-s_sig[None] * rng.standard_normal((n_draws,) + lam.shape)
+             + 1j * 2 * np.pi * f_sig[None] * rng.standard_normal((n_draws,) + lam.shape))
+    # The abscissa of the fit: ZW's theory says q. For damping extrapolation q and U are
+    # both customary and neither is exact; the two fits bracket the model-form error, so
+    # the estimate is their mean and the band the union of their bands.
+    abscissae = [("q", q, q_max)]
+    if method == "damping-extrapolation":
+        abscissae.append(("U", U, max_speed_factor * U.max()))
+    centres, los, his, fracs, birges, all_coeffs = [], [], [], [], [], []
+    for name, x, x_max in abscissae:
+        to_speed = (lambda r: np.sqrt(2 * r / rho)) if name == "q" else (lambda r: r)
+        coeffs = _fit_rows(x, m0[None, :], w, degree)[0]
+        x_f = _first_root_ahead(coeffs, 0.0, x_max)[0]
+        # Birge ratio: when the points scatter about the fit more than their standard
+        # deviations say, widen the draws by sqrt(chi^2 / dof).
+        dof = U.size - (degree + 1)
+        birge = 1.0
+        if dof > 0:
+            chi2 = float(np.sum(((np.polyval(coeffs, x) - m0) * w) ** 2))
+            birge = max(1.0, float(np.sqrt(chi2 / dof)))
+        M = margins(lam[None] + birge * noise)
+        x_draws = _first_root_ahead(_fit_rows(x, M, w, degree), 0.0, x_max)
+        failed = ~np.isfinite(x_draws)
+        frac = float(failed.mean())
         # a failed draw means "no flutter ahead": it sits above every root
-        if frac > 0:
-            qs = np.sort(np.concatenate([U_draws, np.full(int(failed.sum()), np.inf)]))
-            lo = float(np.percentile(qs, 2.5)) if np.isfinite(np.percentile(qs, 2.5)) else np.inf
-            hi = qs[min(int(np.ceil(0.975 * qs.size)) - 1, qs.size - 1)]
-    else:
-        lo, hi = np.inf, np.inf
+        U_draws = np.sort(np.concatenate([to_speed(x_draws[~failed]), np.full(int(failed.sum()), np.inf)]))
+        lo = U_draws[int(np.floor(0.025 * (U_draws.size - 1)))]
+        hi = U_draws[int(np.ceil(0.975 * (U_draws.size - 1)))]
+        centres.append(float(to_speed(x_f)) if np.isfinite(x_f) else float("nan"))
+        los.append(float(lo))
+        his.append(float(hi))
+        fracs.append(frac)
+        birges.append(birge)
+        all_coeffs.append(coeffs)
+    coeffs = all_coeffs[0]
+    lo, hi, frac, birge = min(los), max(his), max(fracs), max(birges)
+    centre = float(np.mean(centres)) if np.all(np.isfinite(centres)) else float("nan")
     return FlutterPrediction(
         method=method,
-        flutter_speed_mps=float(np.sqrt(2 * q_f / rho)) if np.isfinite(q_f) else float("nan"),
+        flutter_speed_mps=centre,
         low_mps=float(lo),
         high_mps=float(hi),
         coefficients=coeffs,
         speeds_mps=U,
         margins=m0,
         failed_fraction=frac,
+        birge_ratio=birge,
     )

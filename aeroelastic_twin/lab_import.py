@@ -51,7 +51,7 @@ class ChannelMap:
 
 
 @dataclass(frozen=True)
-class Mapping_:
+class LabMapping:
     """A validated mapping file (see the module docstring for the layout)."""
 
     format: str
@@ -66,10 +66,6 @@ class Mapping_:
     derive_rates: bool = True
     metadata: tuple[str, ...] = ()
     name: str = ""
-
-
-#: Public name of the mapping type.
-LabMapping = Mapping_
 
 
 def _num(where: str, value: Any, unit: str, positive: bool = False) -> float:
@@ -122,7 +118,7 @@ def mapping_from_dict(d: Mapping[str, Any], name: str = "") -> LabMapping:
     meta = d.get("metadata", []) or []
     if not isinstance(meta, list) or not all(isinstance(m, str) for m in meta):
         raise ParameterError(f"mapping {name}: metadata must be a list of variable names")
-    return Mapping_(format=fmt, channels=channels, rate_hz=rate, start_s=start, time_variable=tvar,
+    return LabMapping(format=fmt, channels=channels, rate_hz=rate, start_s=start, time_variable=tvar,
                     time_scale=tscale, airspeed_variable=air.get("variable"), airspeed_value=avalue,
                     airspeed_rate_hz=_num("airspeed_rate_hz", d.get("airspeed_rate_hz", 20.0), "Hz", True),
                     derive_rates=bool(d.get("derive_rates", True)), metadata=tuple(meta), name=name)

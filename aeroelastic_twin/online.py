@@ -62,7 +62,11 @@ class EstimatorConfig:
     analysis_rate_hz : rate (Hz) the samples are averaged to before identification.
     block_rows, model_orders, n_segments : SSI-cov settings (modal_id.ModalIdSettings).
     use_acceleration : also use the accelerometer as an output channel.
-    model_update : update the model's damping from the identified modes (model_update).
+    model_update : after each finished dwell, refit c_a and c_h of the model to the
+        modes identified so far (model_update.update_model); the model-based flutter
+        speed and the LCO prediction then use the updated model.
+    flutter_predictor : 'zimmerman-weissenburger', 'damping-extrapolation' or 'auto'
+        (both, the one with the narrower 95 % band is reported).
     lco_window_s : recent span (s) used to measure the oscillation amplitude.
     lco_min_pitch_amplitude_rad : smallest pitch amplitude (rad) counted as an LCO.
     lco_max_envelope_cv : an oscillation whose envelope varies less than this
@@ -86,6 +90,7 @@ class EstimatorConfig:
     n_segments: int = 8
     use_acceleration: bool = False
     model_update: bool = False
+    flutter_predictor: str = "auto"
     lco_window_s: float = 5.0
     lco_min_pitch_amplitude_rad: float = 0.005
     lco_max_envelope_cv: float = 0.2
@@ -114,6 +119,9 @@ class EstimatorConfig:
         if self.lco_window_s > self.window_s:
             raise ParameterError(f"estimator.lco_window_s = {self.lco_window_s} s must not exceed "
                                  f"window_s = {self.window_s} s.")
+        if self.flutter_predictor not in ("auto", "zimmerman-weissenburger", "damping-extrapolation"):
+            raise ParameterError(f"estimator.flutter_predictor = {self.flutter_predictor!r}: use 'auto', "
+                                 "'zimmerman-weissenburger' or 'damping-extrapolation'.")
         # the SSI settings are checked by ModalIdSettings itself
         self.modal_settings()
 
@@ -234,6 +242,7 @@ class OnlineEstimator:
         self._channels = {topic: _Channel(topic) for topic in TOPICS}
         self._events: list[str] = []
         self._lco = None
+        self._initial_params = params
         self._set_model(params)
         self._reset_session()
 
@@ -257,6 +266,8 @@ class OnlineEstimator:
 
     def _reset_session(self) -> None:
         """Forget everything measured (a new session or a replay)."""
+        if self.config.model_update and self.params is not self._initial_params:
+            self._set_model(self._initial_params)
         for ch in self._channels.values():
             ch.clear()
             ch.last_stamp = -np.inf
@@ -268,6 +279,7 @@ class OnlineEstimator:
         self._last_update = NAN
         self._newest = -np.inf
         self._current: ModalEstimate | None = None
+        self._predictions: dict = {}
         self._in_lco = False
         if self._lco is not None and hasattr(self._lco, "reset_calibration"):
             self._lco.reset_calibration()
@@ -355,11 +367,26 @@ class OnlineEstimator:
         if self._current is not None and np.isfinite(self._dwell_start):
             self.dwells.append(DwellResult(self._dwell_speed_sum / self._dwell_speed_n,
                                            self._dwell_start, stamp, self._current))
+            if self.config.model_update and self._initial_params is not None:
+                self._update_model()
         self._event("speed_change")
         self._dwell_start = stamp
         self._dwell_speed_sum = 0.0
         self._dwell_speed_n = 0
         self._reset_windows(stamp)
+
+    def _update_model(self) -> None:
+        from .model_update import ModeObservation, update_model
+
+        obs = [ModeObservation(d.speed_mps, d.modes.eigenvalues, d.modes.decay_rate_std,
+                               2 * np.pi * d.modes.frequency_std_hz) for d in self.dwells]
+        try:
+            result = update_model(self._initial_params, obs, ("c_a", "c_h"))
+        except (DataError, ParameterError, SolverError):
+            self._event("model_update_failed")
+            return
+        self._set_model(result.params)
+        self._event("model_updated")
 
     # -- estimation ----------------------------------------------------------------
     @property
@@ -475,10 +502,23 @@ class OnlineEstimator:
         lam = np.array([m.eigenvalues for m in ms])
         s_sig = np.array([m.decay_rate_std for m in ms])
         f_sig = np.array([m.frequency_std_hz for m in ms])
-        try:
-            return predict_flutter(speeds, lam, s_sig, f_sig, self.params.rho), by_speed
-        except (DataError, ParameterError):
-            return None, by_speed
+        methods = (("zimmerman-weissenburger", "damping-extrapolation")
+                   if self.config.flutter_predictor == "auto" else (self.config.flutter_predictor,))
+        best = None
+        for method in methods:
+            try:
+                pred = predict_flutter(speeds, lam, s_sig, f_sig, self.params.rho, method=method)
+            except (DataError, ParameterError):
+                continue
+            self._predictions[method] = pred
+            width = pred.high_mps - pred.low_mps if np.isfinite(pred.flutter_speed_mps) else np.inf
+            if best is None or width < best[0]:
+                best = (width, pred)
+        return (best[1] if best is not None else None), by_speed
+
+    def _pred_speed(self, method: str) -> float:
+        p = self._predictions.get(method)
+        return p.flutter_speed_mps if p is not None else NAN
 
     def _measured_amplitudes(self) -> tuple[float, float, float, float]:
         """Oscillation over the last lco_window_s: (pitch amplitude rad, plunge amplitude m,
@@ -597,6 +637,8 @@ class OnlineEstimator:
             "pitch_envelope_cv": cv,
             "pitch_amplitude_growth_rate_per_s": growth,
             "fold_speed_mps": fold,
+            "zw_flutter_speed_mps": self._pred_speed("zimmerman-weissenburger"),
+            "damping_extrapolation_flutter_speed_mps": self._pred_speed("damping-extrapolation"),
         }
         events = tuple(self._events)
         self._events = []

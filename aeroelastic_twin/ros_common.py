@@ -202,10 +202,10 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None, *,
         executor.add_node(node)
         finished = getattr(node, "finished", None)
         try:
-            if finished is None:
-                executor.spin()
-            else:
-                executor.spin_until_future_complete(finished)
+            # spin_once in a loop, not spin(): EventsExecutor.spin() of Jazzy's rclpy 7.1
+            # ignores SIGINT/SIGTERM (measured here), spin_once returns to Python.
+            while rclpy.ok() and not (finished is not None and finished.done()):
+                executor.spin_once(timeout_sec=0.1)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         return int(getattr(node, "exit_code", 0))

@@ -5,4 +5,5 @@
 set -euo pipefail
 # shellcheck source=scripts/_venv.sh
 source "$(dirname "${BASH_SOURCE[0]}")/_venv.sh"
+export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"  # small solves: BLAS threads only contend
 exec "$VENV/bin/aeroelastic-twin" session "$@"

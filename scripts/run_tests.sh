@@ -8,6 +8,8 @@ set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/_venv.sh"
 cd "$REPO_ROOT"
 
+# Small dense solves dominate here; BLAS threads only contend on 2 cores.
+export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"
 rc=0
 "$VENV/bin/python" -m pytest -q -ra --timeout=600 "$@" || rc=$?
 if [[ $rc -eq 5 ]]; then

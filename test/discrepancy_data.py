@@ -39,7 +39,7 @@ def linear_baseline() -> RigParameters:
 #: are chosen to be visible above the turbulence and sensor noise of the programme below
 #: (pitch amplitude about 0.05-0.075 rad after a 10-15 mm pluck).
 HIDDEN = {
-    "pitch_quadratic_stiffness": ("k_a1", 3.0, 8.0),
+    "pitch_quadratic_stiffness": ("k_a1", 1.2, 2.5),
     "pitch_cubic_stiffness": ("k_a2", 60.0, 160.0),
     "pitch_freeplay": ("delta", 0.004, 0.01),
     "pitch_coulomb_friction": ("M_f", 4e-4, 1.2e-3),
@@ -50,15 +50,15 @@ HIDDEN = {
 }
 
 #: Test programme: speeds as fractions of the baseline flutter speed.
-SPEED_FRACTIONS = (0.55, 0.65, 0.75, 0.85, 0.92)
+SPEED_FRACTIONS = (0.5, 0.6, 0.7, 0.8, 0.88)
 
 
 def programme_speeds() -> list[float]:
     return [round(f * BASELINE_UF_MPS, 3) for f in SPEED_FRACTIONS]
 
 
-def generate(truth: RigParameters, speeds: Sequence[float], *, duration_s: float = 8.0,
-             pluck_h_m: float = 0.012, turbulence_mps: float = 0.01,
+def generate(truth: RigParameters, speeds: Sequence[float], *, duration_s: float = 6.0,
+             pluck_h_m: float = 0.012, turbulence_mps: float = 0.005,
              sensors: SensorConfig | None = None, seed: int = 0, dt_s: float = 1e-3,
              name: str = "synthetic") -> MeasuredExperiment:
     """Measured experiment of ``truth``: one plucked decay per speed (m/s)."""

@@ -193,3 +193,18 @@ def test_cli_error_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert main(["analyse", str(tmp_path / "empty")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a rosbag2 folder" in err[0]
+
+
+def test_flushed_bag_of_a_killed_recorder_is_salvaged(tmp_path: Path) -> None:
+    """A writer that flushed and then died (no close: no summary, no metadata.yaml)."""
+    s = _session(n=3000)
+    bag = tmp_path / "killed"
+    w = bagio.BagWriter(bag).open()
+    w.write_series("encoder/pitch", np.round(s.pitch.t * 1e9),
+                   bagio.jointstate_cdr(s.pitch.t, "pitch", s.pitch["alpha"], s.pitch["alpha_dot"]))
+    w.flush()
+    w.write_raw("encoder/pitch", 10**12, bagio.jointstate_cdr(np.array([1e3]), "pitch", [0.0], [0.0])[0])
+    # no close(): the process is gone; the last message is still in memory
+    with pytest.warns(bagio.BagWarning, match="truncated"):
+        r = bagio.read_session(bag)
+    np.testing.assert_array_equal(r.pitch["alpha"], s.pitch["alpha"])

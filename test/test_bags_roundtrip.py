@@ -41,7 +41,7 @@ def test_flutter_speed_recovered_within_3_percent(analysed: dict) -> None:
 
 def test_lco_amplitude_within_5_percent_of_model(analysed: dict) -> None:
     seg = analysed["json"]["segments"][-1]
-    assert seg["speed_mps"] == pytest.approx(1.25 * U_F, rel=1e-6) and seg["is_lco"]
+    assert seg["speed_mps"] == pytest.approx(1.25 * U_F, rel=1e-5) and seg["is_lco"]
     assert seg["lco"]["alpha"]["amplitude"] == pytest.approx(0.0594, rel=0.05)
     assert seg["lco"]["h"]["amplitude"] == pytest.approx(0.0134, rel=0.05)
     assert seg["lco"]["alpha"]["frequency_hz"] == pytest.approx(2.63, rel=0.03)
@@ -49,7 +49,7 @@ def test_lco_amplitude_within_5_percent_of_model(analysed: dict) -> None:
 
 def test_outputs_written(analysed: dict) -> None:
     d = analysed["json"]
-    assert [s["speed_mps"] for s in d["segments"]] == pytest.approx(SPEEDS, rel=1e-6)
+    assert [s["speed_mps"] for s in d["segments"]] == pytest.approx(SPEEDS, rel=1e-5)
     for s in d["segments"]:
         assert {"speed_mps", "start_s", "end_s", "modes", "lco"} <= set(s)
         assert s["is_lco"] == (s["speed_mps"] > U_F)

@@ -13,6 +13,7 @@ import argparse
 import csv
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         warnings.simplefilter("always", bagio.BagWarning)
         session = bagio.read_session(bag, namespace=args.namespace)
     for w in caught:
-        print(f"aeroelastic-twin analyse: warning: {w.message}", file=__import__("sys").stderr)
+        print(f"aeroelastic-twin analyse: warning: {w.message}", file=sys.stderr)
     result = analyse_session(session, settings, params=params)
     out.mkdir(parents=True, exist_ok=True)
     payload = result.to_dict()
@@ -197,7 +198,6 @@ def write_plots(result: Any, out: Path, params: Any = None) -> dict[str, str]:
 
 def write_rrd(session: Any, result: Any, path: Path) -> Path:
     """Log the signals (send_columns) and per-segment results to a Rerun .rrd file."""
-    import numpy as np
     import rerun as rr
 
     rec = rr.RecordingStream("aeroelastic_twin_analyse")
@@ -222,5 +222,4 @@ def write_rrd(session: Any, result: Any, path: Path) -> Path:
         rec.log("analysis/predicted_flutter_speed_mps",
                 rr.TextDocument(f"{result.predicted_flutter_speed_mps:.4f} m/s"), static=True)
     rec.flush()
-    del np
     return path
