@@ -50,6 +50,7 @@ UNSTEADY = "unsteady_aerodynamics"
 #: and the Bristol rig's polynomial pitch spring needs both terms.
 PHYSICAL_PAIRS = (("pitch_quadratic_stiffness", "pitch_cubic_stiffness"),)
 PENALTY_Z = 1.0e3  # residual of a feature the model cannot produce (diverged replay)
+STABILITY_WEIGHT = 5.0  # z units per unit mismatch of the soft stability sign of an LCO
 
 
 @dataclass(frozen=True)
@@ -159,7 +160,7 @@ class ModelEvaluation:
     """Model values of the measured features (name -> value) and fitting residuals."""
 
     values: dict[str, float]
-    proxy: dict[str, float]  # smooth residual terms for LCO features (z units)
+    proxy: dict[str, tuple[float, float]]  # smooth residuals of LCO features (z units)
     branch: LcoBranch | None = None
     flutter: Any = None
     failed: str = ""
@@ -169,6 +170,20 @@ class ModelEvaluation:
 def _lco_amplitude_grid(points) -> np.ndarray:
     amax = max([p.pitch_amplitude_rad for p in points if math.isfinite(p.pitch_amplitude_rad)] or [0.05])
     return np.linspace(amax * 0.01, amax * 3.0, 160)
+
+
+_CBC_CACHE: dict[int, tuple[MeasuredExperiment, list]] = {}
+
+
+def _controlled_points(exp: MeasuredExperiment, n_windows: int) -> list:
+    """controlled_lco_points, computed once per experiment object (they are measured data)."""
+    hit = _CBC_CACHE.get(id(exp))
+    if hit is None or hit[0] is not exp:
+        if len(_CBC_CACHE) > 8:
+            _CBC_CACHE.clear()
+        hit = (exp, controlled_lco_points(exp, n_windows))
+        _CBC_CACHE[id(exp)] = hit
+    return hit[1]
 
 
 def evaluate(params: RigParameters, exp: MeasuredExperiment, measured: dict[str, Feature],
@@ -202,17 +217,28 @@ def evaluate(params: RigParameters, exp: MeasuredExperiment, measured: dict[str,
             ev.failed = ev.failed or f"flutter: {exc}"
     lco_feats = [f for f in measured.values() if f.kind == "lco_amplitude"]
     if lco_feats:
-        pts = list(exp.lco_points) + controlled_lco_points(exp, settings.n_windows)
+        pts = list(exp.lco_points) + _controlled_points(exp, settings.n_windows)
         br = lco_branch(params, _lco_amplitude_grid(pts))
         ev.branch = br
         for f in lco_feats:
             branch = f.name.split(".")[1]
             values[f.name] = br.amplitude_at(f.speed_mps, branch, f.signal, near=f.value)
             U_at = br.speed_at(f.value, f.signal)
-            # Smooth residual for fitting: speed error of the branch at the measured
-            # amplitude, in units of 1 % of the speed (the CBC speed uncertainty).
-            proxy[f.name] = ((U_at - f.speed_mps) / (0.01 * f.speed_mps)
-                             if math.isfinite(U_at) else 50.0)
+            # Smooth residuals for fitting: (1) the branch speed at the measured amplitude,
+            # in units of 1 % of the speed (the CBC speed uncertainty); (2) the branch's
+            # stability there, from the sign of dU/dA (stable when the speed rises with
+            # amplitude), as a soft sign against the measured branch.
+            amp = br.plunge_amplitude_m if f.signal == "h" else br.pitch_amplitude_rad
+            okb = np.isfinite(br.speed_mps)
+            if math.isfinite(U_at) and okb.sum() > 2:
+                slope = np.gradient(br.speed_mps[okb], amp[okb])
+                rel = float(np.interp(f.value, amp[okb], slope)) * f.value / f.speed_mps
+                s_model = math.tanh(rel / 0.02)
+                r_speed = (U_at - f.speed_mps) / (0.01 * f.speed_mps)
+            else:
+                s_model, r_speed = 0.0, 50.0
+            s_meas = 1.0 if branch == "stable" else -1.0
+            proxy[f.name] = (r_speed, STABILITY_WEIGHT * (s_model - s_meas))
     return ev
 
 
@@ -220,10 +246,12 @@ def residuals(measured: dict[str, Feature], ev: ModelEvaluation, names: list[str
               use_proxy: bool = True) -> np.ndarray:
     """z-residuals (model - measured) / sigma for ``names`` (fixed order and length)."""
     r = np.empty(len(names))
+    extra: list[float] = []
     for j, n in enumerate(names):
         f = measured[n]
-        if use_proxy and n in ev.proxy:
-            r[j] = ev.proxy[n]
+        if use_proxy and f.kind == "lco_amplitude":
+            r[j], second = ev.proxy.get(n, (PENALTY_Z, PENALTY_Z))
+            extra.append(second)
             continue
         v = ev.values.get(n)
         if v is None or not math.isfinite(v):
@@ -235,7 +263,7 @@ def residuals(measured: dict[str, Feature], ev: ModelEvaluation, names: list[str
                 r[j] = 0.5 * f.scale / f.sigma
         else:
             r[j] = (v - f.value) / f.sigma
-    return np.clip(r, -PENALTY_Z, PENALTY_Z)
+    return np.clip(np.concatenate([r, extra]), -PENALTY_Z, PENALTY_Z)
 
 
 def overall_gap(z: np.ndarray) -> float:
@@ -605,14 +633,39 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
     screened: list[tuple[float, Candidate, np.ndarray]] = []
     from .progress import progress
 
+    # Physical signature: finite-amplitude LCOs below the baseline's linear flutter speed
+    # cannot come from a linear change (damping, sensor offset, aerodynamic model): a
+    # linear model has no isolated limit cycles. Such candidates are pruned.
+    U_hopf = ev_base.branch.hopf_speed_mps if ev_base.branch is not None else math.inf
+    lco_below = any(f.kind == "lco_amplitude" and f.speed_mps < U_hopf for f in measured.values())
+    pruned: dict[str, str] = {}
+    if lco_below:
+        for c in cands:
+            if all(VOCABULARY.get(e) is None or VOCABULARY[e].kind in ("linear_damping", "sensor")
+                   for e in c.effects):
+                pruned[c.name] = ("pruned by signature: measured LCOs below the linear flutter "
+                                  f"speed {U_hopf:.4g} m/s need a nonlinear effect")
+    # Replays are costly, harmonic balance is not: without free segments screen on a grid.
+    cheap = not any(not s.controlled for s in exp.segments)
+    pos = np.geomspace(0.1, 20.0, 12)
+    grid = np.concatenate([-pos[::-1], pos])
+
     for c in progress(cands, progress_desc or "screening candidates"):
         obj = _Objective(c, baseline, exp, measured, train_names, settings)
         if c.n_params:  # theta = 0 is the baseline itself (not so for a model choice)
             obj.cache[tuple([0.0] * c.n_params)] = (r0, ev_base)
         objectives[c.name] = obj
+        if c.name in pruned:
+            continue
         if c.n_params == 0:
             r = obj(np.zeros(0))
             screened.append((chi0 - float(r @ r), c, np.zeros(0)))
+            continue
+        if cheap:
+            pts = [g for g in grid if c.lower[0] <= g <= c.upper[0]]
+            chis = [float(obj(np.array([g])) @ obj(np.array([g]))) for g in pts]
+            k = int(np.argmin(chis))
+            screened.append((max(chi0 - chis[k], 0.0), c, np.array([pts[k]])))
             continue
         th1 = np.array([1.0])
         r1 = obj(th1)
@@ -684,6 +737,13 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
             pc = pair_candidate(a, b)
             x0 = np.concatenate([fitted_theta.get(a.name, np.array([0.5])),
                                  fitted_theta.get(b.name, np.array([0.5]))])
+            if cheap:  # harmonic balance is cheap: start from the best point of a grid
+                pobj = _Objective(pc, baseline, exp, measured, train_names, settings)
+                objectives[pc.name] = pobj
+                starts = [np.array([ga, gb]) for ga in grid for gb in grid
+                          if pc.lower[0] <= ga <= pc.upper[0] and pc.lower[1] <= gb <= pc.upper[1]]
+                starts.append(x0)
+                x0 = min(starts, key=lambda th: float(pobj(th) @ pobj(th)))
             fit(pc, x0, note="pair")
     # Screened-out singles are listed with their score-test numbers, unfitted.
     for score, c, th in screened:
@@ -693,10 +753,14 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
             results[c.name] = CandidateResult(c.name, c.effects, c.physical(th), {}, chi, len(r), c.n_params,
                                               chi + 2 * c.n_params, math.nan, score=score,
                                               note="pruned by the score test")
+    for c in cands:
+        if c.name in pruned:
+            results[c.name] = CandidateResult(c.name, c.effects, {}, {}, math.inf, len(r0), c.n_params,
+                                              math.inf, math.nan, note=pruned[c.name])
     baseline_result = CandidateResult(NONE, (), {}, {}, chi0, len(r0), 0, chi0, gap_train0, gap_test0,
                                       note="baseline model")
     # Held-out scores of the fitted candidates.
-    all_cands = {c.name: c for _, c, _ in screened}
+    all_cands = {c.name: c for c in cands}
     for name, res in list(results.items()):
         if not res.fitted:
             continue

@@ -212,7 +212,7 @@ def predict_flutter(speeds_mps: np.ndarray, eigenvalues: np.ndarray, decay_rate_
     for name, x, x_max in abscissae:
         to_speed = (lambda r: np.sqrt(2 * r / rho)) if name == "q" else (lambda r: r)
         coeffs = _fit_rows(x, m0[None, :], w, degree)[0]
-        x_f = _first_root_ahead(coeffs, 0.0, x_max)[0]
+        x_f = _first_root_ahead(coeffs, x.min(), x_max)[0]  # roots below the data are spurious
         # Birge ratio: when the points scatter about the fit more than their standard
         # deviations say, widen the draws by sqrt(chi^2 / dof).
         dof = U.size - (degree + 1)
@@ -221,7 +221,7 @@ def predict_flutter(speeds_mps: np.ndarray, eigenvalues: np.ndarray, decay_rate_
             chi2 = float(np.sum(((np.polyval(coeffs, x) - m0) * w) ** 2))
             birge = max(1.0, float(np.sqrt(chi2 / dof)))
         M = margins(lam[None] + birge * noise)
-        x_draws = _first_root_ahead(_fit_rows(x, M, w, degree), 0.0, x_max)
+        x_draws = _first_root_ahead(_fit_rows(x, M, w, degree), x.min(), x_max)
         failed = ~np.isfinite(x_draws)
         frac = float(failed.mean())
         # a failed draw means "no flutter ahead": it sits above every root

@@ -27,8 +27,9 @@ from functools import lru_cache
 import numpy as np
 
 from .effects import StructuralNonlinearity
-from .errors import NoFlutterError, SolverError
-from .flutter import flutter_mode_shape, flutter_speed
+from scipy.optimize import brentq
+
+from .flutter import flutter_mode_shape, flutter_speed, max_growth_rate
 from .model import ALPHA, H, AeroelasticModel
 from .parameters import RigParameters
 
@@ -127,17 +128,22 @@ def _stiffness_table(key: str) -> tuple[np.ndarray, ...]:
     p = parameters_from_dict(json.loads(key))
     base = flutter_speed(AeroelasticModel(p), 0.05, 300.0)
     U0 = base.flutter_speed_mps
-    ks = p.k_a0 * np.concatenate([np.linspace(0.05, 0.9, 18), np.linspace(0.92, 1.1, 10),
-                                  np.linspace(1.15, 4.0, 20)])
+    ks = p.k_a0 * np.concatenate([np.linspace(0.1, 0.9, 12), np.linspace(0.94, 1.1, 6),
+                                  np.linspace(1.2, 4.0, 16)])
     Uf, ff, ratio = (np.full(ks.size, np.nan) for _ in range(3))
+    grid = np.linspace(0.05 * U0, 5.0 * U0, 80)
     for i, k in enumerate(ks):
         m = AeroelasticModel(p.replace(k_a0=float(k)))
-        try:
-            r = flutter_speed(m, 0.02 * U0, 6.0 * U0, n_grid=60, xtol=1e-6)
-        except (NoFlutterError, SolverError):
+        # Bracket the first crossing on a grid (one batched eig), refine with Brent.
+        lam = np.linalg.eigvals(m.state_matrices(grid))
+        growth = np.max(np.where(np.abs(lam.imag) > 1e-9, lam.real, -np.inf), axis=1)
+        cross = np.nonzero((growth[:-1] < 0) & (growth[1:] >= 0))[0]
+        if growth[0] >= 0 or cross.size == 0:
             continue
-        Uf[i], ff[i] = r.flutter_speed_mps, r.flutter_frequency_hz
-        _, v = flutter_mode_shape(m, r.flutter_speed_mps)
+        j = int(cross[0])
+        u = float(brentq(lambda x: max_growth_rate(m, x), grid[j], grid[j + 1], xtol=1e-7))
+        lam_f, v = flutter_mode_shape(m, u)
+        Uf[i], ff[i] = u, abs(lam_f.imag) / (2 * np.pi)
         ratio[i] = abs(v[H]) / max(abs(v[ALPHA]), 1e-300)
     Us = np.linspace(0.02 * U0, 1.5 * U0, 60)
     m0 = AeroelasticModel(p)
@@ -172,7 +178,11 @@ def lco_branch(params: RigParameters, pitch_amplitudes: np.ndarray, n_iter: int 
         U = np.where(inside, np.interp(keq, ks[ok], Uf[ok]), np.nan)
         U = np.where(np.isfinite(U), U, float(U0[0]))
     inside = (keq >= ks[ok].min()) & (keq <= ks[ok].max())
-    U = np.where(inside, U, np.nan)
+    # No static balance (e.g. a quadratic spring alone beyond its saddle): no LCO there.
+    alpha = a0[:, None] + A[:, None] * cos[None, :]
+    balance = np.abs(a0 + np.interp(U, Us, comp) * nl.pitch_moment(alpha, np.zeros_like(alpha)).mean(axis=1))
+    converged = np.isfinite(a0) & (balance <= 1e-6 + 1e-3 * np.abs(A))
+    U = np.where(inside & converged, U, np.nan)
     f = np.interp(keq, ks[ok], ff[ok])
     H_amp = np.interp(keq, ks[ok], ratio[ok]) * A
     dU = np.gradient(np.where(np.isfinite(U), U, 0.0), A) if A.size > 1 else np.zeros(1)

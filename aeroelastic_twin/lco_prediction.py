@@ -6,8 +6,8 @@ a subcritical warning down to the fold speed, and calibration on measured amplit
   Kuznetsov, Elements of Applied Bifurcation Theory, 3rd ed., sect. 3.5), evaluated
   locally at each speed.
 - For a subcritical rig (first Lyapunov coefficient > 0) the normal form has no stable
-  small LCO; large LCOs exist down to the fold of the branch, found here with the
-  describing-function branch of :mod:`aeroelastic_twin.lco_branch`. Between the fold and
+  small LCO; large LCOs exist down to the fold of the branch, found here by
+  harmonic-balance continuation (:mod:`aeroelastic_twin.continuation`). Between the fold and
   U_f a disturbance can throw the rig onto the large LCO: the estimator warns.
 - After LCO onset, :meth:`LcoPredictor.calibrate` takes the measured amplitudes at one
   speed and scales the normal-form amplitudes by measured / predicted, one factor per
@@ -68,13 +68,28 @@ class LcoPredictor:
         self.calibration: Calibration | None = None
 
     def _fold_speed(self) -> float:
+        """Fold of the LCO branch by harmonic-balance continuation (about 1 s).
+
+        Falls back to the describing-function branch (lco_branch, which neglects the
+        second harmonic a quadratic spring feeds back, so its fold sits lower: 13.6
+        against 14.66 m/s for bristol_model1) when continuation cannot proceed.
+        """
+        from .continuation import continue_lco
+
+        U_f = self.flutter_speed_mps
+        try:
+            branch = continue_lco(self.model, speed_range=(0.3 * U_f, 1.2 * U_f), points=120)
+            if branch.fold_speed_mps is not None:
+                return float(branch.fold_speed_mps)
+        except (NoFlutterError, SolverError, ParameterError):
+            pass
         from .lco_branch import lco_branch
 
         try:
-            branch = lco_branch(self.params, np.geomspace(1e-4, 0.5, 160))
+            approx = lco_branch(self.params, np.geomspace(1e-4, 0.5, 160))
         except (NoFlutterError, SolverError, ParameterError):
             return math.nan
-        U = branch.speed_mps[np.isfinite(branch.speed_mps)]
+        U = approx.speed_mps[np.isfinite(approx.speed_mps)]
         return float(U.min()) if U.size else math.nan
 
     def reset_calibration(self) -> None:

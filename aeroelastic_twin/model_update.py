@@ -257,9 +257,8 @@ def fit_free_decay(params: RigParameters, t: np.ndarray, h: np.ndarray, alpha: n
     w_pitch2 = params.k_a0 / params.I_a
     # initial state and offsets: means and finite differences of the first samples
     off0 = np.array([np.mean(hs[ok]), np.mean(as_[ok])])
-    k = 3
-    z0 = np.array([hs[0] - off0[0], (hs[k] - hs[0]) / (k / fit_rate_hz) if False else
-                   (hs[1] - hs[0]) * fit_rate_hz, as_[0] - off0[1], (as_[1] - as_[0]) * fit_rate_hz])
+    z0 = np.array([hs[0] - off0[0], (hs[1] - hs[0]) * fit_rate_hz,
+                   as_[0] - off0[1], (as_[1] - as_[0]) * fit_rate_hz])
 
     def build(x: np.ndarray) -> RigParameters:
         kw = dict(zip(names, (float(v) for v in x)))
@@ -270,7 +269,7 @@ def fit_free_decay(params: RigParameters, t: np.ndarray, h: np.ndarray, alpha: n
     def response(p: RigParameters, state: np.ndarray):
         model = AeroelasticModel(p)
         Z0 = model.initial_state(h=state[0], h_dot=state[1], alpha=state[2], alpha_dot=state[3])
-        # output at the bin centres: start half a bin in, by integrating from -0.5 bin
+        # outputs at the bin centres ts (the state is fitted at ts[0])
         tr = simulate(model, duration, Z0, float(speed_mps), output_rate=fit_rate_hz,
                       t0=float(ts[0]))
         return tr.h[:n], tr.alpha[:n]

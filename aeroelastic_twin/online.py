@@ -33,7 +33,7 @@ import numpy as np
 
 from .errors import DataError, NoFlutterError, ParameterError, SolverError
 from .flutter import _oscillatory, flutter_speed
-from .flutter_prediction import dynamic_pressure, predict_flutter, zw_margin
+from .flutter_prediction import predict_flutter, zw_margin
 from .modal_id import ModalEstimate, ModalIdSettings, identify_modes, resample_uniform
 from .model import AeroelasticModel
 from .parameters import RigParameters
@@ -237,7 +237,6 @@ class OnlineEstimator:
 
     def __init__(self, params: RigParameters | None, config: EstimatorConfig | None = None):
         self.config = config or EstimatorConfig()
-        self._modal_settings = self.config.modal_settings()
         self.params = params
         self._channels = {topic: _Channel(topic) for topic in TOPICS}
         self._events: list[str] = []
@@ -471,6 +470,11 @@ class OnlineEstimator:
             return None
         return np.sort_complex(lam[np.argsort(lam.imag)])
 
+    @property
+    def _modal_settings(self) -> ModalIdSettings:
+        # derived on use: the node may replace self.config while running
+        return self.config.modal_settings()
+
     def _identify(self, now: float, speed: float, notes: list[str]) -> ModalEstimate | None:
         y = self._window(now)
         if y is None:
@@ -479,7 +483,14 @@ class OnlineEstimator:
             ref = self._reference(speed)
             if y.shape[1] < 2 and ref is None:
                 notes.append("one channel only")
-            return identify_modes(y, self.config.analysis_rate_hz, self._modal_settings, reference=ref)
+            try:
+                return identify_modes(y, self.config.analysis_rate_hz, self._modal_settings, reference=ref)
+            except DataError:
+                if ref is None:
+                    raise
+                # the model is too far from the rig to pick the poles: stabilisation alone
+                notes.append("modes far from the model's")
+                return identify_modes(y, self.config.analysis_rate_hz, self._modal_settings)
         except (DataError, ParameterError, np.linalg.LinAlgError) as exc:
             notes.append(f"identification failed: {exc}")
             return None
@@ -606,8 +617,8 @@ class OnlineEstimator:
         if modes is not None and np.any(modes.damping_ratios < 0):
             level = "ERROR"
             reasons.append("a mode has negative damping")
-        if subcritical and np.isfinite(fold) and np.isfinite(speed) and speed >= fold and level == "OK":
-            level = "WARN"
+        if subcritical and np.isfinite(fold) and np.isfinite(speed) and speed >= fold:
+            level = "WARN" if level == "OK" else level
             reasons.append(f"subcritical rig above the fold speed {fold:.2f} m/s: LCO possible")
         if dropouts and level == "OK":
             level = "WARN"

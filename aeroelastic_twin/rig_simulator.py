@@ -34,6 +34,11 @@ from .turbulence import DrydenGust
 #: Rate of the tunnel-speed samples (Hz).
 AIRSPEED_RATE_HZ = 20.0
 
+#: The tunnel speed is applied in steps of this size (m/s), as a speed controller's
+#: resolution: the streaming integrator prepares its coefficients once per distinct speed
+#: (about 3 ms each), so a ramp at finer resolution would cost more than real time.
+SPEED_QUANTUM_MPS = 0.01
+
 #: The gust filter is re-discretised only when the speed moves by this much (m/s); its
 #: spectrum changes imperceptibly over 0.05 m/s, and re-discretising every sample of a ramp
 #: would cost about 0.8 ms per sample.
@@ -219,13 +224,16 @@ class RigSimulator:
         self._plucks.sort()
 
     def speeds(self, k: np.ndarray) -> np.ndarray:
-        """Tunnel speed (m/s) at step indices k, as the simulator applies it."""
+        """Tunnel speed (m/s) at step indices k as applied: the schedule (or the live
+        override) rounded to SPEED_QUANTUM_MPS."""
         k = np.asarray(k)
         if self._override is not None:
-            return np.full(k.shape, self._override)
-        if self.schedule is None:
+            U = np.full(k.shape, self._override)
+        elif self.schedule is None:
             return np.zeros(k.shape)
-        return np.asarray(self.schedule(k / self.rate), dtype=float).reshape(k.shape)
+        else:
+            U = np.asarray(self.schedule(k / self.rate), dtype=float).reshape(k.shape)
+        return np.round(U / SPEED_QUANTUM_MPS) * SPEED_QUANTUM_MPS
 
     # -- stepping -----------------------------------------------------------------
     def advance(self, n_samples: int) -> SampleBlock:

@@ -88,14 +88,15 @@ def test_schedule_followed_and_live_override(params):
     sched = SpeedSchedule.from_segments([{"speed": 8.0, "dwell": 0.2}, {"ramp_to": 9.0, "duration": 0.2}])
     sim = RigSimulator(params, IDEAL, sched)
     b = sim.run(0.5)
-    np.testing.assert_allclose(b.airspeed, sched(b.airspeed_t), rtol=1e-12)
-    np.testing.assert_allclose(b.U, sched(b.t), rtol=1e-12)
+    # applied in steps of SPEED_QUANTUM_MPS = 0.01 m/s
+    np.testing.assert_allclose(b.airspeed, sched(b.airspeed_t), rtol=0, atol=0.005 + 1e-12)
+    np.testing.assert_allclose(b.U, sched(b.t), rtol=0, atol=0.005 + 1e-12)
     sim.set_speed(10.5)
     b2 = sim.run(0.1)
-    np.testing.assert_array_equal(b2.U, 10.5)
-    np.testing.assert_array_equal(b2.airspeed, 10.5)
+    np.testing.assert_allclose(b2.U, 10.5, rtol=1e-15)
+    np.testing.assert_allclose(b2.airspeed, 10.5, rtol=1e-15)
     sim.set_speed(None)  # back to the schedule (which holds its last speed, 9 m/s)
-    np.testing.assert_array_equal(sim.run(0.1).U, 9.0)
+    np.testing.assert_allclose(sim.run(0.1).U, 9.0, rtol=1e-15)
     assert RigSimulator(params, IDEAL).run(0.01).U.max() == 0.0  # no schedule: still air
 
 

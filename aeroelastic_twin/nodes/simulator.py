@@ -39,6 +39,9 @@ SPECS: tuple[ParamSpec, ...] = (
               "s", (0.0, 1e6)),
     ParamSpec("wait_for_subscribers", 0, "before starting, wait until every sensor topic has "
               "this many subscribers (so that recorders miss nothing)", "", (0, 100)),
+    ParamSpec("wait_settle_s", 1.0, "after the subscribers matched, wait this long before the "
+              "first sample (discovery completes on the subscriber side a moment later)", "s",
+              (0.0, 60.0)),
     ParamSpec("wait_timeout_s", 30.0, "give up waiting for subscribers after this long "
               "(then exit 1)", "s", (0.0, 3600.0)),
     ParamSpec("timer_period_s", 0.005, "pacing timer period", "s", (0.001, 0.1)),
@@ -160,6 +163,8 @@ class SimulatorNode(Node):
         self._wait_for = int(v["wait_for_subscribers"])
         self._wait_deadline = self._anchor_wall + float(v["wait_timeout_s"])
         self._started = self._wait_for == 0
+        self._matched_at: float | None = None
+        self._settle_s = float(v["wait_settle_s"])
         self.create_timer(float(v["timer_period_s"]), self._tick)
         self.get_logger().info(
             f"rig {params.name}: encoder {rate:g} Hz, accelerometer "
@@ -210,11 +215,15 @@ class SimulatorNode(Node):
         now = time.monotonic()
         if not self._started:
             pubs = (self._pub_pitch, self._pub_plunge, self._pub_accel, self._pub_speed)
-            if all(p.get_subscription_count() >= self._wait_for for p in pubs):
+            if self._matched_at is None and all(
+                    p.get_subscription_count() >= self._wait_for for p in pubs):
+                self._matched_at = now
+                self.get_logger().info(f"{self._wait_for} subscriber(s) matched")
+            if self._matched_at is not None and now >= self._matched_at + self._settle_s:
                 self._started = True
                 self._anchor_wall, self._anchor_sim = now, 0.0
-                self.get_logger().info(f"{self._wait_for} subscriber(s) matched; starting")
-            elif now > self._wait_deadline:
+                self.get_logger().info("starting")
+            elif self._matched_at is None and now > self._wait_deadline:
                 self.get_logger().error(f"fewer than {self._wait_for} subscribers after "
                                         f"wait_timeout_s; giving up")
                 self.exit_code = 1

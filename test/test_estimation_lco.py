@@ -1,0 +1,99 @@
+"""LCO prediction: normal form of the current model, calibrated on a measured LCO.
+
+Reference: time integration of the nonlinear seed rig (abdelkefi2013, supercritical:
+MODEL.md, Ne_r < 0) above U_f, measured through the encoder and plunge sensor models;
+amplitudes are half peak-to-peak (lco.characterize). Bristol model 1 is subcritical
+with its fold near 14.66 m/s (Bristol data README).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from aeroelastic_twin.integrate import simulate
+from aeroelastic_twin.lco import characterize
+from aeroelastic_twin.lco_prediction import LcoPredictor
+from aeroelastic_twin.online import EstimatorConfig, OnlineEstimator
+from aeroelastic_twin.parameters import load_parameters
+from aeroelastic_twin.sensors import SensorConfig, SensorSuite
+
+FRACTIONS = (1.03, 1.06, 1.10)
+RATE = 200.0
+
+
+@pytest.fixture(scope="module")
+def supercritical():
+    params = load_parameters("abdelkefi2013.yaml")
+    pred = LcoPredictor(params)
+    U = np.array(FRACTIONS) * pred.flutter_speed_mps
+    nf = pred.normal_form
+    # start on the normal form's cycle so that 60 s settle the amplitude (growth ~0.02 1/s)
+    Z0 = np.array([nf.waveform(u)[0] for u in U])
+    tr = simulate(pred.model, 120.0, Z0, U, output_rate=RATE)
+    sensors = SensorSuite(SensorConfig(encoder_rate_hz=RATE, accelerometer_rate_hz=RATE), seed=3)
+    measured = []
+    late = tr.t >= 60.0
+    for k in range(U.size):
+        alpha, _ = sensors.encoder(tr.alpha[late, k])
+        h, _ = sensors.plunge(tr.h[late, k], tr.h_dot[late, k])
+        measured.append((characterize(tr.t[late], alpha), characterize(tr.t[late], h)))
+    return params, pred, U, measured, tr
+
+
+def test_seed_rig_is_supercritical(supercritical):
+    _, pred, _, measured, _ = supercritical
+    assert not pred.subcritical
+    assert pred.fold_speed_mps == pred.flutter_speed_mps
+    assert all(m[0].state == "steady" or abs(m[0].growth_rate) < 1e-3 for m in measured)
+
+
+def test_calibrated_at_103_predicts_106_and_110_within_10_percent(supercritical):
+    _, pred, U, measured, _ = supercritical
+    pred.reset_calibration()
+    cal = pred.calibrate(float(U[0]), measured[0][0].amplitude, measured[0][1].amplitude)
+    assert cal is not None
+    for k in (1, 2):
+        p = pred.predict(float(U[k]))
+        a_meas, h_meas = measured[k][0].amplitude, measured[k][1].amplitude
+        assert abs(p.pitch_amplitude_rad / a_meas - 1) < 0.10, (FRACTIONS[k], p.pitch_amplitude_rad, a_meas)
+        assert abs(p.plunge_amplitude_m / h_meas - 1) < 0.10, (FRACTIONS[k], p.plunge_amplitude_m, h_meas)
+    pred.reset_calibration()
+    assert pred.predict(0.9 * pred.flutter_speed_mps).pitch_amplitude_rad == 0.0
+
+
+def test_online_estimator_detects_onset_and_calibrates(supercritical):
+    params, _, U, measured, tr = supercritical
+    est = OnlineEstimator(params, EstimatorConfig(window_s=30.0, min_dwell_s=10.0, update_period_s=2.0))
+    sensors = SensorSuite(SensorConfig(encoder_rate_hz=RATE, accelerometer_rate_hz=RATE), seed=4)
+    sel = (tr.t >= 60.0) & (tr.t < 80.0)
+    alpha, _ = sensors.encoder(tr.alpha[sel, 0])
+    h, _ = sensors.plunge(tr.h[sel, 0], tr.h_dot[sel, 0])
+    t = tr.t[sel]
+    events, last = [], None
+    for s in range(0, t.size, 200):
+        est.add_pitch(t[s:s + 200], alpha[s:s + 200])
+        est.add_plunge(t[s:s + 200], h[s:s + 200])
+        est.add_speed(t[s:s + 200:10], np.full(20, U[0]))
+        e = est.update(float(t[s:s + 200][-1]))
+        if e is not None:
+            events += e.events
+            last = e
+    assert "lco_onset" in events
+    assert last.lco_onset and last.level == "ERROR"
+    assert abs(last.lco_measured_pitch_amplitude_rad / measured[0][0].amplitude - 1) < 0.05
+    # calibrated on the measurement: the prediction at the current speed reproduces it
+    assert abs(last.lco_predicted_pitch_amplitude_rad / last.lco_measured_pitch_amplitude_rad - 1) < 1e-6
+
+
+def test_bristol_subcritical_warning_down_to_the_fold():
+    params = load_parameters("bristol_model1.yaml")
+    pred = LcoPredictor(params)
+    assert pred.subcritical
+
+
+    assert pred.fold_speed_mps < pred.flutter_speed_mps
+    est = OnlineEstimator(params)
+    t = np.arange(0, 2.0, 0.05)
+    est.add_speed(t, np.full(t.size, 0.5 * (pred.fold_speed_mps + pred.flutter_speed_mps)))
+    e = est.update(2.0)
+    assert e.level == "WARN" and "fold" in e.message
