@@ -110,13 +110,8 @@ def test_ros2_run_lookup_after_sourcing(colcon_workspace: Path, repo_root: Path,
 
 @pytest.mark.slow
 def test_node_executables_answer_help(colcon_workspace: Path, ros_env: dict[str, str]) -> None:
-    # Checks only the nodes whose module exists yet; once all of them exist, this
-    # filter and the skip go, so that a missing node module fails the test.
-    src_nodes = colcon_workspace / "src" / PACKAGE / PACKAGE / "nodes"
-    present = [name for name in NODE_EXECUTABLES if (src_nodes / f"{name}.py").is_file()]
-    if not present:
-        pytest.skip("no node module exists yet under aeroelastic_twin/nodes/")
-    for name in present:
+    # Every node executable, as `ros2 run` would start it, answers --help.
+    for name in NODE_EXECUTABLES:
         result = _run(_sourced(f"install/{PACKAGE}/lib/{PACKAGE}/{name} --help"),
                       cwd=colcon_workspace, env=ros_env, timeout=60)
         assert result.returncode == 0, f"{name} --help failed ({result.returncode}):\n{result.stdout}\n{result.stderr}"
