@@ -795,6 +795,8 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
             reason = (f"{best.name}: AIC {baseline_result.aic - best.aic:.1f} below the baseline; "
                       f"held-out gap {gap_test0:.2f} -> {best.gap_heldout:.2f}")
 
+    if winner is not None and "pitch_quadratic_stiffness" in winner.effects and cheap:
+        winner = _quadratic_sign_from_mean(winner, exp, fitted_theta, all_cands)
     if winner is None:
         updated, theta, ev_new = baseline, None, ev_base
         name, effects, params_out, unc_out = NONE, (), {}, {}
@@ -833,6 +835,45 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
         train_speeds=tuple(s for s in seg_speeds if s not in set(holdout)), holdout_speeds=tuple(holdout),
         where=tuple(where), signatures=sig, evaluations={"baseline": ev_base, "updated": ev_new},
         reason=reason)
+
+
+def _quadratic_sign_from_mean(res: CandidateResult, exp: MeasuredExperiment,
+                              fitted_theta: dict[str, np.ndarray], cands: dict[str, Candidate]
+                              ) -> CandidateResult:
+    """Choose the sign of k_a1 from the measured drift of mean pitch with amplitude.
+
+    First-harmonic balance is exactly invariant under (k_a1, alpha_0) -> -(k_a1, alpha_0),
+    so LCO amplitudes fix |k_a1| only; the static balance alpha_0 = -C k_a1 A^2 / 2 says
+    the mean pitch falls with amplitude when k_a1 > 0. The mean is taken relative to
+    its average over the records, so an unknown encoder zero does not matter.
+    """
+    pts = [(s, *_mean_and_amp(s)) for s in exp.segments if s.controlled and s.alpha.size]
+    if len(pts) < 3:
+        return res
+    A2 = np.array([a * a for _, _, a in pts])
+    mean = np.array([m for _, m, _ in pts])
+    slope = float(np.polyfit(A2, mean, 1)[0]) if np.ptp(A2) > 0 else 0.0
+    k1 = res.parameters["pitch_quadratic_stiffness"]["k_a1"]
+    if slope == 0.0 or (slope < 0) == (k1 > 0):
+        return res
+    th = fitted_theta[res.name].copy()
+    c = cands.get(res.name) or pair_candidate(*[cands[n] for n in res.name.split("+")])
+    for j, key in enumerate(c.keys):
+        if key[0] == "pitch_quadratic_stiffness":
+            th[j] = -th[j]
+    fitted_theta[res.name] = th
+    params = {e: dict(v) for e, v in res.parameters.items()}
+    params["pitch_quadratic_stiffness"]["k_a1"] = -k1
+    return replace(res, parameters=params,
+                   note=(res.note + "; " if res.note else "") + "k_a1 sign from the mean-pitch drift")
+
+
+def _mean_and_amp(seg: MeasuredSegment) -> tuple[float, float]:
+    from .features import fit_window
+
+    n = seg.alpha.size
+    f = fit_window(seg.t_alpha[: min(n, 4096)], seg.alpha[: min(n, 4096)])
+    return float(np.mean(seg.alpha)), f.amplitude
 
 
 def _where(gaps: list[FeatureGap], limit: int = 12) -> list[str]:

@@ -228,14 +228,17 @@ class WindowFit:
         return self.amplitude / max(self.residual_rms, 1e-300)
 
 
-def _harmonic_design(t: np.ndarray, f: float, n_harm: int = 3) -> np.ndarray:
-    """Columns: mean, harmonics 1..n_harm, and a first harmonic growing linearly in t
-    (t centred on the window) so that a decay within the window leaves no residual."""
+def _harmonic_design(t: np.ndarray, f: float, n_harm: int = 3, modulated: bool = True) -> np.ndarray:
+    """Columns: mean, harmonics 1..n_harm and, if ``modulated``, a first harmonic growing
+    linearly in t (t centred on the window) so that a decay within the window leaves no
+    residual. The frequency search uses the unmodulated set: a linear-in-t harmonic would
+    absorb a small frequency error as a phase drift."""
     w = 2 * np.pi * f * t
     cols = [np.ones_like(t)]
     for k in range(1, n_harm + 1):
         cols += [np.cos(k * w), np.sin(k * w)]
-    cols += [t * np.cos(w), t * np.sin(w)]
+    if modulated:
+        cols += [t * np.cos(w), t * np.sin(w)]
     return np.stack(cols, axis=1)
 
 
@@ -243,7 +246,7 @@ def fit_window(t: np.ndarray, x: np.ndarray, f_min: float = 0.3, f_max: float = 
     """Least-squares fit of mean + 3 harmonics at the refined dominant frequency.
 
     The spectral peak comes from :func:`aeroelastic_twin.lco.spectral_frequency`; it is
-    refined by two parabolic steps on the fit residual, so it is not limited to the FFT
+    refined by three parabolic steps on the fit residual, so it is not limited to the FFT
     grid.
     """
     t = np.asarray(t, dtype=float)
@@ -257,14 +260,14 @@ def fit_window(t: np.ndarray, x: np.ndarray, f_min: float = 0.3, f_max: float = 
         return WindowFit(float(x.mean()), 0.0, math.nan, (0.0, 0.0, 0.0), float(x.std()), 0.0)
 
     def rss(f: float) -> float:
-        A = _harmonic_design(tc, f)
+        A = _harmonic_design(tc, f, modulated=False)
         c, *_ = np.linalg.lstsq(A, x, rcond=None)
         r = x - A @ c
         return float(r @ r)
 
-    # Two parabolic refinements of the residual around the peak (a few lstsq solves).
+    # Parabolic refinements of the residual around the peak (a few lstsq solves).
     f, step = f0, 0.15 / max(T, 1e-9)
-    for _ in range(2):
+    for _ in range(3):
         e = [rss(f - step), rss(f), rss(f + step)]
         den = e[0] - 2 * e[1] + e[2]
         if den > 0:

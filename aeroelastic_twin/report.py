@@ -203,6 +203,11 @@ def plot_bifurcation(diag: Diagnosis, exp: MeasuredExperiment, path: Path) -> Pa
                 y = np.where(br.stable == stable, br.plunge_amplitude_m, np.nan)
                 ax.plot(U, y, color=color, ls=ls, label=f"{label} ({'stable' if stable else 'unstable'})")
         ax.set_ylabel("plunge LCO amplitude (m)")
+        # Frame the measured points and the Hopf speed, not the whole computed branch.
+        speeds = [g.speed_mps for g in lco]
+        hopf = [ev.branch.hopf_speed_mps for ev in diag.evaluations.values() if ev.branch is not None]
+        ax.set_xlim(0.85 * min(speeds), 1.08 * max(speeds + hopf))
+        ax.set_ylim(0.0, 1.6 * max(g.measured for g in lco))
         drawn = True
     else:
         U, m, b, a = _by_speed(diag, "amplitude", "alpha")

@@ -39,10 +39,10 @@ def linear_baseline() -> RigParameters:
 #: are chosen to be visible above the turbulence and sensor noise of the programme below
 #: (pitch amplitude about 0.05-0.075 rad after a 10-15 mm pluck).
 HIDDEN = {
-    "pitch_quadratic_stiffness": ("k_a1", 1.2, 2.5),
+    "pitch_quadratic_stiffness": ("k_a1", 1.5, 2.5),
     "pitch_cubic_stiffness": ("k_a2", 60.0, 160.0),
     "pitch_freeplay": ("delta", 0.004, 0.01),
-    "pitch_coulomb_friction": ("M_f", 4e-4, 1.2e-3),
+    "pitch_coulomb_friction": ("M_f", 4e-3, 1e-2),
     "plunge_cubic_stiffness": ("k_h3", 4e5, 1.2e6),
     "pitch_damping_error": ("dc_a", 0.003, 0.008),
     "plunge_damping_error": ("dc_h", 0.25, 0.8),

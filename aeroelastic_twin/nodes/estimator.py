@@ -3,7 +3,7 @@
 
 Samples are buffered per topic and handed to the estimator in sample-time order: at each
 boundary T = n * update_period_s, once every sensor stream has delivered its samples up
-to T (or the encoder is ``max_wait_s`` past T, so a dead sensor cannot stall it), the
+to T (a stream silent for ``max_wait_s`` of wall time is not waited for), the
 samples with stamps <= T are added and ``update(T)`` is called. So the outputs depend on
 the samples only, not on when they arrived: a replayed bag gives the live run's outputs.
 
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from bisect import bisect_right
 
 import numpy as np
@@ -57,8 +58,8 @@ def _config_specs() -> tuple[ParamSpec, ...]:
 SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("rig_config", "abdelkefi2013.yaml", "rig model for the model-based margin and "
               "the LCO prediction: a path or a file name in config/; empty: data only"),
-    ParamSpec("max_wait_s", 0.5, "an update waits for the slower streams at most this much "
-              "sample time past the encoder", "s", (0.0, 10.0)),
+    ParamSpec("max_wait_s", 1.0, "an update does not wait for a stream that has been silent "
+              "this long (wall time), so a dead sensor cannot stall the estimator", "s", (0.0, 60.0)),
     ParamSpec("diagnostics_period_s", 0.25, "republish /diagnostics this often (wall time)",
               "s", (0.01, 0.5)),
 ) + _config_specs()
@@ -72,8 +73,10 @@ class _Buffer:
         self.v: list[float] = []
         self.latest = -math.inf
         self.period = math.inf  # last stamp spacing seen (s)
+        self.arrival = -math.inf  # wall time of the last sample (monotonic s)
 
     def add(self, t: float, v: float) -> None:
+        self.arrival = time.monotonic()
         if t > self.latest and math.isfinite(self.latest):
             self.period = t - self.latest
         elif t < self.latest:
@@ -122,6 +125,8 @@ class EstimatorNode(Node):
         self.next_T: float | None = None
         self.last_estimate = None
         self.estimates = 0
+        self.failures = 0
+        self.update_ms = float("nan")  # wall time of the last core update (ms)
 
         b = self.buffers
         self.create_subscription(JointState, "encoder/pitch",
@@ -168,24 +173,33 @@ class EstimatorNode(Node):
                 b.clear()
             self.next_T = None
         buf.add(t, float(value))
-        if topic == "encoder/pitch":
-            if self.next_T is None:
-                self.next_T = (math.floor(t / self.period) + 1) * self.period
+        if topic == "encoder/pitch" and self.next_T is None:
+            self.next_T = (math.floor(t / self.period) + 1) * self.period
+        if self.next_T is not None and self.buffers["encoder/pitch"].latest >= self.next_T:
             self._maybe_update()
 
     def _maybe_update(self) -> None:
         enc = self.buffers["encoder/pitch"]
+        now = time.monotonic()
         while self.next_T is not None and enc.latest >= self.next_T:
             T = self.next_T
-            late = enc.latest - T > self.max_wait
-            if not late and not all(b.ready(T) for b in self.buffers.values() if b.latest > -math.inf):
-                return  # wait for the slower streams
+            if not all(b.ready(T) or now - b.arrival > self.max_wait
+                       for b in self.buffers.values() if b.latest > -math.inf):
+                return  # wait for the slower streams (they arrive in their own order)
             for topic, b in self.buffers.items():
                 t, v = b.take(T)
                 if t.size:
                     self._adders[topic](t, v)
-            estimate = self.est.update(T)
             self.next_T = T + self.period
+            t0 = time.perf_counter()
+            try:
+                estimate = self.est.update(T)
+            except Exception as exc:  # a failed estimate must not take the node down
+                self.failures += 1
+                self.get_logger().error(f"t = {T:.2f} s: estimator update failed: "
+                                        f"{type(exc).__name__}: {exc}")
+                continue
+            self.update_ms = 1e3 * (time.perf_counter() - t0)
             if estimate is not None:
                 self._publish(estimate, T)
 
@@ -223,7 +237,8 @@ class EstimatorNode(Node):
                 "model_flutter_speed_mps": e.model_flutter_speed_mps,
                 "lco_predicted_pitch_amplitude_rad": e.lco_predicted_pitch_amplitude_rad,
                 "lco_measured_pitch_amplitude_rad": e.lco_measured_pitch_amplitude_rad,
-                "warn_margin": self.config.warn_margin, "error_margin": self.config.error_margin}
+                "warn_margin": self.config.warn_margin, "error_margin": self.config.error_margin,
+                "update_ms": self.update_ms}
         st.values = [KeyValue(key=k, value=f"{float(x):.6g}") for k, x in keys.items()]
         st.values.append(KeyValue(key="lco_onset", value=str(bool(e.lco_onset)).lower()))
         if e.events:

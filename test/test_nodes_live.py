@@ -1,0 +1,325 @@
+"""The node suite over real DDS: nodes in separate processes, localhost discovery, a random
+ROS_DOMAIN_ID per test (conftest.py).
+
+References: the fixed sensor interface of DESIGN.md (1000 / 500 / 500 / 20 Hz, stamps
+k * dt, Imu orientation_covariance[0] = -1) and issue 5's list of what must be shown.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+rclpy = pytest.importorskip("rclpy")
+
+
+# -- helpers ----------------------------------------------------------------------------
+def _env(ros_env: dict[str, str], repo_root: Path) -> dict[str, str]:
+    env = dict(ros_env)
+    env["PYTHONPATH"] = str(repo_root) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _start(name: str, env: dict, log_dir: Path, *params: str, prefix: list[str] | None = None,
+           tag: str = "") -> subprocess.Popen:
+    cmd = [*(prefix or []), sys.executable, "-m", f"aeroelastic_twin.nodes.{name}", "--ros-args"]
+    for p in params:
+        cmd += ["-p", p]
+    log = open(log_dir / f"{tag or name}.log", "w")
+    return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def _log(log_dir: Path, name: str) -> str:
+    return (log_dir / f"{name}.log").read_text()
+
+
+def _wait(p: subprocess.Popen, timeout: float, log_dir: Path, name: str) -> int:
+    try:
+        return p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+        pytest.fail(f"{name} did not finish in {timeout} s:\n{_log(log_dir, name)[-3000:]}")
+
+
+def _stop(p: subprocess.Popen, log_dir: Path, name: str, sig: int = signal.SIGINT) -> int:
+    if p.poll() is None:
+        p.send_signal(sig)
+    return _wait(p, 20.0, log_dir, name)
+
+
+def _wait_for_line(log_dir: Path, name: str, text: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in _log(log_dir, name):
+            return
+        time.sleep(0.05)
+    pytest.fail(f"{name} never logged {text!r}:\n{_log(log_dir, name)[-3000:]}")
+
+
+def _bag_counts(path: Path) -> collections.Counter:
+    from aeroelastic_twin.bagio import iter_raw
+
+    return collections.Counter(topic for topic, _, _, _ in iter_raw(path))
+
+
+def _estimates(path: Path) -> np.ndarray:
+    from aeroelastic_twin.bagio import iter_raw, typestore
+
+    ts = typestore()
+    rows = [list(ts.deserialize_cdr(raw, mt).data) for topic, mt, _, raw in iter_raw(path)
+            if topic == "/estimator/state"]
+    return np.array(rows, dtype=float)
+
+
+SENSOR_COUNTS_PER_S = {"/encoder/pitch": 1000, "/plunge": 500, "/accelerometer/plunge": 500,
+                       "/tunnel/airspeed": 20}
+
+
+# -- the rate test (10 s of real time) ---------------------------------------------------
+def test_sensor_topics_arrive_at_their_rates_with_exact_stamps(ros_env, repo_root, tmp_path):
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.experimental import EventsExecutor
+    from sensor_msgs.msg import Imu, JointState
+
+    from aeroelastic_twin.ros_common import DATA_QOS
+    from aeroelastic_twin.schedule import SpeedSchedule
+
+    times, speeds = [0.0, 4.0, 6.0, 10.0], [8.0, 8.0, 9.0, 9.0]
+    rclpy.init()
+    try:
+        node = rclpy.create_node("rate_probe")
+        got = collections.defaultdict(list)  # topic -> (stamp ns, value, wall s)
+
+        def keep(topic, value):
+            return lambda m: got[topic].append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
+                                                value(m), time.monotonic()))
+        node.create_subscription(JointState, "encoder/pitch", keep("pitch", lambda m: (list(m.name), m.position[0])), DATA_QOS)
+        node.create_subscription(JointState, "plunge", keep("plunge", lambda m: m.position[0]), DATA_QOS)
+        node.create_subscription(Imu, "accelerometer/plunge",
+                                 keep("accel", lambda m: m.orientation_covariance[0]), DATA_QOS)
+        node.create_subscription(TwistStamped, "tunnel/airspeed", keep("speed", lambda m: m.twist.linear.x), DATA_QOS)
+        ex = EventsExecutor()
+        ex.add_node(node)
+        sim = _start("simulator", _env(ros_env, repo_root), tmp_path, "stop_after_s:=10.0",
+                     "wait_for_subscribers:=1", f"schedule.times_s:={times}", f"schedule.speeds_mps:={speeds}",
+                     "turbulence.intensity_mps:=0.05")
+        deadline = time.monotonic() + 40
+        while sim.poll() is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        assert _wait(sim, 5, tmp_path, "simulator") == 0, _log(tmp_path, "simulator")
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    log = _log(tmp_path, "simulator")
+    assert "20200 messages published" in log
+    for topic, rate in (("pitch", 1000), ("plunge", 500), ("accel", 500), ("speed", 20)):
+        stamps = np.array([s for s, _, _ in got[topic]], dtype=np.int64)
+        n = 10 * rate
+        assert stamps.size == n, f"{topic}: {stamps.size} samples, expected {n}"
+        # no gap in the step counter, stamps exactly k * dt (integer ns)
+        np.testing.assert_array_equal(stamps, np.arange(n, dtype=np.int64) * (10**9 // rate))
+    wall = np.array([w for _, _, w in got["pitch"]])
+    assert 9.0 < wall[-1] - wall[0] < 11.5  # paced at real time
+    assert all(v[0] == ["pitch"] for _, v, _ in got["pitch"][:10])
+    assert all(v == -1.0 for _, v, _ in got["accel"])
+    t_speed = np.array([s for s, _, _ in got["speed"]]) * 1e-9
+    u = np.array([v for _, v, _ in got["speed"]])
+    np.testing.assert_allclose(u, SpeedSchedule(tuple(times), tuple(speeds))(t_speed), atol=0.005 + 1e-9)
+
+
+# -- recorder, estimator, player: published = recorded, replay = live --------------------
+def test_recorder_keeps_every_sample_and_replay_reproduces_the_estimator(ros_env, repo_root, tmp_path):
+    env = _env(ros_env, repo_root)
+    est_params = ("min_dwell_s:=2.0", "window_s:=4.0", "lco_window_s:=2.0")
+    bag1, bag2 = tmp_path / "live_bag", tmp_path / "replay_bag"
+    rec = _start("recorder", env, tmp_path, f"output:={bag1}", "flush_period_s:=0.5")
+    est = _start("estimator", env, tmp_path, *est_params)
+    sim = _start("simulator", env, tmp_path, "stop_after_s:=6.0", "wait_for_subscribers:=2",
+                 "schedule.speeds_mps:=[9.5]", "plucks.each_dwell_m:=0.005")
+
+    # while it runs: a bad live parameter update is refused with a reason
+    rclpy.init()
+    try:
+        from rcl_interfaces.msg import Parameter as ParamMsg
+        from rcl_interfaces.msg import ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        node = rclpy.create_node("param_probe")
+        cli = node.create_client(SetParameters, "/estimator/set_parameters")
+        assert cli.wait_for_service(timeout_sec=20)
+
+        def set_param(name, value):
+            req = SetParameters.Request(parameters=[ParamMsg(name=name, value=ParameterValue(
+                type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
+            fut = cli.call_async(req)
+            rclpy.spin_until_future_complete(node, fut, timeout_sec=10)
+            return fut.result().results[0]
+        bad = set_param("error_margin", 0.5)  # above warn_margin = 0.3
+        assert not bad.successful and "error_margin" in bad.reason and "warn_margin" in bad.reason
+        out_of_range = set_param("warn_margin", 5.0)  # outside the declared [-1, 1]
+        assert not out_of_range.successful
+        assert set_param("warn_margin", 0.35).successful
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+    assert _wait(sim, 40, tmp_path, "simulator") == 0
+    time.sleep(1.5)
+    assert _stop(est, tmp_path, "estimator") == 0
+    assert _stop(rec, tmp_path, "recorder") == 0
+    counts = _bag_counts(bag1)  # opens with rosbags after SIGINT
+    for topic, rate in SENSOR_COUNTS_PER_S.items():
+        assert counts[topic] == 6 * rate, (topic, counts)
+    assert "12120 messages published" in _log(tmp_path, "simulator")
+    live = _estimates(bag1)
+    assert live.shape[0] >= 4 and np.isfinite(live[:, 2]).any()  # identified frequencies
+
+    # replay the sensor topics at twice real time into a fresh estimator
+    rec2 = _start("recorder", env, tmp_path, f"output:={bag2}", "topics:=['estimator/state']", tag="recorder2")
+    est2 = _start("estimator", env, tmp_path, *est_params, tag="estimator2")
+    play = _start("player", env, tmp_path, f"bag:={bag1}", "rate:=2.0", "wait_for_subscribers:=1",
+                  "topics:=['/encoder/pitch','/plunge','/accelerometer/plunge','/tunnel/airspeed']")
+    assert _wait(play, 40, tmp_path, "player") == 0, _log(tmp_path, "player")
+    time.sleep(1.5)
+    assert _stop(est2, tmp_path, "estimator2") == 0
+    assert _stop(rec2, tmp_path, "recorder2") == 0
+    replay = _estimates(bag2)
+    assert replay.shape == live.shape
+    np.testing.assert_allclose(replay, live, rtol=1e-9, atol=1e-12, equal_nan=True)
+
+
+# -- SIGKILL: the bag is readable up to about the last second ------------------------------
+def test_killed_recorder_leaves_a_readable_bag(ros_env, repo_root, tmp_path):
+    from aeroelastic_twin.bagio import read_session
+
+    env = _env(ros_env, repo_root)
+    bag = tmp_path / "bag"
+    rec = _start("recorder", env, tmp_path, f"output:={bag}", "flush_period_s:=0.5")
+    sim = _start("simulator", env, tmp_path, "stop_after_s:=30.0", "wait_for_subscribers:=1")
+    _wait_for_line(tmp_path, "simulator", "starting", 30)
+    time.sleep(4.0)
+    rec.kill()  # SIGKILL: no chance to close the bag
+    rec.wait()
+    sim_time_at_kill = 4.0
+    _stop(sim, tmp_path, "simulator")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the truncated file is reported as a BagWarning
+        data = read_session(bag, require=("pitch",), show_progress=False)
+    t = data.pitch.t
+    assert t[-1] > sim_time_at_kill - 1.5, f"only {t[-1]:.2f} s of {sim_time_at_kill} s survived"
+    np.testing.assert_allclose(np.diff(t), 1e-3, atol=1e-9)  # contiguous up to the cut
+
+
+# -- the .rrd of the Rerun logger ---------------------------------------------------------
+def test_rerun_logger_writes_expected_entities(ros_env, repo_root, tmp_path):
+    import rerun.chunk as rc
+
+    env = _env(ros_env, repo_root)
+    rrd = tmp_path / "s.rrd"
+    log = _start("rerun_logger", env, tmp_path, f"output:={rrd}")
+    sim = _start("simulator", env, tmp_path, "stop_after_s:=3.0", "wait_for_subscribers:=1",
+                 "schedule.times_s:=[0.0, 3.0]", "schedule.speeds_mps:=[8.0, 9.0]")
+    assert _wait(sim, 40, tmp_path, "simulator") == 0
+    time.sleep(1.5)
+    assert _stop(log, tmp_path, "rerun_logger") == 0
+    rows: collections.Counter = collections.Counter()
+    for ch in rc.RrdReader(rrd).store().stream().to_chunks():
+        if not ch.is_static:
+            rows[str(ch.entity_path)] += ch.num_rows
+    assert rows["/sensors/pitch/alpha"] == 3000
+    assert rows["/sensors/plunge/h"] == rows["/sensors/accel/h_ddot"] == 1500
+    assert rows["/sensors/airspeed"] == 60
+    # eigenvalues logged as U ramps 8 -> 9 m/s in steps of 0.05 m/s: about 20 frames
+    assert 15 <= rows["/model/eigenvalues"] <= 25
+    assert rows["/sensors/pitch/phase_portrait"] >= 3
+
+
+# -- two hosts: network namespaces joined by a veth pair ----------------------------------
+def _sh(*cmd: str) -> None:
+    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=20)
+
+
+@pytest.fixture
+def two_hosts():
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("needs root and iproute2's `ip` to create network namespaces")
+    tag = f"{os.getpid() % 10000}"
+    a, b = f"twinA{tag}", f"twinB{tag}"
+    try:
+        _sh("ip", "netns", "add", a)
+        _sh("ip", "netns", "add", b)
+        _sh("ip", "link", "add", f"va{tag}", "type", "veth", "peer", "name", f"vb{tag}")
+        _sh("ip", "link", "set", f"va{tag}", "netns", a)
+        _sh("ip", "link", "set", f"vb{tag}", "netns", b)
+        for ns, dev, ip in ((a, f"va{tag}", "10.231.7.1/24"), (b, f"vb{tag}", "10.231.7.2/24")):
+            _sh("ip", "-n", ns, "addr", "add", ip, "dev", dev)
+            _sh("ip", "-n", ns, "link", "set", dev, "up", "multicast", "on")
+            _sh("ip", "-n", ns, "link", "set", "lo", "up")
+            _sh("ip", "-n", ns, "route", "add", "224.0.0.0/4", "dev", dev)  # DDS discovery
+        yield a, b
+    finally:
+        for ns in (a, b):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=20)
+
+
+PROBE = """
+import sys, time, rclpy
+from std_msgs.msg import Float64MultiArray
+from sensor_msgs.msg import JointState
+from aeroelastic_twin.ros_common import DATA_QOS
+rclpy.init()
+n = rclpy.create_node('probe_b')
+c = {'pitch': 0, 'state': 0}
+n.create_subscription(JointState, 'encoder/pitch', lambda m: c.__setitem__('pitch', c['pitch'] + 1), DATA_QOS)
+n.create_subscription(Float64MultiArray, 'estimator/state', lambda m: c.__setitem__('state', c['state'] + 1), DATA_QOS)
+from sensor_msgs.msg import Imu
+from geometry_msgs.msg import TwistStamped
+# subscribe to every sensor topic, so that the simulator waits for this probe too
+n.create_subscription(JointState, 'plunge', lambda m: None, DATA_QOS)
+n.create_subscription(Imu, 'accelerometer/plunge', lambda m: None, DATA_QOS)
+n.create_subscription(TwistStamped, 'tunnel/airspeed', lambda m: None, DATA_QOS)
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    rclpy.spin_once(n, timeout_sec=0.1)
+print('COUNTS', c['pitch'], c['state'], flush=True)
+"""
+
+
+def test_two_hosts_discover_each_other_over_a_veth_pair(two_hosts, ros_env, repo_root, tmp_path):
+    a, b = two_hosts
+    env = _env(ros_env, repo_root)
+    # Across hosts: subnet discovery (multicast) and UDP only (no shared memory shortcut).
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+    est = _start("estimator", env, tmp_path, "min_dwell_s:=2.0", "window_s:=4.0", "lco_window_s:=2.0",
+                 prefix=["ip", "netns", "exec", b])
+    probe_log = open(tmp_path / "probe.log", "w")
+    probe = subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-c", PROBE, "20"], env=env,
+                             stdout=probe_log, stderr=subprocess.STDOUT)
+    sim = _start("simulator", env, tmp_path, "stop_after_s:=5.0", "wait_for_subscribers:=2",
+                 "schedule.speeds_mps:=[9.5]", "plucks.each_dwell_m:=0.005", prefix=["ip", "netns", "exec", a])
+    assert _wait(sim, 40, tmp_path, "simulator") == 0, _log(tmp_path, "simulator")
+    probe.wait(timeout=30)
+    _stop(est, tmp_path, "estimator")
+    line = [ln for ln in (tmp_path / "probe.log").read_text().splitlines() if ln.startswith("COUNTS")]
+    assert line, (tmp_path / "probe.log").read_text()
+    pitch, states = (int(x) for x in line[0].split()[1:])
+    assert pitch == 5000  # every encoder sample crossed from host A to host B
+    assert states >= 3  # and the estimator on host B computed from them
