@@ -430,3 +430,194 @@ def continue_lco(model: AeroelasticModel, speed_range: tuple[float, float] | Non
             break
     return Branch(points=pts, hopf_speed_mps=U_f, criticality=nf.criticality, fold_speeds_mps=folds,
                   harmonics=harmonics, coefficients=np.array(coeffs), frequencies_rad_s=np.array(freqs))
+
+
+# --------------------------------------------------------------------------------------
+# amplitude-parametrised branch (for fitting: many cheap branch evaluations)
+@dataclass(frozen=True)
+class AmplitudeBranch:
+    """LCO branch by harmonic balance at prescribed first-harmonic pitch amplitudes.
+
+    Attributes
+    ----------
+    pitch_amplitude_rad : (N,) first-harmonic pitch amplitude A (rad), the parameter.
+    speed_mps : (N,) speed of the LCO (m/s), NaN where no orbit was found.
+    plunge_amplitude_m : (N,) first-harmonic plunge amplitude (m).
+    pitch_mean_rad : (N,) mean pitch (rad). frequency_hz : (N,) (Hz).
+    stable : (N,) bool, from the slope of the branch (see :func:`amplitude_branch`).
+    hopf_speed_mps : linear flutter speed (m/s). harmonics : H used.
+    """
+
+    pitch_amplitude_rad: np.ndarray
+    speed_mps: np.ndarray
+    plunge_amplitude_m: np.ndarray
+    pitch_mean_rad: np.ndarray
+    frequency_hz: np.ndarray
+    stable: np.ndarray
+    hopf_speed_mps: float
+    harmonics: int
+
+    def _amp(self, signal: str) -> np.ndarray:
+        return self.plunge_amplitude_m if signal == "h" else self.pitch_amplitude_rad
+
+    def amplitude_at(self, speed_mps: float, branch: str, signal: str = "h",
+                     near: float | None = None) -> float:
+        """First-harmonic amplitude (m or rad) of the ``branch`` ('stable'/'unstable') LCO
+        at ``speed_mps`` (linear interpolation); 0 when there is none. With several
+        crossings the one nearest ``near`` is returned."""
+        amp, U = self._amp(signal), self.speed_mps
+        want = branch == "stable"
+        hits = []
+        for i in range(U.size - 1):
+            u0, u1 = U[i], U[i + 1]
+            if not (np.isfinite(u0) and np.isfinite(u1)) or u0 == u1:
+                continue
+            if (u0 - speed_mps) * (u1 - speed_mps) <= 0 and want in (bool(self.stable[i]), bool(self.stable[i + 1])):
+                s = (speed_mps - u0) / (u1 - u0)
+                hits.append(float(amp[i] + s * (amp[i + 1] - amp[i])))
+        if not hits:
+            return 0.0
+        return hits[0] if near is None else min(hits, key=lambda a: abs(a - near))
+
+    def speed_at(self, amplitude: float, signal: str = "h") -> float:
+        """Branch speed (m/s) at a first-harmonic amplitude (first crossing; NaN if none)."""
+        amp = self._amp(signal)
+        ok = np.isfinite(self.speed_mps) & np.isfinite(amp)
+        a, u = amp[ok], self.speed_mps[ok]
+        for i in range(a.size - 1):
+            if (a[i] - amplitude) * (a[i + 1] - amplitude) <= 0 and a[i] != a[i + 1]:
+                s = (amplitude - a[i]) / (a[i + 1] - a[i])
+                return float(u[i] + s * (u[i + 1] - u[i]))
+        return float("nan")
+
+    @property
+    def criticality(self) -> str:
+        """'subcritical' when the smallest LCOs lie below the Hopf speed, else 'supercritical'."""
+        U = self.speed_mps[np.isfinite(self.speed_mps)]
+        if U.size < 2:
+            return "none"
+        return "subcritical" if float(np.mean(U[:3])) < self.hopf_speed_mps else "supercritical"
+
+    @property
+    def fold_speed_mps(self) -> float | None:
+        """Speed of the first fold (stability change) on the branch (m/s), or None; the
+        extremum of a parabola U(A) through the three points around the change."""
+        ok = np.isfinite(self.speed_mps)
+        U, A, st = self.speed_mps[ok], self.pitch_amplitude_rad[ok], self.stable[ok]
+        change = np.nonzero(st[1:] != st[:-1])[0]
+        if not change.size:
+            return None
+        j = int(np.clip(change[0], 1, U.size - 2))
+        c = np.polyfit(A[j - 1:j + 2], U[j - 1:j + 2], 2)
+        if c[0] == 0:
+            return float(U[j])
+        a_ext = -c[1] / (2 * c[0])
+        if not A[j - 1] <= a_ext <= A[j + 1]:
+            return float(U[change[0]])
+        return float(np.polyval(c, a_ext))
+
+
+_HOPF_CACHE: dict[bytes, tuple[float, float, np.ndarray]] = {}
+
+
+def _hopf_of_linear_part(model: AeroelasticModel) -> tuple[float, float, np.ndarray]:
+    """(U_f m/s, omega rad/s, flutter eigenvector with alpha component 1) of B(U), cached
+    per linear rig (pitch-moment and plunge effects change N only, not B)."""
+    from .flutter import flutter_mode_shape, flutter_speed
+
+    key = b"".join(model.state_matrix(u).tobytes() for u in (1.0, 7.0, 13.0))
+    hit = _HOPF_CACHE.get(key)
+    if hit is None:
+        fr = flutter_speed(model, 0.05, 300.0)
+        lam, v = flutter_mode_shape(model, fr.flutter_speed_mps)
+        hit = (fr.flutter_speed_mps, abs(lam.imag), v / v[ALPHA])
+        if len(_HOPF_CACHE) > 64:
+            _HOPF_CACHE.clear()
+        _HOPF_CACHE[key] = hit
+    return hit
+
+
+def amplitude_branch(model: AeroelasticModel, pitch_amplitudes, harmonics: int = 4,
+                     max_speed_factor: float = 3.0, max_failures: int = 4) -> AmplitudeBranch:
+    """LCO branch by harmonic balance at the given first-harmonic pitch amplitudes (rad).
+
+    The amplitude is the continuation parameter: unknowns [X, w, U], equations the
+    harmonic balance of :class:`HarmonicBalance` (all effects, plunge and pitch, with the
+    mean and the higher harmonics), the phase condition Xs_1[alpha] = 0 and
+    Xc_1[alpha] = A. Amplitudes are visited in increasing order; each Newton solve starts
+    from the secant extrapolation of the previous two solutions (the first from the linear
+    flutter mode at U_f scaled to A), so a branch through a fold in speed is followed
+    without arclength steps, as long as it has no fold in amplitude. A failed point is NaN
+    and the next starts afresh from the flutter mode; after ``max_failures`` consecutive
+    failures the rest is NaN. Speeds outside (0, max_speed_factor U_f) are NaN.
+
+    Stability: for flutter that grows with speed (the Hopf branch of a pitch-plunge rig),
+    an LCO is stable where the branch speed rises with amplitude (dU/dA > 0); the exact
+    Floquet test (:meth:`HarmonicBalance.floquet`) agrees away from folds and costs ~100x.
+
+    Cost: about 3 Newton steps per point, ~0.5 ms per point at H = 4 (6 states).
+    """
+    A = np.asarray(pitch_amplitudes, dtype=float).ravel()
+    if A.size < 2 or not np.all(np.isfinite(A)) or np.any(A <= 0):
+        raise ValueError("pitch_amplitudes must hold >= 2 positive finite amplitudes (rad).")
+    order = np.argsort(A)
+    hb = HarmonicBalance(model, harmonics)
+    K, n = hb.K, hb.n
+    U_f, w_f, v = _hopf_of_linear_part(model)
+    ic = n + ALPHA  # Xc_1[alpha] in the flattened unknowns
+
+    def fresh(a: float, U: float, w: float) -> np.ndarray:
+        X = np.zeros((K, n))
+        X[1], X[2] = a * v.real, -a * v.imag
+        return np.concatenate([X.ravel(), [w, U]])
+
+    N = A.size
+    Y = np.full((N, K * n + 2), np.nan)
+    done: list[int] = []
+    failures = 0
+    for j in order:
+        a = float(A[j])
+
+        def fix_amplitude(y, a=a):
+            d = np.zeros(y.size)
+            d[ic] = 1.0
+            return y[ic] - a, d
+        guesses = []
+        if len(done) >= 2:
+            (i1, a1), (i2, a2) = (done[-2], A[done[-2]]), (done[-1], A[done[-1]])
+            guesses.append(Y[i2] + (Y[i2] - Y[i1]) * (a - a2) / (a2 - a1))
+        elif done:
+            guesses.append(Y[done[-1]] * np.concatenate([np.full(K * n, a / A[done[-1]]), [1.0, 1.0]]))
+        guesses.append(fresh(a, U_f, w_f))
+        y = None
+        for g in guesses:
+            try:
+                y, _ = _newton(hb, g, fix_amplitude, 1e-9, 15)
+            except ValueError:
+                continue
+            if 0.0 < y[-1] < max_speed_factor * U_f and y[-2] > 0:
+                break
+            y = None
+        if y is None:
+            failures += 1
+            if failures >= max_failures:
+                break
+            done = []  # restart the predictor after a gap
+            continue
+        failures = 0
+        Y[j] = y
+        done.append(j)
+    U = Y[:, -1]
+    ok = np.isfinite(U)
+    X = Y[:, :K * n].reshape(N, K, n)
+    h1 = np.hypot(X[:, 1, H], X[:, 2, H])
+    # dU/dA on the ordered points (NaN gaps split the branch)
+    slope = np.zeros(N)
+    idx = order[ok[order]]
+    if idx.size >= 2:
+        slope[idx] = np.gradient(U[idx], A[idx])
+    return AmplitudeBranch(pitch_amplitude_rad=A.copy(), speed_mps=np.where(ok, U, np.nan),
+                           plunge_amplitude_m=np.where(ok, h1, np.nan),
+                           pitch_mean_rad=np.where(ok, X[:, 0, ALPHA], np.nan),
+                           frequency_hz=np.where(ok, Y[:, -2] / (2 * np.pi), np.nan),
+                           stable=ok & (slope > 0), hopf_speed_mps=float(U_f), harmonics=harmonics)

@@ -21,8 +21,9 @@ Steps (issue 8):
 5. The updated configuration is the baseline with the effect added.
 
 Measured LCOs that cannot be replayed open loop (controlled CBC records, summary
-amplitudes) are compared with the model's LCO branch from single-harmonic balance
-(lco_branch.py); summary flutter points with flutter.flutter_speed.
+amplitudes) are compared with the model's LCO branch by harmonic balance
+(continuation.amplitude_branch, all effects, ``lco_harmonics`` harmonics); summary flutter
+points with flutter.flutter_speed.
 """
 from __future__ import annotations
 
@@ -39,8 +40,8 @@ from .errors import DataError, NoFlutterError, ParameterError, SolverError
 from .features import (Feature, MeasuredExperiment, MeasuredSegment, controlled_lco_points,
                        experiment_features, lco_point_features, segment_features)
 from .flutter import flutter_speed
+from .continuation import AmplitudeBranch, amplitude_branch
 from .integrate import simulate
-from .lco_branch import LcoBranch, lco_branch
 from .model import ALPHA, ALPHA_DOT, H, H_DOT, AeroelasticModel
 from .parameters import RigParameters
 
@@ -65,6 +66,10 @@ class DiagnoseSettings:
     min_improvement : the winner must bring the held-out gap below this fraction of the
     baseline's (-). aic_margin : minimum AIC drop versus the baseline (-).
     max_nfev : least-squares evaluations per candidate (-).
+    branch_max_nfev : the same when there are no replays, only LCO branches and flutter
+    points (evaluations cost ~0.1 s, and the pitch-spring valley is narrow and curved) (-).
+    lco_harmonics : harmonics H of the LCO branch (harmonic balance) compared with
+    controlled or summary LCOs (-); H = 4 puts the Bristol fold within 1e-3 m/s of H = 10.
     """
 
     n_windows: int = 4
@@ -77,6 +82,8 @@ class DiagnoseSettings:
     min_improvement: float = 0.5
     aic_margin: float = 10.0
     max_nfev: int = 6
+    branch_max_nfev: int = 30
+    lco_harmonics: int = 4
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_windows, int) and 1 <= self.n_windows <= 50):
@@ -87,9 +94,11 @@ class DiagnoseSettings:
                 raise ParameterError(f"{key} = {v!r} {unit}: must be a positive number.")
         if self.dt_s is not None and not (math.isfinite(self.dt_s) and 0 < self.dt_s <= 0.01):
             raise ParameterError(f"dt_s = {self.dt_s!r} s: must be in (0, 0.01].")
-        if self.max_candidates < 1 or self.max_nfev < 2:
-            raise ParameterError(f"max_candidates = {self.max_candidates}, max_nfev = {self.max_nfev}: "
-                                 "need >= 1 and >= 2.")
+        if self.max_candidates < 1 or self.max_nfev < 2 or self.branch_max_nfev < 2:
+            raise ParameterError(f"max_candidates = {self.max_candidates}, max_nfev = {self.max_nfev}, "
+                                 f"branch_max_nfev = {self.branch_max_nfev}: need >= 1, >= 2 and >= 2.")
+        if not (isinstance(self.lco_harmonics, int) and 1 <= self.lco_harmonics <= 16):
+            raise ParameterError(f"lco_harmonics = {self.lco_harmonics!r}: expected an integer in 1..16.")
 
 
 # --------------------------------------------------------------------------------------
@@ -161,7 +170,7 @@ class ModelEvaluation:
 
     values: dict[str, float]
     proxy: dict[str, tuple[float, float]]  # smooth residuals of LCO features (z units)
-    branch: LcoBranch | None = None
+    branch: AmplitudeBranch | None = None
     flutter: Any = None
     failed: str = ""
     replayed: list[MeasuredSegment] = field(default_factory=list)
@@ -169,7 +178,9 @@ class ModelEvaluation:
 
 def _lco_amplitude_grid(points) -> np.ndarray:
     amax = max([p.pitch_amplitude_rad for p in points if math.isfinite(p.pitch_amplitude_rad)] or [0.05])
-    return np.linspace(amax * 0.01, amax * 3.0, 160)
+    # 64 points: the harmonic-balance branch costs ~1 ms per point; linear interpolation
+    # between points 0.05 amax apart is well inside the 3 % amplitude uncertainty.
+    return np.linspace(amax * 0.01, amax * 3.0, 64)
 
 
 _CBC_CACHE: dict[int, tuple[MeasuredExperiment, list]] = {}
@@ -218,8 +229,16 @@ def evaluate(params: RigParameters, exp: MeasuredExperiment, measured: dict[str,
     lco_feats = [f for f in measured.values() if f.kind == "lco_amplitude"]
     if lco_feats:
         pts = list(exp.lco_points) + _controlled_points(exp, settings.n_windows)
-        br = lco_branch(params, _lco_amplitude_grid(pts))
-        ev.branch = br
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                br = amplitude_branch(AeroelasticModel(params), _lco_amplitude_grid(pts),
+                                      harmonics=settings.lco_harmonics)
+        except (NoFlutterError, SolverError, ValueError, np.linalg.LinAlgError) as exc:
+            ev.failed = ev.failed or f"LCO branch: {exc}"
+            lco_feats = []
+        else:
+            ev.branch = br
         for f in lco_feats:
             branch = f.name.split(".")[1]
             values[f.name] = br.amplitude_at(f.speed_mps, branch, f.signal, near=f.value)
@@ -605,6 +624,23 @@ def _fit_1d(obj: "_Objective", theta0: float, lo: float, hi: float, max_eval: in
     return np.array([best_th]), np.array([unc])
 
 
+def _grid_starts(obj: "_Objective", grid: np.ndarray, cand: Candidate, n_starts: int = 3) -> list[np.ndarray]:
+    """Up to ``n_starts`` starts for a two-parameter fit: the lowest local minima of chi^2
+    on grid x grid (within the bounds). A narrow curved valley (k_a1 and k_a2 trade off
+    along the branch) can put the single best grid point in the wrong basin."""
+    ga = [g for g in grid if cand.lower[0] <= g <= cand.upper[0]]
+    gb = [g for g in grid if cand.lower[1] <= g <= cand.upper[1]]
+    if not ga or not gb:
+        return []
+    chi = np.array([[float(obj(np.array([a, b])) @ obj(np.array([a, b]))) for b in gb] for a in ga])
+    pad = np.pad(chi, 1, constant_values=np.inf)
+    nbrs = np.stack([pad[1 + di:1 + di + chi.shape[0], 1 + dj:1 + dj + chi.shape[1]]
+                     for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj])
+    minima = np.argwhere(chi <= nbrs.min(axis=0))
+    minima = sorted(minima.tolist(), key=lambda ij: chi[ij[0], ij[1]])[:n_starts]
+    return [np.array([ga[i], gb[j]]) for i, j in minima]
+
+
 def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
              settings: DiagnoseSettings = DiagnoseSettings(), progress_desc: str | None = None) -> Diagnosis:
     """Run the discrepancy workflow of ``baseline`` against the measured ``exp``."""
@@ -688,6 +724,8 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
 
     scores = {c.name: sc for sc, c, _ in screened}
 
+    nfev = settings.branch_max_nfev if cheap else settings.max_nfev
+
     def fit(c: Candidate, x0: np.ndarray, note: str = "") -> None:
         obj = objectives.get(c.name) or _Objective(c, baseline, exp, measured, train_names, settings)
         objectives[c.name] = obj
@@ -695,12 +733,17 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
             r, _ = obj.evaluate(np.zeros(0))
             theta, unc = np.zeros(0), np.zeros(0)
         elif c.n_params == 1:
-            theta, unc = _fit_1d(obj, float(x0[0]), c.lower[0], c.upper[0], settings.max_nfev)
+            theta, unc = _fit_1d(obj, float(x0[0]), c.lower[0], c.upper[0], nfev)
             r, _ = obj.evaluate(theta)
         else:
-            x0 = np.clip(x0, np.array(c.lower) + 1e-9, np.array(c.upper) - 1e-9)
-            sol = least_squares(obj, x0, bounds=(c.lower, c.upper), diff_step=0.02,
-                                max_nfev=settings.max_nfev, x_scale=1.0, xtol=1e-3)
+            # Several starts (local minima of a grid): the best least-squares end wins.
+            sol = None
+            for x_start in (x0 if isinstance(x0, list) else [x0]):
+                x_start = np.clip(x_start, np.array(c.lower) + 1e-9, np.array(c.upper) - 1e-9)
+                s_i = least_squares(obj, x_start, bounds=(c.lower, c.upper), diff_step=0.02,
+                                    max_nfev=nfev, x_scale=1.0, xtol=1e-3)
+                if sol is None or s_i.cost < sol.cost:
+                    sol = s_i
             theta = sol.x
             r, _ = obj.evaluate(theta)
             dof = max(len(r) - c.n_params, 1)
@@ -737,13 +780,10 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
             pc = pair_candidate(a, b)
             x0 = np.concatenate([fitted_theta.get(a.name, np.array([0.5])),
                                  fitted_theta.get(b.name, np.array([0.5]))])
-            if cheap:  # harmonic balance is cheap: start from the best point of a grid
+            if cheap:  # branches are cheap: start from the best local minima of a grid
                 pobj = _Objective(pc, baseline, exp, measured, train_names, settings)
                 objectives[pc.name] = pobj
-                starts = [np.array([ga, gb]) for ga in grid for gb in grid
-                          if pc.lower[0] <= ga <= pc.upper[0] and pc.lower[1] <= gb <= pc.upper[1]]
-                starts.append(x0)
-                x0 = min(starts, key=lambda th: float(pobj(th) @ pobj(th)))
+                x0 = _grid_starts(pobj, grid, pc, n_starts=3) or x0
             fit(pc, x0, note="pair")
     # Screened-out singles are listed with their score-test numbers, unfitted.
     for score, c, th in screened:

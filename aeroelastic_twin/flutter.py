@@ -23,7 +23,7 @@ def eigenvalues(model: AeroelasticModel, U: float) -> np.ndarray:
     return lam[np.argsort(lam.imag)]
 
 
-def _oscillatory(lam: np.ndarray, n_modes: int = 2) -> np.ndarray:
+def oscillatory_eigenvalues(lam: np.ndarray, n_modes: int = 2) -> np.ndarray:
     """The n_modes eigenvalues with positive imaginary part and largest |Im| (by row)."""
     lam = np.atleast_2d(lam)
     key = np.where(lam.imag > 1e-9, lam.imag, -np.inf)
@@ -76,7 +76,7 @@ def root_locus(model: AeroelasticModel, speeds: np.ndarray) -> RootLocus:
     if speeds.ndim != 1 or speeds.size == 0 or not np.all(np.isfinite(speeds)):
         raise ValueError("speeds must be a non-empty 1-D array of finite values in m/s.")
     lam_all = np.linalg.eigvals(model.state_matrices(speeds))
-    osc = _oscillatory(lam_all)
+    osc = oscillatory_eigenvalues(lam_all)
     tracked = np.empty_like(osc)
     # Order the first speed by frequency (plunge mode lower).
     first = osc[0][np.argsort(np.abs(osc[0].imag))]
@@ -128,7 +128,7 @@ class FlutterResult:
 
 def max_growth_rate(model: AeroelasticModel, U: float) -> float:
     """Largest real part among the oscillatory eigenvalues at U (1/s)."""
-    lam = _oscillatory(np.linalg.eigvals(model.state_matrix(float(U))))[0]
+    lam = oscillatory_eigenvalues(np.linalg.eigvals(model.state_matrix(float(U))))[0]
     return float(np.nanmax(lam.real))
 
 
@@ -153,7 +153,7 @@ def flutter_speed(model: AeroelasticModel, U_min: float = 0.05, U_max: float = 1
     if n_grid < 3:
         raise ValueError(f"n_grid = {n_grid}: need at least 3 grid speeds.")
     speeds = np.linspace(U_min, U_max, n_grid)
-    lam = _oscillatory(np.linalg.eigvals(model.state_matrices(speeds)))
+    lam = oscillatory_eigenvalues(np.linalg.eigvals(model.state_matrices(speeds)))
     # A speed with no oscillatory pair (possible at U -> 0) counts as stable.
     growth = np.max(np.where(np.isnan(lam.real), -np.inf, lam.real), axis=1)
     crossings = np.nonzero((growth[:-1] < 0) & (growth[1:] >= 0))[0]
@@ -174,7 +174,7 @@ def flutter_speed(model: AeroelasticModel, U_min: float = 0.05, U_max: float = 1
                            xtol=xtol, rtol=4 * np.finfo(float).eps))
     except ValueError as exc:  # pragma: no cover - bracket is checked above
         raise SolverError(f"flutter root-finding failed in [{speeds[i]}, {speeds[i+1]}] m/s") from exc
-    lam_f = _oscillatory(np.linalg.eigvals(model.state_matrix(U_f)))[0]
+    lam_f = oscillatory_eigenvalues(np.linalg.eigvals(model.state_matrix(U_f)))[0]
     k = int(np.nanargmax(lam_f.real))
     du = 1e-4 * max(U_f, 1.0)
     slope = (max_growth_rate(model, U_f + du) - max_growth_rate(model, U_f - du)) / (2 * du)

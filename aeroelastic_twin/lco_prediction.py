@@ -70,11 +70,11 @@ class LcoPredictor:
     def _fold_speed(self) -> float:
         """Fold of the LCO branch by harmonic-balance continuation (about 1 s).
 
-        Falls back to the describing-function branch (lco_branch, which neglects the
-        second harmonic a quadratic spring feeds back, so its fold sits lower: 13.6
-        against 14.66 m/s for bristol_model1) when continuation cannot proceed.
+        Falls back to the amplitude-parametrised harmonic-balance branch
+        (continuation.amplitude_branch, 4 harmonics: its lowest speed) when the arclength
+        continuation cannot proceed.
         """
-        from .continuation import continue_lco
+        from .continuation import amplitude_branch, continue_lco
 
         U_f = self.flutter_speed_mps
         try:
@@ -83,11 +83,9 @@ class LcoPredictor:
                 return float(branch.fold_speed_mps)
         except (NoFlutterError, SolverError, ParameterError):
             pass
-        from .lco_branch import lco_branch
-
         try:
-            approx = lco_branch(self.params, np.geomspace(1e-4, 0.5, 160))
-        except (NoFlutterError, SolverError, ParameterError):
+            approx = amplitude_branch(self.model, np.geomspace(1e-4, 0.5, 160))
+        except (NoFlutterError, SolverError, ParameterError, ValueError):
             return math.nan
         U = approx.speed_mps[np.isfinite(approx.speed_mps)]
         return float(U.min()) if U.size else math.nan

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .errors import DataError, NoFlutterError, ParameterError, SolverError
-from .flutter import _oscillatory, flutter_speed
+from .flutter import oscillatory_eigenvalues, flutter_speed
 from .model import AeroelasticModel
 from .parameters import RigParameters
 
@@ -78,7 +78,7 @@ class ModelUpdate:
 
 
 def _modes(model: AeroelasticModel, U: float) -> np.ndarray:
-    lam = _oscillatory(np.linalg.eigvals(model.state_matrix(float(U))))[0]
+    lam = oscillatory_eigenvalues(np.linalg.eigvals(model.state_matrix(float(U))))[0]
     return lam[np.argsort(np.abs(lam.imag))]
 
 
@@ -537,7 +537,7 @@ def fit_decay_authors_grey_box(params: RigParameters, t: np.ndarray, h: np.ndarr
     (r_a, c_a, c_h), x0, off = unpack(v)
     new = build(r_a, c_a, c_h)
     A, _ = state_matrix(new)
-    lam = _oscillatory(np.linalg.eigvals(A))[0]
+    lam = oscillatory_eigenvalues(np.linalg.eigvals(A))[0]
     lam = lam[np.argsort(np.abs(lam.imag))]
     fit = response(v)
     err = fit - y

@@ -30,10 +30,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.signal import hilbert  # imported here, not on first use: it takes ~1 s
 
 from .errors import DataError, NoFlutterError, ParameterError, SolverError
-from .flutter import _oscillatory, flutter_speed
+from .flutter import oscillatory_eigenvalues, flutter_speed
 from .flutter_prediction import predict_flutter, zw_margin
+from .lco import characterize
 from .modal_id import ModalEstimate, ModalIdSettings, identify_modes, resample_uniform
 from .model import AeroelasticModel
 from .parameters import RigParameters
@@ -71,8 +73,9 @@ class EstimatorConfig:
     lco_min_pitch_amplitude_rad : smallest pitch amplitude (rad) counted as an LCO.
     lco_max_envelope_cv : an oscillation whose envelope varies less than this
         (std/mean) is periodic (an LCO); random response has about 0.52 (Rayleigh).
-    lco_max_growth_rate_per_s : ... and whose amplitude grows or decays slower than this
-        (1/s, lco.characterize's growth rate) is sustained, not a decaying pluck.
+    lco_max_growth_rate_per_s : ... and whose RMS decays slower than this from the
+        previous lco_window_s to the last (1/s) is self-sustained; one decaying faster is
+        a disturbance dying out (a pluck near U_f decays at about 0.02 1/s).
     """
 
     window_s: float = 60.0
@@ -91,10 +94,10 @@ class EstimatorConfig:
     use_acceleration: bool = False
     model_update: bool = False
     flutter_predictor: str = "auto"
-    lco_window_s: float = 5.0
-    lco_min_pitch_amplitude_rad: float = 0.005
+    lco_window_s: float = 8.0
+    lco_min_pitch_amplitude_rad: float = 0.01
     lco_max_envelope_cv: float = 0.2
-    lco_max_growth_rate_per_s: float = 0.02
+    lco_max_growth_rate_per_s: float = 0.01
 
     def __post_init__(self) -> None:
         positive = {"window_s": "s", "update_period_s": "s", "min_dwell_s": "s",
@@ -181,6 +184,7 @@ class DwellResult:
     start_s: float
     end_s: float
     modes: ModalEstimate
+    lco: bool = False  # a limit cycle was measured in this dwell
 
 
 class _Channel:
@@ -365,7 +369,8 @@ class OnlineEstimator:
         """Store the finished dwell's identification and start a new dwell at ``stamp``."""
         if self._current is not None and np.isfinite(self._dwell_start):
             self.dwells.append(DwellResult(self._dwell_speed_sum / self._dwell_speed_n,
-                                           self._dwell_start, stamp, self._current))
+                                           self._dwell_start, stamp, self._current,
+                                           lco=self._in_lco))
             if self.config.model_update and self._initial_params is not None:
                 self._update_model()
         self._event("speed_change")
@@ -465,7 +470,7 @@ class OnlineEstimator:
     def _reference(self, speed: float) -> np.ndarray | None:
         if self.model is None or not np.isfinite(speed):
             return None
-        lam = _oscillatory(np.linalg.eigvals(self.model.state_matrix(speed)))[0]
+        lam = oscillatory_eigenvalues(np.linalg.eigvals(self.model.state_matrix(speed)))[0]
         if not np.all(np.isfinite(lam)):
             return None
         return np.sort_complex(lam[np.argsort(lam.imag)])
@@ -496,8 +501,10 @@ class OnlineEstimator:
             return None
 
     def _prediction(self, speed: float, modes: ModalEstimate | None):
-        rows = [(d.speed_mps, d.modes) for d in self.dwells]
-        if modes is not None and np.isfinite(speed):
+        # A dwell in limit cycle has the linearised damping of the cycle (about zero), not
+        # the rest state's: it would drag the extrapolated crossing to its own speed.
+        rows = [(d.speed_mps, d.modes) for d in self.dwells if not d.lco]
+        if modes is not None and np.isfinite(speed) and not self._in_lco:
             rows.append((speed, modes))
         # one row per distinct speed: the latest wins
         by_speed: dict[float, ModalEstimate] = {}
@@ -525,6 +532,18 @@ class OnlineEstimator:
             width = pred.high_mps - pred.low_mps if np.isfinite(pred.flutter_speed_mps) else np.inf
             if best is None or width < best[0]:
                 best = (width, pred)
+        if (best is None or not np.isfinite(best[1].flutter_speed_mps)) and speeds.size >= 3:
+            # A quadratic through noisy decay rates can bend away and lose its root; the
+            # damping trend of the last two speeds, a straight line, still has one (it
+            # errs high when the decay rate falls ever faster towards flutter).
+            try:
+                pred = predict_flutter(speeds[-2:], lam[-2:], s_sig[-2:], f_sig[-2:], self.params.rho,
+                                       method="damping-extrapolation")
+                self._predictions["damping-trend-last-two"] = pred
+                if np.isfinite(pred.flutter_speed_mps):
+                    best = (pred.high_mps - pred.low_mps, pred)
+            except (DataError, ParameterError):
+                pass
         return (best[1] if best is not None else None), by_speed
 
     def _pred_speed(self, method: str) -> float:
@@ -538,10 +557,6 @@ class OnlineEstimator:
         Amplitudes are half peak-to-peak per cycle (lco.characterize) once the pitch
         oscillation exceeds the LCO threshold, else sqrt(2) x RMS (a sinusoid's amplitude).
         """
-        from scipy.signal import hilbert
-
-        from .lco import characterize
-
         cfg = self.config
         amps, cv, growth = [NAN, NAN], NAN, NAN
         for j, topic in enumerate((PITCH, PLUNGE)):
@@ -556,6 +571,14 @@ class OnlineEstimator:
                 inner = env[env.size // 10: env.size - env.size // 10]
                 if inner.size and inner.mean() > 0:
                     cv = float(inner.std() / inner.mean())
+            if j == 0 and ch.t[-1] - ch.t[0] >= 2 * cfg.lco_window_s:
+                # Growth of the RMS from the previous window to this one: a lightly
+                # damped decay near U_f is told from a steady cycle by this, more
+                # robustly than by a fit within one window.
+                prev = (ch.t >= ch.t[-1] - 2 * cfg.lco_window_s) & ~sel
+                rms_prev = float(np.std(ch.v[prev]))
+                if rms_prev > 0 and x.std() > 0:
+                    growth = float(np.log(x.std() / rms_prev) / cfg.lco_window_s)
             if amps[0] >= cfg.lco_min_pitch_amplitude_rad:
                 try:
                     # characterize wants uniform samples: encoder stamps are near-uniform
@@ -563,8 +586,6 @@ class OnlineEstimator:
                     c = characterize(tu, np.interp(tu, t, x), settle_time=float(t[0]))
                     if c.state != "none":
                         amps[j] = float(c.amplitude)
-                        if j == 0:
-                            growth = float(c.growth_rate)
                 except DataError:
                     pass
         return amps[0], amps[1], cv, growth
@@ -584,10 +605,11 @@ class OnlineEstimator:
         margin = 1.0 - (speed / U_ref) ** 2 if np.isfinite(speed) and np.isfinite(U_ref) else NAN
         zw_now = float(zw_margin(modes.eigenvalues)) if modes is not None else NAN
         a_meas, h_meas, cv, growth = self._measured_amplitudes()
-        # an LCO: large enough, periodic (steady envelope) and neither growing nor decaying
+        # an LCO: large enough, periodic (steady envelope) and not decaying (a growing
+        # oscillation is the same self-excited motion on its way to the cycle)
         onset = bool(np.isfinite(a_meas) and a_meas >= cfg.lco_min_pitch_amplitude_rad
                      and np.isfinite(cv) and cv <= cfg.lco_max_envelope_cv
-                     and np.isfinite(growth) and abs(growth) <= cfg.lco_max_growth_rate_per_s)
+                     and np.isfinite(growth) and growth >= -cfg.lco_max_growth_rate_per_s)
         a_pred, h_pred, fold = NAN, NAN, NAN
         subcritical = False
         if self._lco is not None and np.isfinite(speed):

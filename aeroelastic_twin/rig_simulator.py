@@ -224,16 +224,16 @@ class RigSimulator:
         self._plucks.sort()
 
     def speeds(self, k: np.ndarray) -> np.ndarray:
-        """Tunnel speed (m/s) at step indices k as applied: the schedule (or the live
-        override) rounded to SPEED_QUANTUM_MPS."""
+        """Tunnel speed (m/s) at step indices k as applied: the live override or a dwell
+        speed of the schedule exactly, speeds on a ramp rounded to SPEED_QUANTUM_MPS."""
         k = np.asarray(k)
         if self._override is not None:
-            U = np.full(k.shape, self._override)
-        elif self.schedule is None:
+            return np.full(k.shape, float(self._override))
+        if self.schedule is None:
             return np.zeros(k.shape)
-        else:
-            U = np.asarray(self.schedule(k / self.rate), dtype=float).reshape(k.shape)
-        return np.round(U / SPEED_QUANTUM_MPS) * SPEED_QUANTUM_MPS
+        U = np.asarray(self.schedule(k / self.rate), dtype=float).reshape(k.shape)
+        on_ramp = ~np.isin(U, np.asarray(self.schedule.speeds, dtype=float))
+        return np.where(on_ramp, np.round(U / SPEED_QUANTUM_MPS) * SPEED_QUANTUM_MPS, U)
 
     # -- stepping -----------------------------------------------------------------
     def advance(self, n_samples: int) -> SampleBlock:

@@ -33,6 +33,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 #: subscriber that stalls for a moment does not lose samples.
 DATA_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                       depth=2000, durability=DurabilityPolicy.VOLATILE)
+#: Subscriptions to DATA_QOS topics: a deeper queue (10 s of encoder samples), so that a
+#: subscriber busy for a while (an estimator update, a replay faster than real time) loses
+#: nothing: a reliable reader with KEEP_LAST drops its oldest unread samples when full.
+DATA_SUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                          depth=10000, durability=DurabilityPolicy.VOLATILE)
 #: Commands (set speed, pluck), /diagnostics and /clock.
 CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                          depth=10, durability=DurabilityPolicy.VOLATILE)

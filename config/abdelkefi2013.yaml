@@ -1,6 +1,6 @@
 # Seed rig of Abdelkefi, Vasconcellos, Nayfeh & Hajj, Nonlinear Dyn 71:159-173 (2013),
 # Table 1, with the identified pitch-spring coefficients k_a1 = 3.95, k_a2 = 107 (SI).
-# Units: see docs/parameters.md (SI throughout).
+# Units: see docs/physics.md (SI throughout).
 name: abdelkefi2013
 description: Virginia Tech pitch-plunge rig (seed paper, Table 1)
 rig:

@@ -8,12 +8,12 @@ simulator:
   ros__parameters:
     time_factor: 1.0                      # simulated s per wall s
     wait_for_subscribers: 0               # e.g. 3 with estimator, rerun_logger, recorder
-    # schedule through flutter (U_f = 10.90 m/s on abdelkefi2013): dwells of 24 s
+    # schedule through flutter (U_f = 10.90 m/s on abdelkefi2013): dwells of 40 s
     schedule.speeds_mps: [8.0, 9.0, 10.0, 10.5, 11.5]   # m/s
-    schedule.dwell_s: 24.0                # s
+    schedule.dwell_s: 40.0                # s
     schedule.ramp_s: 1.0                  # s
-    plucks.each_dwell_m: 0.005            # m, plunge pluck at every dwell start
-    turbulence.intensity_mps: 0.02        # m/s, Dryden vertical gust std
+    plucks.each_dwell_m: 0.003            # m, plunge pluck at every dwell start
+    turbulence.intensity_mps: 0.01        # m/s, Dryden vertical gust std
     turbulence.length_m: 0.5              # m
     seed: 0
     sensors.encoder_rate_hz: 1000.0       # Hz

@@ -13,7 +13,7 @@ import pytest
 import scipy.io
 from scipy.signal import find_peaks
 
-from aeroelastic_twin.flutter import _oscillatory
+from aeroelastic_twin.flutter import oscillatory_eigenvalues
 from aeroelastic_twin.lco import spectral_frequency
 from aeroelastic_twin.modal_id import ModalIdSettings, identify_modes
 from aeroelastic_twin.model import AeroelasticModel
@@ -59,7 +59,7 @@ def test_model_update_recovers_damping_from_modes():
     """Self-consistency: modes of bristol_model1 at 16.4 m/s, start from damping off by
     x2 and /2; the update returns the config's c_a, c_h and its U_f = 17.957 m/s."""
     truth = load_parameters("bristol_model1.yaml")
-    lam = _oscillatory(np.linalg.eigvals(AeroelasticModel(truth).state_matrix(SPEED)))[0]
+    lam = oscillatory_eigenvalues(np.linalg.eigvals(AeroelasticModel(truth).state_matrix(SPEED)))[0]
     start = truth.replace(c_a=2 * truth.c_a, c_h=0.5 * truth.c_h)
     r = update_model(start, [ModeObservation(SPEED, lam)], ("c_a", "c_h"))
     assert abs(r.updated["c_a"] / truth.c_a - 1) < 1e-3

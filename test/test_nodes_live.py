@@ -95,7 +95,7 @@ def test_sensor_topics_arrive_at_their_rates_with_exact_stamps(ros_env, repo_roo
     from rclpy.experimental import EventsExecutor
     from sensor_msgs.msg import Imu, JointState
 
-    from aeroelastic_twin.ros_common import DATA_QOS
+    from aeroelastic_twin.ros_common import DATA_SUB_QOS
     from aeroelastic_twin.schedule import SpeedSchedule
 
     times, speeds = [0.0, 4.0, 6.0, 10.0], [8.0, 8.0, 9.0, 9.0]
@@ -107,11 +107,11 @@ def test_sensor_topics_arrive_at_their_rates_with_exact_stamps(ros_env, repo_roo
         def keep(topic, value):
             return lambda m: got[topic].append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
                                                 value(m), time.monotonic()))
-        node.create_subscription(JointState, "encoder/pitch", keep("pitch", lambda m: (list(m.name), m.position[0])), DATA_QOS)
-        node.create_subscription(JointState, "plunge", keep("plunge", lambda m: m.position[0]), DATA_QOS)
+        node.create_subscription(JointState, "encoder/pitch", keep("pitch", lambda m: (list(m.name), m.position[0])), DATA_SUB_QOS)
+        node.create_subscription(JointState, "plunge", keep("plunge", lambda m: m.position[0]), DATA_SUB_QOS)
         node.create_subscription(Imu, "accelerometer/plunge",
-                                 keep("accel", lambda m: m.orientation_covariance[0]), DATA_QOS)
-        node.create_subscription(TwistStamped, "tunnel/airspeed", keep("speed", lambda m: m.twist.linear.x), DATA_QOS)
+                                 keep("accel", lambda m: m.orientation_covariance[0]), DATA_SUB_QOS)
+        node.create_subscription(TwistStamped, "tunnel/airspeed", keep("speed", lambda m: m.twist.linear.x), DATA_SUB_QOS)
         ex = EventsExecutor()
         ex.add_node(node)
         sim = _start("simulator", _env(ros_env, repo_root), tmp_path, "stop_after_s:=10.0",

@@ -166,9 +166,10 @@ def write_plots(result: Any, out: Path, params: Any = None) -> dict[str, str]:
     fig, (ax_a, ax_h) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     if params is not None:
         try:
-            from ..lco_branch import lco_branch
+            from ..continuation import amplitude_branch
+            from ..model import AeroelasticModel
 
-            br = lco_branch(params, np.linspace(1e-3, 0.2, 300))
+            br = amplitude_branch(AeroelasticModel(params), np.linspace(1e-3, 0.2, 200))
             for stable, ls in ((True, "-"), (False, "--")):
                 m = np.where(br.stable == stable, 1.0, np.nan)
                 ax_a.plot(br.speed_mps * m, br.pitch_amplitude_rad * m, ls, color="0.5", lw=1,

@@ -29,7 +29,9 @@ import numpy as np
 from ..errors import ParameterError
 
 #: Default schedule: (speed m/s, dwell s); the last dwell is above flutter.
-DEFAULT_DWELLS = ((8.0, 24.0), (9.0, 24.0), (10.0, 24.0), (10.5, 24.0), (11.5, 60.0))
+# 40 s dwells: the estimator identifies from >= 20 s after each pluck; 3 mm plucks keep
+# the decays nearly linear (larger ones add amplitude-dependent damping near U_f).
+DEFAULT_DWELLS = ((8.0, 40.0), (9.0, 40.0), (10.0, 40.0), (10.5, 40.0), (11.5, 60.0))
 NODES = ("estimator", "rerun_logger", "recorder")
 
 
@@ -45,8 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dwells", default=",".join(f"{d:g}" for _, d in DEFAULT_DWELLS),
                    help="dwell durations (s): one value for all or one per speed")
     p.add_argument("--ramp", type=float, default=1.0, help="ramp between dwells (s)")
-    p.add_argument("--pluck", type=float, default=0.005, help="pluck h0 (m) at every dwell start; 0: none")
-    p.add_argument("--turbulence", type=float, default=0.02, help="Dryden gust intensity (m/s)")
+    p.add_argument("--pluck", type=float, default=0.003, help="pluck h0 (m) at every dwell start; 0: none")
+    p.add_argument("--turbulence", type=float, default=0.01, help="Dryden gust intensity (m/s)")
     p.add_argument("--seed", type=int, default=0, help="seed of sensor noise and gust")
     p.add_argument("--time-factor", type=float, default=2.0,
                    help="simulated seconds per wall second (default 2; 1 = real time)")
@@ -266,14 +268,20 @@ def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
         arr = np.array([r[:len(names)] for r in rows if len(r) >= len(names)], dtype=float)
         last = {n: float(arr[-1, i]) for i, n in enumerate(names)}
 
-        def last_finite(name: str) -> float:
+        def last_finite(name: str, rows_ok: np.ndarray | None = None) -> float:
             col = arr[:, names.index(name)]
-            ok = np.isfinite(col)
+            ok = np.isfinite(col) if rows_ok is None else np.isfinite(col) & rows_ok
             return float(col[ok][-1]) if ok.any() else float("nan")
 
-        s["predicted_flutter_speed_mps"] = last_finite("predicted_flutter_speed_mps")
-        s["predicted_flutter_speed_low_mps"] = last_finite("predicted_flutter_speed_low_mps")
-        s["predicted_flutter_speed_high_mps"] = last_finite("predicted_flutter_speed_high_mps")
+        # The flutter prediction that matters is the one made before the last step,
+        # from the speeds below flutter only: what the engineer sees before stepping up.
+        below = arr[:, names.index("speed_mps")] < speeds[-1] - 0.25
+        s["predicted_flutter_speed_from_speeds_up_to_mps"] = (
+            float(np.nanmax(arr[below, names.index("speed_mps")])) if below.any() else float("nan"))
+        for key in ("predicted_flutter_speed_mps", "predicted_flutter_speed_low_mps",
+                    "predicted_flutter_speed_high_mps"):
+            s[key] = last_finite(key, below)
+            s["final_" + key] = last_finite(key)
         s["model_flutter_speed_mps"] = last_finite("model_flutter_speed_mps")
         s["predicted_lco_pitch_amplitude_rad"] = last_finite("lco_predicted_pitch_amplitude_rad")
         s["predicted_lco_plunge_amplitude_m"] = last_finite("lco_predicted_plunge_amplitude_m")
@@ -296,7 +304,8 @@ def text_summary(s: dict) -> str:
     lines = [
         f"twin session on {g('config')} ({g('wall_time_s')} s wall, time factor {g('time_factor'):g})",
         f"  flutter speed: predicted {_fmt(g('predicted_flutter_speed_mps'), 'm/s')} "
-        f"(95% {_fmt(g('predicted_flutter_speed_low_mps'), '')}- {_fmt(g('predicted_flutter_speed_high_mps'), 'm/s')}), "
+        f"(95% {_fmt(g('predicted_flutter_speed_low_mps'), '')}- {_fmt(g('predicted_flutter_speed_high_mps'), 'm/s')}) "
+        f"from speeds up to {_fmt(g('predicted_flutter_speed_from_speeds_up_to_mps'), 'm/s')}, "
         f"actual (rig model) {_fmt(g('actual_flutter_speed_mps'), 'm/s')}",
         f"  LCO at {_fmt(g('measured_lco_speed_mps'), 'm/s')}: pitch predicted "
         f"{_fmt(g('predicted_lco_pitch_amplitude_rad'), 'rad', 3)}, measured "
@@ -315,9 +324,11 @@ def text_summary(s: dict) -> str:
 def report_markdown(s: dict) -> str:
     g = s.get
     rows = [
-        ("flutter speed, predicted (m/s)", g("predicted_flutter_speed_mps")),
+        ("flutter speed, predicted from speeds below flutter (m/s)", g("predicted_flutter_speed_mps")),
         ("flutter speed, 95% low (m/s)", g("predicted_flutter_speed_low_mps")),
         ("flutter speed, 95% high (m/s)", g("predicted_flutter_speed_high_mps")),
+        ("... predicted from speeds up to (m/s)", g("predicted_flutter_speed_from_speeds_up_to_mps")),
+        ("flutter speed, final prediction incl. the last dwell (m/s)", g("final_predicted_flutter_speed_mps")),
         ("flutter speed, estimator's model (m/s)", g("model_flutter_speed_mps")),
         ("flutter speed, actual: simulated rig (m/s)", g("actual_flutter_speed_mps")),
         ("LCO speed (m/s)", g("measured_lco_speed_mps")),

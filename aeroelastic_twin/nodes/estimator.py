@@ -30,7 +30,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from ..errors import ParameterError
 from ..online import EstimatorConfig, OnlineEstimator
 from ..parameters import load_parameters
-from ..ros_common import (CONTROL_QOS, DATA_QOS, ESTIMATE_LAYOUT, ParamSpec, accept, declare,
+from ..ros_common import (CONTROL_QOS, DATA_QOS, DATA_SUB_QOS, ESTIMATE_LAYOUT, ParamSpec, accept, declare,
                           guarded_main, parse_cli, refuse, run_node, stamp, stamp_ns)
 
 LEVEL_CODES = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
@@ -131,15 +131,15 @@ class EstimatorNode(Node):
         b = self.buffers
         self.create_subscription(JointState, "encoder/pitch",
                                  lambda m: self._on_sample("encoder/pitch", m.header.stamp, m.position[0]),
-                                 DATA_QOS)
+                                 DATA_SUB_QOS)
         self.create_subscription(JointState, "plunge",
-                                 lambda m: self._on_sample("plunge", m.header.stamp, m.position[0]), DATA_QOS)
+                                 lambda m: self._on_sample("plunge", m.header.stamp, m.position[0]), DATA_SUB_QOS)
         self.create_subscription(Imu, "accelerometer/plunge",
                                  lambda m: self._on_sample("accelerometer/plunge", m.header.stamp,
-                                                           m.linear_acceleration.z), DATA_QOS)
+                                                           m.linear_acceleration.z), DATA_SUB_QOS)
         self.create_subscription(TwistStamped, "tunnel/airspeed",
                                  lambda m: self._on_sample("tunnel/airspeed", m.header.stamp,
-                                                           m.twist.linear.x), DATA_QOS)
+                                                           m.twist.linear.x), DATA_SUB_QOS)
         del b
         self.pub_margin = self.create_publisher(Float64, "estimator/flutter_margin", DATA_QOS)
         self.pub_speed = self.create_publisher(Float64, "estimator/predicted_flutter_speed", DATA_QOS)

@@ -19,7 +19,7 @@ from typing import Any
 from rclpy.node import Node
 
 from ..bagio import BagWriter
-from ..ros_common import (CLOCK_TOPIC, DATA_QOS, DIAGNOSTICS_TOPIC, ESTIMATOR_TOPICS,
+from ..ros_common import (CLOCK_TOPIC, DATA_SUB_QOS, DIAGNOSTICS_TOPIC, ESTIMATOR_TOPICS,
                           SENSOR_TOPICS, ParamSpec, declare, guarded_main, parse_cli,
                           resolve_ros_type, run_node)
 
@@ -86,7 +86,7 @@ class RecorderNode(Node):
             msgtype = DEFAULT_TOPICS[rel]
             sub_name = rel
             self.create_subscription(resolve_ros_type(msgtype), sub_name, self._writer_for(rel, msgtype, now),
-                                     DATA_QOS, raw=True)
+                                     DATA_SUB_QOS, raw=True)
         self._t_last_flush = time.monotonic()
         self.create_timer(float(v["flush_period_s"]), self._flush)
         self.get_logger().info(f"recording {len(topics)} topics to {output} ({v['storage']})")

@@ -22,7 +22,7 @@ from .. import rerun_io
 from ..flutter import eigenvalues
 from ..model import AeroelasticModel
 from ..parameters import load_parameters
-from ..ros_common import (DATA_QOS, ESTIMATE_LAYOUT, ParamSpec, declare, guarded_main,
+from ..ros_common import (DATA_SUB_QOS, ESTIMATE_LAYOUT, ParamSpec, declare, guarded_main,
                           parse_cli, run_node, stamp_ns)
 
 SPECS: tuple[ParamSpec, ...] = (
@@ -77,11 +77,11 @@ class RerunLoggerNode(Node):
         self._eig_U: float | None = None
         self._last_t = 0.0
         self.points_frames = {rerun_io.EIGENVALUES: 0, rerun_io.PHASE_PORTRAIT: 0}
-        self.create_subscription(JointState, "encoder/pitch", self._on_pitch, DATA_QOS)
-        self.create_subscription(JointState, "plunge", self._on_plunge, DATA_QOS)
-        self.create_subscription(Imu, "accelerometer/plunge", self._on_accel, DATA_QOS)
-        self.create_subscription(TwistStamped, "tunnel/airspeed", self._on_speed, DATA_QOS)
-        self.create_subscription(Float64MultiArray, "estimator/state", self._on_estimate, DATA_QOS)
+        self.create_subscription(JointState, "encoder/pitch", self._on_pitch, DATA_SUB_QOS)
+        self.create_subscription(JointState, "plunge", self._on_plunge, DATA_SUB_QOS)
+        self.create_subscription(Imu, "accelerometer/plunge", self._on_accel, DATA_SUB_QOS)
+        self.create_subscription(TwistStamped, "tunnel/airspeed", self._on_speed, DATA_SUB_QOS)
+        self.create_subscription(Float64MultiArray, "estimator/state", self._on_estimate, DATA_SUB_QOS)
         self.create_timer(float(v["flush_period_s"]), self._flush)
         self._closed = False
         self.get_logger().info(f"logging to {out or v['connect_url'] or v['serve_address']}")
