@@ -113,8 +113,11 @@ def _lowpass(x: np.ndarray, fs: float, fc: float) -> np.ndarray:
     return sosfiltfilt(sos, x)
 
 
-def _bandpass(x: np.ndarray, fs: float, f0: float) -> np.ndarray:
+def _bandpass(x: np.ndarray, fs: float, f0: float) -> np.ndarray | None:
+    """Zero-phase band-pass around f0, or None when f0 leaves no band below Nyquist."""
     lo, hi = 0.5 * f0 / (0.5 * fs), min(1.6 * f0 / (0.5 * fs), 0.95)
+    if not (0.0 < lo < hi < 1.0):
+        return None
     sos = butter(2, [lo, hi], btype="band", output="sos")
     return sosfiltfilt(sos, x - np.mean(x))
 
@@ -202,6 +205,8 @@ def characterize(t: np.ndarray, x: np.ndarray, settle_time: float | None = None,
     if spread <= 1e-14 * max(1.0, float(np.max(np.abs(x)))) or not np.isfinite(f0):
         return none
     yb = _bandpass(x, fs, f0)
+    if yb is None:  # the strongest line sits at Nyquist: nothing periodic is resolved
+        return none
     tc = _crossings(t, yb)
     if tc.size < 3:
         return none

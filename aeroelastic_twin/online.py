@@ -672,6 +672,7 @@ class OnlineEstimator:
             "fold_speed_mps": fold,
             "zw_flutter_speed_mps": self._pred_speed("zimmerman-weissenburger"),
             "damping_extrapolation_flutter_speed_mps": self._pred_speed("damping-extrapolation"),
+            "damping_trend_last_two_flutter_speed_mps": self._pred_speed("damping-trend-last-two"),
         }
         events = tuple(self._events)
         self._events = []

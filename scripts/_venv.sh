@@ -6,7 +6,8 @@
 # Each step runs only when needed, so a second run costs a few hashes:
 #   - the venv is (re)created when missing, broken, or made for another folder;
 #   - pip is upgraded once, right after creation;
-#   - requirements.txt is installed when its sha256 differs from the last install;
+#   - requirements.txt is installed (under constraints.txt, the full pinned set) when
+#     either file's sha256 differs from the last install;
 #   - the package is installed editable (pip install -e .) when setup.py,
 #     setup.cfg or pyproject.toml changed, or when it is not installed.
 
@@ -63,16 +64,17 @@ _venv_setup() {
     fi
 
     if [[ ! -f "$VENV/.pip-upgraded" ]]; then
-        _venv_say "upgrading pip in .venv"
-        "$VENV/bin/python" -m pip install --quiet --upgrade pip >&2
+        _venv_say "installing pip 26.3 in .venv"
+        "$VENV/bin/python" -m pip install --quiet pip==26.3 >&2  # pinned like the rest
         : >"$VENV/.pip-upgraded"
     fi
 
-    req_hash="$(_venv_hash requirements.txt)"
+    req_hash="$(_venv_hash requirements.txt constraints.txt)"
     if [[ "$(cat "$VENV/.requirements.sha256" 2>/dev/null)" != "$req_hash" ]]; then
         _venv_say "installing requirements.txt into .venv"
         rm -f "$VENV/.requirements.sha256" "$VENV/.package.sha256"
-        "$VENV/bin/python" -m pip install --quiet -r "$REPO_ROOT/requirements.txt" >&2
+        "$VENV/bin/python" -m pip install --quiet -r "$REPO_ROOT/requirements.txt" \
+            -c "$REPO_ROOT/constraints.txt" >&2
         printf '%s\n' "$req_hash" >"$VENV/.requirements.sha256"
     fi
 

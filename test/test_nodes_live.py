@@ -61,6 +61,26 @@ def _stop(p: subprocess.Popen, log_dir: Path, name: str, sig: int = signal.SIGIN
     return _wait(p, 20.0, log_dir, name)
 
 
+def _wait_for_endpoints(topic: str, publishers: int, subscribers: int, timeout: float) -> None:
+    """Wait until the ROS graph shows this many publishers and subscribers on ``topic``."""
+    import rclpy
+
+    rclpy.init()
+    try:
+        node = rclpy.create_node("graph_probe")
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if (node.count_publishers(topic) >= publishers
+                    and node.count_subscribers(topic) >= subscribers):
+                time.sleep(1.0)  # discovery seen here; give the two endpoints time to match
+                return
+            rclpy.spin_once(node, timeout_sec=0.1)
+        raise AssertionError(f"{topic}: fewer than {publishers} publishers / {subscribers} "
+                             f"subscribers after {timeout} s")
+    finally:
+        rclpy.try_shutdown()
+
+
 def _wait_for_line(log_dir: Path, name: str, text: str, timeout: float) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -194,6 +214,9 @@ def test_recorder_keeps_every_sample_and_replay_reproduces_the_estimator(ros_env
     # replay the sensor topics at twice real time into a fresh estimator
     rec2 = _start("recorder", env, tmp_path, f"output:={bag2}", "topics:=['estimator/state']", tag="recorder2")
     est2 = _start("estimator", env, tmp_path, *est_params, tag="estimator2")
+    # Estimates are volatile: recorder2 must have matched estimator2's output before the
+    # replay starts, or it misses the first ones (the player only waits for estimator2).
+    _wait_for_endpoints("/estimator/state", publishers=1, subscribers=1, timeout=20)
     play = _start("player", env, tmp_path, f"bag:={bag1}", "rate:=2.0", "wait_for_subscribers:=1",
                   "topics:=['/encoder/pitch','/plunge','/accelerometer/plunge','/tunnel/airspeed']")
     assert _wait(play, 40, tmp_path, "player") == 0, _log(tmp_path, "player")

@@ -275,7 +275,9 @@ def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
 
         # The flutter prediction that matters is the one made before the last step,
         # from the speeds below flutter only: what the engineer sees before stepping up.
-        below = arr[:, names.index("speed_mps")] < speeds[-1] - 0.25
+        # (not on the ramp to the last speed: a dwell of the estimator needs 20 s)
+        top = speeds[-2] if len(speeds) > 1 else speeds[-1]
+        below = arr[:, names.index("speed_mps")] <= top + 0.25
         s["predicted_flutter_speed_from_speeds_up_to_mps"] = (
             float(np.nanmax(arr[below, names.index("speed_mps")])) if below.any() else float("nan"))
         for key in ("predicted_flutter_speed_mps", "predicted_flutter_speed_low_mps",
