@@ -40,6 +40,9 @@ from .modal_id import ModalEstimate, ModalIdSettings, identify_modes, resample_u
 from .model import AeroelasticModel
 from .parameters import RigParameters
 
+#: Rate (Hz) the recent pitch and plunge are resampled to for the LCO amplitude.
+LCO_ANALYSIS_RATE_HZ = 200.0
+
 PITCH, PLUNGE, ACCEL, SPEED = "encoder/pitch", "plunge", "accelerometer/plunge", "tunnel/airspeed"
 TOPICS = (PITCH, PLUNGE, ACCEL, SPEED)
 LEVELS = ("OK", "WARN", "ERROR")
@@ -90,7 +93,7 @@ class EstimatorConfig:
     analysis_rate_hz: float = 100.0
     block_rows: int = 40
     model_orders: tuple[int, ...] = (8, 10, 12, 14, 16, 18, 20)
-    n_segments: int = 8
+    n_segments: int = 4
     use_acceleration: bool = False
     model_update: bool = False
     flutter_predictor: str = "auto"
@@ -581,8 +584,10 @@ class OnlineEstimator:
                     growth = float(np.log(x.std() / rms_prev) / cfg.lco_window_s)
             if amps[0] >= cfg.lco_min_pitch_amplitude_rad:
                 try:
-                    # characterize wants uniform samples: encoder stamps are near-uniform
-                    tu = np.linspace(t[0], t[-1], t.size)
+                    # characterize wants uniform samples; 200 Hz resolves the cycle's
+                    # first harmonics and costs a fifth of the 1 kHz encoder rate
+                    n = min(t.size, int((t[-1] - t[0]) * LCO_ANALYSIS_RATE_HZ) + 1)
+                    tu = np.linspace(t[0], t[-1], n)
                     c = characterize(tu, np.interp(tu, t, x), settle_time=float(t[0]))
                     if c.state != "none":
                         amps[j] = float(c.amplitude)
