@@ -35,8 +35,7 @@ def isolated(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 def test_repository_configs_resolve_to_the_source_tree(repo_root: Path) -> None:
     names = sorted(p.name for p in (repo_root / "config").glob("*.yaml"))
-    if not names:
-        pytest.skip("config/ holds no YAML yet")
+    assert {"abdelkefi2013.yaml", "bristol_model1.yaml", "session.yaml"} <= set(names)
     for name in names:
         assert config_path(name) == repo_root / "config" / name
 
