@@ -291,6 +291,17 @@ def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
         onset = arr[:, names.index("lco_onset")] > 0.5
         s["lco_onset_detected_at_s"] = float(arr[onset, 0][0]) if onset.any() else float("nan")
         s["last_flutter_margin"] = last["flutter_margin"]
+        try:  # an overview a person reads faster than the table
+            from ..plotting import plot_session
+
+            series = {"airspeed": (data.airspeed.t, data.airspeed.values["U"]),
+                      "alpha": (data.pitch.t, data.pitch.values["alpha"]),
+                      "h": (data.plunge.t, data.plunge.values["h"])}
+            png = plot_session(series, {n: arr[:, i] for i, n in enumerate(names)},
+                               s.get("actual_flutter_speed_mps", float("nan")), out / "session.png")
+            s["files"]["plot"] = str(png)
+        except (KeyError, ValueError) as exc:
+            s["plot_error"] = str(exc)
         s["last_level"] = ("OK", "WARN", "ERROR")[int(last["level"])] if math.isfinite(last["level"]) else "?"
     return s
 
@@ -347,4 +358,6 @@ def report_markdown(s: dict) -> str:
             f"{g('time_factor')}; wall time {g('wall_time_s')} s; node exit codes {g('exit_codes')}.\n\n"
             f"| quantity | value |\n|---|---|\n{body}\n\nMeasured amplitudes: half the "
             f"0.5-99.5 percentile range of the last 10 s of the final dwell. Samples recorded: "
-            f"{g('samples')}; estimates recorded: {g('estimates')}.\n\n## Files\n{files}\n")
+            f"{g('samples')}; estimates recorded: {g('estimates')}.\n\n"
+            + ("![session overview](session.png)\n\n" if (g("files") or {}).get("plot") else "")
+            + f"## Files\n{files}\n")

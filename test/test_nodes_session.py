@@ -1,0 +1,36 @@
+"""The README's main job end to end: `aeroelastic-twin session` starts the four nodes as
+separate processes over real DDS, flies a short schedule through flutter and writes a
+bag, a .rrd, a report with its plot and a JSON summary."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_short_session_writes_bag_rrd_report_and_summary(ros_env, tmp_path):
+    out = tmp_path / "session"
+    # 10 m/s then 11.5 m/s (1.055 U_f): 22 s dwells at twice real time, about 25 s wall
+    proc = subprocess.run([sys.executable, "-m", "aeroelastic_twin.cli", "session", "--output", str(out),
+                           "--speeds", "10,11.5", "--dwells", "22", "--json"],
+                          capture_output=True, text=True, env=ros_env, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads(proc.stdout)
+    assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]
+    # truth from the model: MODEL.md's checked unsteady flutter speed
+    assert s["actual_flutter_speed_mps"] == pytest.approx(10.9019, abs=1e-3)
+    # every sample of 45 s of tunnel time (two 22 s dwells and a 1 s ramp) was recorded
+    assert s["samples"] == {"pitch": 45000, "plunge": 22500, "accel": 22500, "airspeed": 900}
+    assert s["estimates"] >= 40
+    # above U_f the rig oscillates towards its LCO: at 1.055 U_f its amplitude lies between
+    # MODEL.md's checked 0.0189 rad (1.02 U_f) and 0.0594 rad (1.25 U_f); after 22 s it may
+    # still be growing, so only the upper bound is firm
+    assert 0.01 < s["measured_lco_pitch_amplitude_rad"] < 0.0594
+    for key in ("bag", "rrd", "report", "summary", "plot"):
+        assert (out / s["files"][key].split("/")[-1]).exists(), key
+    assert "![session overview](session.png)" in (out / "report.md").read_text()
+    assert (out / "session.png").stat().st_size > 20_000
