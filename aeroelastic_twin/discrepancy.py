@@ -37,8 +37,9 @@ from scipy.optimize import least_squares
 
 from .effects import VOCABULARY, pitch_sensor_offset
 from .errors import DataError, NoFlutterError, ParameterError, SolverError
-from .features import (Feature, MeasuredExperiment, MeasuredSegment, controlled_lco_points,
-                       experiment_features, lco_point_features, segment_features)
+from .features import (GLOBAL_KINDS, HYSTERESIS_KINDS, Feature, MeasuredExperiment, MeasuredSegment,
+                       controlled_lco_points, experiment_features, hysteresis_features,
+                       lco_point_features, segment_features)
 from .flutter import flutter_speed
 from .continuation import AmplitudeBranch, amplitude_branch
 from .integrate import simulate
@@ -205,7 +206,9 @@ def evaluate(params: RigParameters, exp: MeasuredExperiment, measured: dict[str,
     ev = ModelEvaluation(values, proxy)
     idx = [i for i, s in enumerate(exp.segments) if not s.controlled]
     wanted_segments = {n.split(".")[0] for n in measured if n.startswith("seg")}
-    idx = [i for i in idx if f"seg{i:02d}" in wanted_segments]
+    # Hysteresis features compare the free sweep records together: replay them all.
+    want_hyst = any(f.kind in HYSTERESIS_KINDS for f in measured.values())
+    idx = [i for i in idx if want_hyst or f"seg{i:02d}" in wanted_segments]
     if idx:
         try:
             with warnings.catch_warnings():
@@ -213,7 +216,12 @@ def evaluate(params: RigParameters, exp: MeasuredExperiment, measured: dict[str,
                 rep = replay(params, [exp.segments[i] for i in idx], settings)
             ev.replayed = rep
             for i, seg in zip(idx, rep):
+                if f"seg{i:02d}" not in wanted_segments:
+                    continue
                 for f in segment_features(seg, i, n_windows=settings.n_windows):
+                    values[f.name] = f.value
+            if want_hyst:
+                for f in hysteresis_features(replace(exp, segments=tuple(rep)), n_windows=settings.n_windows):
                     values[f.name] = f.value
         except (SolverError, DataError, FloatingPointError, np.linalg.LinAlgError) as exc:
             ev.failed = f"replay failed: {exc}"
@@ -548,7 +556,7 @@ def _split(measured: list[Feature], holdout: tuple[float, ...]) -> tuple[list[st
     hold = np.asarray(holdout, dtype=float)
 
     def is_held(f: Feature) -> bool:
-        if f.kind in ("flutter_speed", "flutter_frequency"):
+        if f.kind in GLOBAL_KINDS:
             return False
         return bool(hold.size and np.min(np.abs(hold - f.speed_mps)) < 1e-3)
 
@@ -648,8 +656,7 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
     if not feats:
         raise DataError(f"experiment {exp.name!r}: no usable features (segments too short or silent).")
     measured = {f.name: f for f in feats}
-    seg_speeds = sorted({round(f.speed_mps, 6) for f in feats
-                         if f.kind not in ("flutter_speed", "flutter_frequency")})
+    seg_speeds = sorted({round(f.speed_mps, 6) for f in feats if f.kind not in GLOBAL_KINDS})
     holdout = settings.holdout_speeds if settings.holdout_speeds is not None else default_holdout(seg_speeds)
     train_names, test_names = _split(feats, tuple(holdout))
     if not train_names:

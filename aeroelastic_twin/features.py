@@ -17,6 +17,12 @@ least squares. Feature kinds:
 segment ``damping`` (decay rate of the envelope as a damping ratio, -, from the first
 and last valid window) for free responses. Summary kinds: ``flutter_speed`` (m/s),
 ``flutter_frequency`` (Hz), ``lco_amplitude`` (m or rad) per speed and branch.
+Sweep kinds (free segments tagged ``direction`` 'up' and 'down' at nearly the same
+speeds, :func:`hysteresis_features`): ``hysteresis_amplitude`` (late first-harmonic
+amplitude of the down-sweep record minus the up-sweep one, per speed and signal, m or
+rad), ``hysteresis_width`` (m/s, speed span where the down sweep sustains an LCO and
+the up sweep does not) and ``lco_lowest_speed`` (m/s, lowest speed of a sustained LCO
+among the free records, i.e. how far LCOs reach below the up-sweep onset).
 
 Each :class:`Feature` carries its uncertainty ``sigma`` (same unit), from the fit
 residual (sensor noise and turbulence) and a relative floor, so that a difference can
@@ -47,6 +53,13 @@ REL_FLOOR = {"amplitude": 0.01, "mean": 0.005, "frequency": 0.001, "even": 0.005
              "damping": 0.05, "lco_amplitude": 0.03}
 # A window is used only when its first harmonic stands this far above the fit residual.
 MIN_SNR = 5.0
+#: Kinds that describe the whole experiment, not one speed: never held out by speed.
+GLOBAL_KINDS = ("flutter_speed", "flutter_frequency", "hysteresis_width", "lco_lowest_speed")
+#: Kinds of :func:`hysteresis_features` (computed from the free sweep records together).
+HYSTERESIS_KINDS = ("hysteresis_amplitude", "hysteresis_width", "lco_lowest_speed")
+#: A record sustains an LCO when its last valid window keeps this fraction of the first
+#: window's pitch amplitude (as the ``sustained`` signature of the report).
+SUSTAINED_RATIO = 0.8
 
 
 # --------------------------------------------------------------------------------------
@@ -344,6 +357,101 @@ def segment_features(seg: MeasuredSegment, index: int, *, n_windows: int = 4,
     return out
 
 
+def _late_amplitude(seg: MeasuredSegment, sig: str, n_windows: int, skip_s: float
+                    ) -> tuple[float, float, bool] | None:
+    """(late first-harmonic amplitude, its sigma, sustained) of one signal of a record.
+
+    Late = the last of ``n_windows`` windows. A silent window (no spectral peak) counts
+    as amplitude 0 with the residual as sigma. Sustained: the last window is above the
+    noise (MIN_SNR) and keeps SUSTAINED_RATIO of the first window's amplitude.
+    """
+    t, x = seg.signal(sig)
+    if t.size < 64:
+        return None
+    wins = [i for i in _windows(t, n_windows, skip_s) if i.size >= 16]
+    if not wins:
+        return None
+    first, last = fit_window(t[wins[0]], x[wins[0]]), fit_window(t[wins[-1]], x[wins[-1]])
+    amp = last.amplitude if math.isfinite(last.frequency_hz) else 0.0
+    sigma = (last.residual_rms / math.sqrt(max(last.cycles, 1.0)) + REL_FLOOR["amplitude"] * amp)
+    sustained = (last.snr >= MIN_SNR and math.isfinite(last.frequency_hz)
+                 and amp >= SUSTAINED_RATIO * first.amplitude)
+    return amp, max(sigma, 1e-12), bool(sustained)
+
+
+def _speed_cells(speeds: Sequence[float]) -> np.ndarray:
+    """Width (m/s) each sorted speed stands for: half the gaps to its neighbours on both
+    sides (an end speed takes its one neighbour's gap on both sides)."""
+    u = np.asarray(sorted(speeds), dtype=float)
+    if u.size == 1:
+        return np.array([max(0.05 * u[0], 0.1)])
+    gaps = np.diff(u)
+    left = np.concatenate([[gaps[0]], gaps])
+    right = np.concatenate([gaps, [gaps[-1]]])
+    return 0.5 * (left + right)
+
+
+def hysteresis_features(exp: MeasuredExperiment, *, n_windows: int = 4, skip_s: float = 0.25,
+                        speed_tol_mps: float = 0.1) -> list[Feature]:
+    """Up/down hysteresis of the free records (see the module docstring).
+
+    Pairs each free 'down' record with the free 'up' record closest in speed (within
+    ``speed_tol_mps``, m/s). Per pair and signal: ``hyst.<sig>.amplitude_difference.U<speed>``
+    = late amplitude down - up (m or rad), sigma the two late-window sigmas in quadrature
+    plus 1 % of the largest late amplitude of that signal. Scalars:
+    ``hysteresis_width`` (m/s) = sum of the speed cells (:func:`_speed_cells`) of the
+    pairs whose down record sustains a pitch LCO while the up record does not, sigma half
+    the mean cell (the speed resolution of the sweep); ``lco_lowest_speed`` (m/s) = lowest
+    speed of any free record sustaining a pitch LCO, or the highest free speed plus one
+    cell when none does, sigma half the mean cell. Empty without an up/down pair.
+    Deterministic in the records, so measured data and model replays give the same names.
+    """
+    free = [s for s in exp.segments if not s.controlled]
+    ups = [s for s in free if s.direction == "up"]
+    downs = [s for s in free if s.direction == "down"]
+    pairs: list[tuple[float, MeasuredSegment, MeasuredSegment]] = []
+    for d in downs:
+        if not ups:
+            break
+        u = min(ups, key=lambda s: abs(s.speed_mps - d.speed_mps))
+        if abs(u.speed_mps - d.speed_mps) <= speed_tol_mps:
+            pairs.append((0.5 * (u.speed_mps + d.speed_mps), u, d))
+    if not pairs:
+        return []
+    pairs.sort(key=lambda p: p[0])
+    late = {id(s): {sig: _late_amplitude(s, sig, n_windows, skip_s) for sig in SIGNALS} for s in free}
+    out: list[Feature] = []
+    for sig in SIGNALS:
+        vals = [v[sig][0] for v in late.values() if v[sig] is not None]
+        ref = max(max(vals, default=0.0), 1e-12)
+        for U, up, dn in pairs:
+            a_u, a_d = late[id(up)][sig], late[id(dn)][sig]
+            if a_u is None or a_d is None:
+                continue
+            out.append(Feature(f"hyst.{sig}.amplitude_difference.U{U:.3f}", "hysteresis_amplitude", sig, U,
+                               a_d[0] - a_u[0], math.hypot(a_d[1], a_u[1]) + REL_FLOOR["amplitude"] * ref,
+                               ref))
+
+    def sustained(s: MeasuredSegment) -> bool | None:
+        v = late[id(s)]["alpha"] or late[id(s)]["h"]
+        return None if v is None else v[2]
+
+    pair_speeds = [U for U, _, _ in pairs]
+    cells = _speed_cells(pair_speeds)
+    res = 0.5 * float(np.mean(cells))
+    width = sum(c for c, (_, up, dn) in zip(cells, pairs) if sustained(dn) and sustained(up) is False)
+    span = float(pair_speeds[-1] - pair_speeds[0] + np.mean(cells))
+    U_mid = float(np.mean(pair_speeds))
+    out.append(Feature("hysteresis_width", "hysteresis_width", "", U_mid, float(width), res, span))
+    free_speeds = sorted({s.speed_mps for s in free})
+    cell_all = 0.5 * float(np.mean(_speed_cells(free_speeds)))
+    lco_speeds = [s.speed_mps for s in free if sustained(s)]
+    lowest = min(lco_speeds) if lco_speeds else free_speeds[-1] + 2 * cell_all
+    out.append(Feature("lco_lowest_speed", "lco_lowest_speed", "", float(lowest), float(lowest), cell_all,
+                       float(free_speeds[-1])))
+    return out
+
+
 def summary_features(exp: MeasuredExperiment) -> list[Feature]:
     """Features of the summary values (flutter point, LCO amplitudes per speed)."""
     out: list[Feature] = []
@@ -394,11 +502,13 @@ def controlled_lco_points(exp: MeasuredExperiment, n_windows: int = 4) -> list[L
 
 
 def experiment_features(exp: MeasuredExperiment, *, n_windows: int = 4) -> list[Feature]:
-    """All features: windowed features of free segments, then summary and CBC LCOs."""
+    """All features: windowed features of free segments, up/down hysteresis of free
+    sweeps (when both directions exist), then summary and CBC LCOs."""
     out: list[Feature] = []
     for i, seg in enumerate(exp.segments):
         if not seg.controlled:
             out.extend(segment_features(seg, i, n_windows=n_windows))
+    out.extend(hysteresis_features(exp, n_windows=n_windows))
     out.extend(summary_features(exp))
     cbc = controlled_lco_points(exp, n_windows)
     if cbc:
