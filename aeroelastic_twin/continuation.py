@@ -268,6 +268,26 @@ def _newton(hb: HarmonicBalance, y: np.ndarray, extra, tol: float, max_iter: int
     raise ValueError(f"no convergence in {max_iter} iterations (last residual {np.max(np.abs(Fa)):.3g})")
 
 
+def _solve_at_speed(hb: HarmonicBalance, X0: np.ndarray, w0: float, speed_mps: float,
+                    what: str) -> np.ndarray:
+    """Newton solve of the harmonic balance with the speed held at ``speed_mps`` (m/s).
+
+    Returns y = [X.ravel(), omega, U]; raises SolverError naming ``what`` and the speed.
+    """
+    y0 = np.concatenate([np.asarray(X0, dtype=float).ravel(), [w0, speed_mps]])
+    iU = y0.size - 1
+
+    def fix_speed(y):
+        d = np.zeros(y.size)
+        d[iU] = 1.0
+        return y[iU] - speed_mps, d
+    try:
+        y, _ = _newton(hb, y0, fix_speed, 1e-10, 30)
+    except ValueError as exc:
+        raise SolverError(f"{what} at U = {speed_mps:.4g} m/s failed: {exc}.") from exc
+    return y
+
+
 def periodic_orbit(model: AeroelasticModel, speed_mps: float, guess: Branch | np.ndarray | None = None,
                    harmonics: int = DEFAULT_HARMONICS, frequency_rad_s: float | None = None) -> BranchPoint:
     """The LCO at a fixed speed (m/s), by Newton from a guess.
@@ -293,17 +313,7 @@ def periodic_orbit(model: AeroelasticModel, speed_mps: float, guess: Branch | np
         X0, w0 = np.asarray(guess, dtype=float), frequency_rad_s
         if w0 is None:
             raise ValueError("frequency_rad_s is needed with a coefficient guess.")
-    y0 = np.concatenate([X0.ravel(), [w0, speed_mps]])
-    idx = y0.size - 1
-
-    def fix_speed(y):
-        d = np.zeros(y.size)
-        d[idx] = 1.0
-        return y[idx] - speed_mps, d
-    try:
-        y, _ = _newton(hb, y0, fix_speed, 1e-10, 30)
-    except ValueError as exc:
-        raise SolverError(f"periodic-orbit solve at U = {speed_mps:.4g} m/s failed: {exc}.") from exc
+    y = _solve_at_speed(hb, X0, w0, speed_mps, "periodic-orbit solve")
     K, n = hb.K, hb.n
     return hb.describe(y[:K * n].reshape(K, n), y[-2], y[-1])
 
@@ -351,17 +361,7 @@ def continue_lco(model: AeroelasticModel, speed_range: tuple[float, float] | Non
     Zw = nf.waveform(U1)
     X1 = hb.from_waveform(Zw)
     w1 = 2 * np.pi * nf.predict([U1])[0].frequency_hz
-    y = np.concatenate([X1.ravel(), [w1, U1]])
-    iU = y.size - 1
-
-    def fix_speed(yv):
-        d = np.zeros(yv.size)
-        d[iU] = 1.0
-        return yv[iU] - U1, d
-    try:
-        y, _ = _newton(hb, y, fix_speed, 1e-10, 30)
-    except ValueError as exc:
-        raise SolverError(f"continuation could not start at U = {U1:.4g} m/s near the Hopf point: {exc}.") from exc
+    y = _solve_at_speed(hb, X1, w1, U1, "continuation start near the Hopf point")
 
     hopf = BranchPoint(U_f, 0.0, 0.0, nf.flutter_frequency_hz, nf.criticality == "supercritical",
                        floquet_max=1.0)
