@@ -15,7 +15,7 @@ import sys
 from typing import Any
 
 from . import __version__, commands
-from .errors import ConfigFileError, DataError, ParameterError, SolverError
+from aeroelastic_twin.errors import ConfigFileError, DataError, ParameterError, SolverError
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from aeroelastic_twin import bagio
-from aeroelastic_twin.analysis import analyse_session
+from aeroelastic_twin.bags import bagio
+from aeroelastic_twin.session.analysis import analyse_session
 from aeroelastic_twin.commands.simulate import simulate_to_bag
-from aeroelastic_twin.parameters import load_parameters
-from aeroelastic_twin.schedule import SpeedSchedule
+from aeroelastic_twin.physics.parameters import load_parameters
+from aeroelastic_twin.rig.schedule import SpeedSchedule
 
 
 def main() -> None:

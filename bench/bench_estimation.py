@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
-from aeroelastic_twin.online import EstimatorConfig, OnlineEstimator
-from aeroelastic_twin.parameters import load_parameters
+from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
+from aeroelastic_twin.physics.parameters import load_parameters
 
 
 def synthetic(seconds: float, rate: float, seed: int = 0):

@@ -10,9 +10,9 @@ import time
 
 import numpy as np
 
-from aeroelastic_twin.flutter import flutter_speed, root_locus
-from aeroelastic_twin.model import AeroelasticModel
-from aeroelastic_twin.parameters import load_parameters
+from aeroelastic_twin.physics.flutter import flutter_speed, root_locus
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import load_parameters
 
 
 def best_of(fn, repeat: int) -> float:

@@ -38,9 +38,9 @@ def cpu_seconds(pid: int) -> float:
 
 def baseline_core(seconds: float = 5.0) -> float:
     """Simulated seconds per CPU second of RigSimulator alone (1 kHz, gust on)."""
-    from aeroelastic_twin.parameters import load_parameters
-    from aeroelastic_twin.rig_simulator import RigSimulator
-    from aeroelastic_twin.schedule import SpeedSchedule
+    from aeroelastic_twin.physics.parameters import load_parameters
+    from aeroelastic_twin.rig.simulator import RigSimulator
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
 
     sim = RigSimulator(load_parameters("abdelkefi2013.yaml"), schedule=SpeedSchedule.constant(9.5, 100),
                        turbulence_intensity_mps=0.02, plucks=[(0.0, 0.005)])
@@ -65,8 +65,8 @@ def main() -> None:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from aeroelastic_twin.bagio import iter_raw
-    from aeroelastic_twin.ros_common import DATA_QOS
+    from aeroelastic_twin.bags.bagio import iter_raw
+    from aeroelastic_twin.nodes.ros_common import DATA_QOS
 
     def start(name: str, *params: str) -> subprocess.Popen:
         cmd = [sys.executable, "-m", f"aeroelastic_twin.nodes.{name}", "--ros-args"]
@@ -97,7 +97,7 @@ def main() -> None:
 
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from aeroelastic_twin.ros_common import CONTROL_QOS
+    from aeroelastic_twin.nodes.ros_common import CONTROL_QOS
 
     def on_diag(m):
         for kv in m.status[0].values if m.status else []:

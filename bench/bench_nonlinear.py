@@ -15,10 +15,10 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
-from aeroelastic_twin.continuation import continue_lco  # noqa: E402
-from aeroelastic_twin.integrate import simulate, step_block  # noqa: E402
-from aeroelastic_twin.model import AeroelasticModel  # noqa: E402
-from aeroelastic_twin.parameters import load_parameters  # noqa: E402
+from aeroelastic_twin.nonlinear.continuation import continue_lco  # noqa: E402
+from aeroelastic_twin.nonlinear.integrate import simulate, step_block  # noqa: E402
+from aeroelastic_twin.physics.model import AeroelasticModel  # noqa: E402
+from aeroelastic_twin.physics.parameters import load_parameters  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 U_F = 10.90195

@@ -4,7 +4,7 @@ A truth model (the baseline plus one hidden effect) is flown through a test prog
 like a tunnel engineer's: plucked free decays at several constant speeds below flutter
 (h = h0, everything else at rest), with Dryden turbulence in the tunnel and the rig's
 sensor models (quantised encoder with any pitch-sensor offset, noisy plunge transducer,
-aeroelastic_twin.sensors). Only the sampled measurements, the speeds and the pluck
+aeroelastic_twin.rig.sensors). Only the sampled measurements, the speeds and the pluck
 heights go into the MeasuredExperiment; the workflow is given the baseline alone.
 
 Also builds experiments from the Bristol rig's CBC MAT files (time series of LCOs held
@@ -18,13 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-from aeroelastic_twin.effects import pitch_sensor_offset
-from aeroelastic_twin.features import MeasuredExperiment, MeasuredSegment
-from aeroelastic_twin.integrate import simulate
-from aeroelastic_twin.model import AeroelasticModel
-from aeroelastic_twin.parameters import RigParameters, load_parameters
-from aeroelastic_twin.sensors import SensorConfig, SensorSuite
-from aeroelastic_twin.turbulence import DrydenGust
+from aeroelastic_twin.physics.effects import pitch_sensor_offset
+from aeroelastic_twin.discrepancy.features import MeasuredExperiment, MeasuredSegment
+from aeroelastic_twin.nonlinear.integrate import simulate
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import RigParameters, load_parameters
+from aeroelastic_twin.rig.sensors import SensorConfig, SensorSuite
+from aeroelastic_twin.rig.turbulence import DrydenGust
 
 #: Seed-rig baseline of the hidden-effect tests: abdelkefi2013 (unsteady) with a linear
 #: structure; its flutter speed is 10.902 m/s (MODEL.md).

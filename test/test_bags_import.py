@@ -20,11 +20,11 @@ import numpy as np
 import pytest
 import scipy.io
 
-from aeroelastic_twin import bagio
+from aeroelastic_twin.bags import bagio
 from aeroelastic_twin.cli import main
 from aeroelastic_twin.errors import DataError, ParameterError
-from aeroelastic_twin.lab_import import import_recording, load_mapping, mapping_from_dict
-from aeroelastic_twin.lco import characterize
+from aeroelastic_twin.session.lab_import import import_recording, load_mapping, mapping_from_dict
+from aeroelastic_twin.nonlinear.lco import characterize
 
 # (file stem, README heave amplitude m)
 CBC = [("CBC_stable_v14_9", 0.0196), ("CBC_stable_v15_6", 0.0251), ("CBC_stable_v16_5", 0.0322),
@@ -72,9 +72,9 @@ def test_cbc_lco_amplitudes_and_frequencies(cbc: dict) -> None:
 
 
 def test_free_decay_modes_equal_direct_identification(bristol_dir: Path, tmp_path: Path) -> None:
-    from aeroelastic_twin.analysis import AnalysisSettings, analyse_session, identification_input
-    from aeroelastic_twin.modal_id import ModalIdSettings, identify_modes, resample_uniform
-    from aeroelastic_twin.session_data import SessionData
+    from aeroelastic_twin.session.analysis import AnalysisSettings, analyse_session, identification_input
+    from aeroelastic_twin.estimation.modal_id import ModalIdSettings, identify_modes, resample_uniform
+    from aeroelastic_twin.session.data import SessionData
 
     path = bristol_dir / "model1" / "Measured_data.mat"
     rec = import_recording(path, load_mapping("bristol_decay"))

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from aeroelastic_twin.discrepancy import DiagnoseSettings, overall_gap
+from aeroelastic_twin.discrepancy.workflow import DiagnoseSettings, overall_gap
 from aeroelastic_twin.errors import DataError, ParameterError
-from aeroelastic_twin.features import (MeasuredExperiment, MeasuredSegment, fit_window,
+from aeroelastic_twin.discrepancy.features import (MeasuredExperiment, MeasuredSegment, fit_window,
                                        load_summary, segment_features)
 
 

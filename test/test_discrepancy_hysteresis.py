@@ -11,14 +11,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aeroelastic_twin.discrepancy import (DiagnoseSettings, diagnose, evaluate, overall_gap,
+from aeroelastic_twin.discrepancy.workflow import (DiagnoseSettings, diagnose, evaluate, overall_gap,
                                           residuals)
-from aeroelastic_twin.features import (HYSTERESIS_KINDS, MeasuredExperiment, MeasuredSegment,
+from aeroelastic_twin.discrepancy.features import (HYSTERESIS_KINDS, MeasuredExperiment, MeasuredSegment,
                                        experiment_features)
-from aeroelastic_twin.integrate import simulate
-from aeroelastic_twin.model import AeroelasticModel
-from aeroelastic_twin.parameters import load_parameters
-from aeroelastic_twin.report import markdown
+from aeroelastic_twin.nonlinear.integrate import simulate
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import load_parameters
+from aeroelastic_twin.viz.report import markdown
 
 SPEEDS = (15.0, 16.0, 17.0)  # m/s, between the fold (14.66) and the Hopf (17.96)
 DURATION = 6.0  # s per record

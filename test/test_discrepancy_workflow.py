@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 
 import discrepancy_data as dd
-from aeroelastic_twin.discrepancy import diagnose
-from aeroelastic_twin.features import load_summary
-from aeroelastic_twin.parameters import load_parameters
+from aeroelastic_twin.discrepancy.workflow import diagnose
+from aeroelastic_twin.discrepancy.features import load_summary
+from aeroelastic_twin.physics.parameters import load_parameters
 
 CASES = [(eff, v) for eff, (_k, weak, strong) in dd.HIDDEN.items() for v in (weak, strong)]
 
@@ -82,7 +82,7 @@ def test_bristol_linear_model_vs_cbc_names_pitch_stiffness(bristol_dir):
 
 def test_cli_diagnose_summary_writes_report(tmp_path, repo_root):
     qs = tmp_path / "qs.yaml"
-    from aeroelastic_twin.parameters import save_parameters
+    from aeroelastic_twin.physics.parameters import save_parameters
 
     save_parameters(load_parameters("abdelkefi2013.yaml").replace(aero="quasi-steady"), qs)
     out = tmp_path / "report"

@@ -13,12 +13,12 @@ import pytest
 import scipy.io
 from scipy.signal import find_peaks
 
-from aeroelastic_twin.flutter import oscillatory_eigenvalues
-from aeroelastic_twin.lco import spectral_frequency
-from aeroelastic_twin.modal_id import ModalIdSettings, identify_modes
-from aeroelastic_twin.model import AeroelasticModel
-from aeroelastic_twin.model_update import ModeObservation, fit_decay_authors_grey_box, update_model
-from aeroelastic_twin.parameters import load_parameters
+from aeroelastic_twin.physics.flutter import oscillatory_eigenvalues
+from aeroelastic_twin.nonlinear.lco import spectral_frequency
+from aeroelastic_twin.estimation.modal_id import ModalIdSettings, identify_modes
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.estimation.model_update import ModeObservation, fit_decay_authors_grey_box, update_model
+from aeroelastic_twin.physics.parameters import load_parameters
 
 SPEED = 16.4  # m/s, Wind_sped in the file
 

@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aeroelastic_twin.integrate import simulate
-from aeroelastic_twin.lco import characterize
-from aeroelastic_twin.lco_prediction import LcoPredictor
-from aeroelastic_twin.online import EstimatorConfig, OnlineEstimator
-from aeroelastic_twin.parameters import load_parameters
-from aeroelastic_twin.sensors import SensorConfig, SensorSuite
+from aeroelastic_twin.nonlinear.integrate import simulate
+from aeroelastic_twin.nonlinear.lco import characterize
+from aeroelastic_twin.estimation.lco_prediction import LcoPredictor
+from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
+from aeroelastic_twin.physics.parameters import load_parameters
+from aeroelastic_twin.rig.sensors import SensorConfig, SensorSuite
 
 FRACTIONS = (1.03, 1.06, 1.10)
 RATE = 200.0

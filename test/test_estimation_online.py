@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from aeroelastic_twin.errors import ParameterError
-from aeroelastic_twin.online import Estimate, EstimatorConfig, OnlineEstimator
-from aeroelastic_twin.parameters import load_parameters
+from aeroelastic_twin.estimation.online import Estimate, EstimatorConfig, OnlineEstimator
+from aeroelastic_twin.physics.parameters import load_parameters
 
 FS = 200.0
 

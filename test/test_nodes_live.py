@@ -91,13 +91,13 @@ def _wait_for_line(log_dir: Path, name: str, text: str, timeout: float) -> None:
 
 
 def _bag_counts(path: Path) -> collections.Counter:
-    from aeroelastic_twin.bagio import iter_raw
+    from aeroelastic_twin.bags.bagio import iter_raw
 
     return collections.Counter(topic for topic, _, _, _ in iter_raw(path))
 
 
 def _estimates(path: Path) -> np.ndarray:
-    from aeroelastic_twin.bagio import iter_raw, typestore
+    from aeroelastic_twin.bags.bagio import iter_raw, typestore
 
     ts = typestore()
     rows = [list(ts.deserialize_cdr(raw, mt).data) for topic, mt, _, raw in iter_raw(path)
@@ -115,8 +115,8 @@ def test_sensor_topics_arrive_at_their_rates_with_exact_stamps(ros_env, repo_roo
     from rclpy.experimental import EventsExecutor
     from sensor_msgs.msg import Imu, JointState
 
-    from aeroelastic_twin.ros_common import DATA_SUB_QOS
-    from aeroelastic_twin.schedule import SpeedSchedule
+    from aeroelastic_twin.nodes.ros_common import DATA_SUB_QOS
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
 
     times, speeds = [0.0, 4.0, 6.0, 10.0], [8.0, 8.0, 9.0, 9.0]
     rclpy.init()
@@ -230,7 +230,7 @@ def test_recorder_keeps_every_sample_and_replay_reproduces_the_estimator(ros_env
 
 # -- SIGKILL: the bag is readable up to about the last second ------------------------------
 def test_killed_recorder_leaves_a_readable_bag(ros_env, repo_root, tmp_path):
-    from aeroelastic_twin.bagio import read_session
+    from aeroelastic_twin.bags.bagio import read_session
 
     env = _env(ros_env, repo_root)
     bag = tmp_path / "bag"
@@ -306,7 +306,7 @@ PROBE = """
 import sys, time, rclpy
 from std_msgs.msg import Float64MultiArray
 from sensor_msgs.msg import JointState
-from aeroelastic_twin.ros_common import DATA_QOS
+from aeroelastic_twin.nodes.ros_common import DATA_QOS
 rclpy.init()
 n = rclpy.create_node('probe_b')
 c = {'pitch': 0, 'state': 0}

@@ -51,7 +51,7 @@ def test_schedule_and_plucks_from_parameters():
 def test_estimator_parameters_mirror_the_core_config():
     import dataclasses
 
-    from aeroelastic_twin.online import EstimatorConfig
+    from aeroelastic_twin.estimation.online import EstimatorConfig
 
     names = set(_defaults(estimator))
     assert {f.name for f in dataclasses.fields(EstimatorConfig)} <= names
@@ -59,7 +59,7 @@ def test_estimator_parameters_mirror_the_core_config():
 
 
 def test_sample_clock_is_exact():
-    from aeroelastic_twin.ros_common import SampleClock
+    from aeroelastic_twin.nodes.ros_common import SampleClock
 
     assert [SampleClock(1000.0).ns(k) for k in (0, 1, 123456789)] == [0, 10**6, 123456789 * 10**6]
     assert SampleClock(300.0).ns(1) == 3333333 and SampleClock(300.0).ns(3) == 10**7

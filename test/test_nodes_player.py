@@ -18,7 +18,7 @@ def test_player_publishes_sensor_topics_and_its_own_clock(ros_env, repo_root, tm
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    from aeroelastic_twin.ros_common import CONTROL_QOS, DATA_SUB_QOS
+    from aeroelastic_twin.nodes.ros_common import CONTROL_QOS, DATA_SUB_QOS
 
     bag = tmp_path / "sim_bag"
     subprocess.run([sys.executable, "-m", "aeroelastic_twin.cli", "simulate", "--config", "abdelkefi2013.yaml",
@@ -44,7 +44,7 @@ def test_player_publishes_sensor_topics_and_its_own_clock(ros_env, repo_root, tm
     finally:
         rclpy.try_shutdown()
     # every encoder sample of the 2 s bag (k = 0..1999), in order, stamped k / 1000 s
-    from aeroelastic_twin.bagio import read_session
+    from aeroelastic_twin.bags.bagio import read_session
 
     recorded = read_session(bag, show_progress=False).pitch.t
     assert recorded.size == 2000 and len(stamps) == recorded.size

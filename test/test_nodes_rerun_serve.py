@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aeroelastic_twin import rerun_io
+from aeroelastic_twin.viz import rerun_io
 
 
 def _listening(port: int) -> set[str]:

@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aeroelastic_twin.continuation import amplitude_branch, continue_lco
-from aeroelastic_twin.model import ALPHA, H, AeroelasticModel
-from aeroelastic_twin.parameters import load_parameters
+from aeroelastic_twin.nonlinear.continuation import amplitude_branch, continue_lco
+from aeroelastic_twin.physics.model import ALPHA, H, AeroelasticModel
+from aeroelastic_twin.physics.parameters import load_parameters
 
 
 def _first_harmonic(branch, state):

@@ -8,13 +8,13 @@ import sys
 import numpy as np
 import pytest
 
-from aeroelastic_twin.continuation import continue_lco, periodic_orbit
+from aeroelastic_twin.nonlinear.continuation import continue_lco, periodic_orbit
 from aeroelastic_twin.errors import ParameterError, SolverError
-from aeroelastic_twin.integrate import simulate
-from aeroelastic_twin.lco import characterize
-from aeroelastic_twin.model import AeroelasticModel
-from aeroelastic_twin.normal_form import hopf_normal_form
-from aeroelastic_twin.parameters import load_parameters
+from aeroelastic_twin.nonlinear.integrate import simulate
+from aeroelastic_twin.nonlinear.lco import characterize
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.nonlinear.normal_form import hopf_normal_form
+from aeroelastic_twin.physics.parameters import load_parameters
 
 
 @pytest.fixture(scope="module")

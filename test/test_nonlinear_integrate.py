@@ -6,11 +6,11 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from aeroelastic_twin.errors import SolverError
-from aeroelastic_twin.integrate import simulate, step_block
-from aeroelastic_twin.lco import characterize
-from aeroelastic_twin.model import AeroelasticModel
-from aeroelastic_twin.parameters import load_parameters
-from aeroelastic_twin.schedule import SpeedSchedule
+from aeroelastic_twin.nonlinear.integrate import simulate, step_block
+from aeroelastic_twin.nonlinear.lco import characterize
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import load_parameters
+from aeroelastic_twin.rig.schedule import SpeedSchedule
 
 U_F = 10.90195  # abdelkefi2013 unsteady flutter speed, MODEL.md (checked)
 

@@ -13,9 +13,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from aeroelastic_twin.integrate import simulate
-from aeroelastic_twin.model import AeroelasticModel
-from aeroelastic_twin.parameters import load_parameters
+from aeroelastic_twin.nonlinear.integrate import simulate
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import load_parameters
 
 
 def energy(model: AeroelasticModel, Z: np.ndarray) -> np.ndarray:

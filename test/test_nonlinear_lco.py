@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from aeroelastic_twin.errors import DataError
-from aeroelastic_twin.lco import characterize
+from aeroelastic_twin.nonlinear.lco import characterize
 
 
 def test_known_waveform_with_offset_and_noise():

@@ -12,9 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from aeroelastic_twin.errors import NoFlutterError
-from aeroelastic_twin.flutter import eigenvalues, flutter_speed, root_locus
-from aeroelastic_twin.model import AeroelasticModel
-from aeroelastic_twin.parameters import RigParameters, load_parameters
+from aeroelastic_twin.physics.flutter import eigenvalues, flutter_speed, root_locus
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import RigParameters, load_parameters
 
 
 def model(config: str, aero: str) -> AeroelasticModel:

@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from aeroelastic_twin.errors import ConfigFileError, ParameterError
-from aeroelastic_twin.parameters import load_parameters, parameters_from_dict, save_parameters
+from aeroelastic_twin.physics.parameters import load_parameters, parameters_from_dict, save_parameters
 
 
 def base_dict() -> dict:

@@ -39,16 +39,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import warnings
 
-    from .. import bagio
-    from ..analysis import AnalysisSettings, analyse_session
-    from ..cli import _jsonable, print_json
+    from aeroelastic_twin.bags import bagio
+    from aeroelastic_twin.session.analysis import AnalysisSettings, analyse_session
+    from aeroelastic_twin.cli import _jsonable, print_json
 
     settings = AnalysisSettings(**{k: v for k, v in (("settle_s", args.settle),
                                                        ("min_segment_s", args.min_segment))
                                    if v is not None})
     params = None
     if args.config:
-        from ..parameters import load_parameters
+        from aeroelastic_twin.physics.parameters import load_parameters
 
         params = load_parameters(args.config)
     bag = Path(args.bag)
@@ -101,7 +101,7 @@ def summary_text(result: Any, out: Path) -> str:
 
 
 def write_csv(result: Any, path: Path) -> None:
-    from ..analysis import CSV_COLUMNS, csv_rows
+    from aeroelastic_twin.session.analysis import CSV_COLUMNS, csv_rows
 
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
@@ -117,15 +117,15 @@ def write_plots(result: Any, out: Path, params: Any = None) -> dict[str, str]:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ..analysis import bifurcation_table
+    from aeroelastic_twin.session.analysis import bifurcation_table
 
     files: dict[str, str] = {}
     rows = [r for r in result.segments if r.modes is not None]
     fig, (ax_f, ax_z) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     speeds_all = [r.segment.speed_mps for r in result.segments]
     if params is not None:
-        from ..flutter import root_locus
-        from ..model import AeroelasticModel
+        from aeroelastic_twin.physics.flutter import root_locus
+        from aeroelastic_twin.physics.model import AeroelasticModel
 
         U = np.linspace(max(0.1, 0.5 * min(speeds_all)), 1.2 * max(speeds_all), 200)
         loc = root_locus(AeroelasticModel(params), U)
@@ -166,8 +166,8 @@ def write_plots(result: Any, out: Path, params: Any = None) -> dict[str, str]:
     fig, (ax_a, ax_h) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     if params is not None:
         try:
-            from ..continuation import amplitude_branch
-            from ..model import AeroelasticModel
+            from aeroelastic_twin.nonlinear.continuation import amplitude_branch
+            from aeroelastic_twin.physics.model import AeroelasticModel
 
             br = amplitude_branch(AeroelasticModel(params), np.linspace(1e-3, 0.2, 200))
             for stable, ls in ((True, "-"), (False, "--")):

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import print_json
-from ..errors import ConfigFileError, ParameterError
-from ..flutter import flutter_speed
-from ..model import AeroelasticModel
-from ..parameters import load_parameters
+from aeroelastic_twin.cli import print_json
+from aeroelastic_twin.errors import ConfigFileError, ParameterError
+from aeroelastic_twin.physics.flutter import flutter_speed
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import load_parameters
 
 
 def register(subparsers) -> None:
@@ -77,14 +77,14 @@ def run(args: argparse.Namespace) -> int:
     model = AeroelasticModel(load_parameters(args.config))
     measured = load_measured(args.measured) if args.measured else None
     if args.method == "continuation":
-        from ..continuation import continue_lco
+        from aeroelastic_twin.nonlinear.continuation import continue_lco
 
         br = continue_lco(model, (lo, hi), points=args.points, harmonics=args.harmonics)
         out = br.to_dict()
         points = br.points
     else:
-        from ..bifurcation import sweep
-        from ..normal_form import hopf_normal_form
+        from aeroelastic_twin.nonlinear.sweep import sweep
+        from aeroelastic_twin.nonlinear.normal_form import hopf_normal_form
 
         speeds = np.linspace(lo, hi, args.points)
         res = sweep(model, speeds, dwell=args.dwell, window=min(10.0, args.dwell / 2))
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
             for p in out["branch"]:
                 w.writerow([p[k] for k in keys])
     if args.plot:
-        from ..bifurcation import plot_branch
+        from aeroelastic_twin.nonlinear.sweep import plot_branch
 
         plot_branch(points, args.plot, measured=measured,
                     title=f"{model.params.name}: {args.method}")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..cli import print_json
+from aeroelastic_twin.cli import print_json
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -37,14 +37,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def load_measured(path: str, controlled: str = "auto"):
     """A MeasuredExperiment from a bag folder or a summary file."""
-    from ..features import experiment_from_session, load_summary
+    from aeroelastic_twin.discrepancy.features import experiment_from_session, load_summary
 
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"measured data {p} not found.")
     if p.is_file() and p.suffix.lower() in (".yaml", ".yml", ".csv"):
         return load_summary(p)
-    from ..bagio import read_session
+    from aeroelastic_twin.bags.bagio import read_session
 
     session = read_session(p, require=("pitch", "airspeed"))
     ctl = None if controlled == "auto" else controlled == "yes"
@@ -52,10 +52,10 @@ def load_measured(path: str, controlled: str = "auto"):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..discrepancy import DiagnoseSettings, diagnose
-    from ..features import merge_experiments
-    from ..parameters import load_parameters
-    from ..report import write_report
+    from aeroelastic_twin.discrepancy.workflow import DiagnoseSettings, diagnose
+    from aeroelastic_twin.discrepancy.features import merge_experiments
+    from aeroelastic_twin.physics.parameters import load_parameters
+    from aeroelastic_twin.viz.report import write_report
 
     base = load_parameters(args.model)
     exp = merge_experiments([load_measured(m, args.controlled) for m in args.measured])

@@ -4,10 +4,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..errors import NoFlutterError
-from ..flutter import flutter_speed, root_locus
-from ..model import AeroelasticModel
-from ..parameters import load_parameters
+from aeroelastic_twin.errors import NoFlutterError
+from aeroelastic_twin.physics.flutter import flutter_speed, root_locus
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import load_parameters
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cli import print_json
+    from aeroelastic_twin.cli import print_json
 
     params = load_parameters(args.config)
     lo, hi = args.speed_range
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
             results[aero] = exc
     plots = {}
     if args.plot:
-        from ..plotting import plot_damping, plot_root_locus, speeds_for_plot
+        from aeroelastic_twin.viz.plotting import plot_damping, plot_root_locus, speeds_for_plot
 
         out = Path(args.plot)
         out.mkdir(parents=True, exist_ok=True)

@@ -30,9 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .. import bagio
-    from ..cli import print_json
-    from ..lab_import import import_recording, join_sessions, load_mapping
+    from aeroelastic_twin.bags import bagio
+    from aeroelastic_twin.cli import print_json
+    from aeroelastic_twin.session.lab_import import import_recording, join_sessions, load_mapping
 
     mapping = load_mapping(args.mapping)
     inputs = [Path(p) for p in args.inputs]

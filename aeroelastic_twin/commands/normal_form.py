@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli import print_json
-from ..model import AeroelasticModel
-from ..normal_form import hopf_normal_form
-from ..parameters import load_parameters
+from aeroelastic_twin.cli import print_json
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.nonlinear.normal_form import hopf_normal_form
+from aeroelastic_twin.physics.parameters import load_parameters
 
 
 def register(subparsers) -> None:

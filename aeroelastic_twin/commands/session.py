@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
+from aeroelastic_twin.errors import ParameterError
 
 #: Default schedule: (speed m/s, dwell s); the last dwell is above flutter.
 # 40 s dwells: the estimator identifies from >= 20 s after each pluck; 3 mm plucks keep
@@ -96,10 +96,10 @@ def _write_params(path: Path, node: str, values: dict) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..flutter import flutter_speed
-    from ..model import AeroelasticModel
-    from ..parameters import load_parameters
-    from ..resources import config_path
+    from aeroelastic_twin.physics.flutter import flutter_speed
+    from aeroelastic_twin.physics.model import AeroelasticModel
+    from aeroelastic_twin.physics.parameters import load_parameters
+    from aeroelastic_twin.resources import config_path
 
     speeds, dwells = _schedule(args)
     params = load_parameters(args.config)
@@ -156,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
         start("simulator")
         print(f"session: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {duration:g} s of tunnel time at "
               f"{args.time_factor:g}x (about {wall_expected:.0f} s), output {out}/", file=sys.stderr)
-        from ..progress import progress
+        from aeroelastic_twin.progress import progress
         bar = progress(range(int(math.ceil(wall_expected)) + 1), desc="session (wall s)")
         it = iter(bar)
         deadline = wall0 + wall_expected + 120.0
@@ -184,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
     (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2))
     (out / "report.md").write_text(report_markdown(summary))
     if args.json:
-        from ..cli import print_json
+        from aeroelastic_twin.cli import print_json
         print_json(summary)
     else:
         print(text_summary(summary))
@@ -211,7 +211,7 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
 
 
 def _clean(obj):
-    from ..cli import _jsonable
+    from aeroelastic_twin.cli import _jsonable
     return _jsonable(obj)
 
 
@@ -225,11 +225,11 @@ def _amplitude(x: np.ndarray) -> float:
 
 def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
     """Numbers of the session: truth from the model, estimates from the bag."""
-    from ..bagio import iter_raw, read_session, typestore
-    from ..errors import NoFlutterError
-    from ..flutter import flutter_speed
-    from ..model import AeroelasticModel
-    from ..ros_common import ESTIMATE_LAYOUT
+    from aeroelastic_twin.bags.bagio import iter_raw, read_session, typestore
+    from aeroelastic_twin.errors import NoFlutterError
+    from aeroelastic_twin.physics.flutter import flutter_speed
+    from aeroelastic_twin.physics.model import AeroelasticModel
+    from aeroelastic_twin.nodes.ros_common import ESTIMATE_LAYOUT
 
     s: dict = {"output": str(out), "config": params.name, "schedule_speeds_mps": speeds,
                "schedule_dwells_s": dwells, "time_factor": args.time_factor, "exit_codes": codes}
@@ -292,7 +292,7 @@ def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
         s["lco_onset_detected_at_s"] = float(arr[onset, 0][0]) if onset.any() else float("nan")
         s["last_flutter_margin"] = last["flutter_margin"]
         try:  # an overview a person reads faster than the table
-            from ..plotting import plot_session
+            from aeroelastic_twin.viz.plotting import plot_session
 
             series = {"airspeed": (data.airspeed.t, data.airspeed.values["U"]),
                       "alpha": (data.pitch.t, data.pitch.values["alpha"]),

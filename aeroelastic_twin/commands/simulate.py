@@ -19,7 +19,7 @@ import argparse
 import math
 from pathlib import Path
 
-from ..errors import ConfigFileError, ParameterError
+from aeroelastic_twin.errors import ConfigFileError, ParameterError
 
 #: Simulated seconds per block written (bounds memory on long sessions).
 BLOCK_S = 20.0
@@ -52,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def parse_schedule(text: str):
     """A SpeedSchedule from a YAML file path or the shorthand described in the module doc."""
-    from ..schedule import SpeedSchedule
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
 
     path = Path(text)
     if path.suffix in (".yaml", ".yml") or path.is_file():
@@ -103,10 +103,10 @@ def simulate_to_bag(params, schedule, out: Path, *, turbulence: float = 0.0,
 
     import numpy as np
 
-    from .. import bagio
-    from ..progress import progress
-    from ..rig_simulator import RigSimulator
-    from ..sensors import SensorConfig
+    from aeroelastic_twin.bags import bagio
+    from aeroelastic_twin.progress import progress
+    from aeroelastic_twin.rig.simulator import RigSimulator
+    from aeroelastic_twin.rig.sensors import SensorConfig
 
     sensors = sensors or SensorConfig()
     sim = RigSimulator(params, sensors, schedule, turbulence_intensity_mps=turbulence,
@@ -140,8 +140,8 @@ def simulate_to_bag(params, schedule, out: Path, *, turbulence: float = 0.0,
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cli import print_json
-    from ..parameters import load_parameters
+    from aeroelastic_twin.cli import print_json
+    from aeroelastic_twin.physics.parameters import load_parameters
 
     params = load_parameters(args.config)
     schedule = parse_schedule(args.schedule)

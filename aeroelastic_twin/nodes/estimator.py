@@ -1,5 +1,5 @@
 """``estimator`` node: live flutter margin and LCO prediction, a shell around
-:class:`aeroelastic_twin.online.OnlineEstimator`.
+:class:`aeroelastic_twin.estimation.online.OnlineEstimator`.
 
 Samples are buffered per topic and handed to the estimator in sample-time order: at each
 boundary T = n * update_period_s, once every sensor stream has delivered its samples up
@@ -27,10 +27,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-from ..errors import ParameterError
-from ..online import EstimatorConfig, OnlineEstimator
-from ..parameters import load_parameters
-from ..ros_common import (CONTROL_QOS, DATA_QOS, DATA_SUB_QOS, ESTIMATE_LAYOUT, ParamSpec, accept, declare,
+from aeroelastic_twin.errors import ParameterError
+from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
+from aeroelastic_twin.physics.parameters import load_parameters
+from aeroelastic_twin.nodes.ros_common import (CONTROL_QOS, DATA_QOS, DATA_SUB_QOS, ESTIMATE_LAYOUT, ParamSpec, accept, declare,
                           guarded_main, parse_cli, refuse, run_node, stamp, stamp_ns)
 
 LEVEL_CODES = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,

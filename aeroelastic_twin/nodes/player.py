@@ -1,6 +1,6 @@
 """``player`` node: replays a rosbag2 folder onto its topics, at real time or ``rate`` x.
 
-Messages are read with :func:`aeroelastic_twin.bagio.iter_raw` (time order) and published
+Messages are read with :func:`aeroelastic_twin.bags.bagio.iter_raw` (time order) and published
 as the recorded CDR bytes, so header stamps (the sample times) are preserved exactly.
 Pacing follows the bag's receive timestamps: a message recorded d seconds after the first
 is published d / rate seconds after the start. ``/clock`` is replayed if the bag has it;
@@ -18,9 +18,9 @@ from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 
-from ..bagio import bag_topics, iter_raw
-from ..errors import ParameterError
-from ..ros_common import (CONTROL_QOS, DATA_QOS, ParamSpec, declare, guarded_main, parse_cli,
+from aeroelastic_twin.bags.bagio import bag_topics, iter_raw
+from aeroelastic_twin.errors import ParameterError
+from aeroelastic_twin.nodes.ros_common import (CONTROL_QOS, DATA_QOS, ParamSpec, declare, guarded_main, parse_cli,
                           resolve_ros_type, run_node, stamp)
 
 GLOBAL_TOPICS = ("/clock", "/diagnostics", "/rosout", "/parameter_events")

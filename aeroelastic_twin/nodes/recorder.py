@@ -1,7 +1,7 @@
 """``recorder`` node: writes the twin's topics to a rosbag2 folder (MCAP or SQLite3).
 
 Raw subscriptions (clean CDR bytes, no deserialisation; DESIGN.md) on the EventsExecutor,
-written with :class:`aeroelastic_twin.bagio.BagWriter` (rosbags). Each message is stamped
+written with :class:`aeroelastic_twin.bags.bagio.BagWriter` (rosbags). Each message is stamped
 with its receive time on the node's clock (ROS time: wall time, or /clock with
 ``use_sim_time``), as ``ros2 bag record`` does; the sample time stays in the header.
 
@@ -18,8 +18,8 @@ from typing import Any
 
 from rclpy.node import Node
 
-from ..bagio import BagWriter
-from ..ros_common import (CLOCK_TOPIC, DATA_SUB_QOS, DIAGNOSTICS_TOPIC, ESTIMATOR_TOPICS,
+from aeroelastic_twin.bags.bagio import BagWriter
+from aeroelastic_twin.nodes.ros_common import (CLOCK_TOPIC, DATA_SUB_QOS, DIAGNOSTICS_TOPIC, ESTIMATOR_TOPICS,
                           SENSOR_TOPICS, ParamSpec, declare, guarded_main, parse_cli,
                           resolve_ros_type, run_node)
 
@@ -75,7 +75,7 @@ class RecorderNode(Node):
         topics = [str(t) for t in v["topics"]]
         unknown = [t for t in topics if t not in DEFAULT_TOPICS]
         if unknown:
-            from ..errors import ParameterError
+            from aeroelastic_twin.errors import ParameterError
             raise ParameterError(f"topics: {unknown} are not known topics; known: {list(DEFAULT_TOPICS)}.")
         self.bag = BagWriter(output, storage=str(v["storage"]))
         self.bag.open()

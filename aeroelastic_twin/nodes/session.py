@@ -9,7 +9,7 @@ import sys
 
 
 def main(args: list[str] | None = None) -> int:
-    from ..cli import main as cli_main
+    from aeroelastic_twin.cli import main as cli_main
 
     argv = list(sys.argv[1:] if args is None else args)
     if "--ros-args" in argv:  # ros2 run may append ROS arguments; the session has none

@@ -1,4 +1,4 @@
-"""``simulator`` node: the rig's sensors, live, from :class:`~aeroelastic_twin.rig_simulator.RigSimulator`.
+"""``simulator`` node: the rig's sensors, live, from :class:`~aeroelastic_twin.rig.simulator.RigSimulator`.
 
 A timer paces the simulation against the wall clock (times ``time_factor``), but the
 samples themselves come from the step counter: at each tick every sample that is due is
@@ -22,12 +22,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
 
-from ..errors import ParameterError
-from ..parameters import load_parameters
-from ..rig_simulator import RigSimulator, SampleBlock
-from ..schedule import SpeedSchedule
-from ..sensors import SensorConfig
-from ..ros_common import (CONTROL_QOS, DATA_QOS, ParamSpec, SampleClock, accept, declare,
+from aeroelastic_twin.errors import ParameterError
+from aeroelastic_twin.physics.parameters import load_parameters
+from aeroelastic_twin.rig.simulator import RigSimulator, SampleBlock
+from aeroelastic_twin.rig.schedule import SpeedSchedule
+from aeroelastic_twin.rig.sensors import SensorConfig
+from aeroelastic_twin.nodes.ros_common import (CONTROL_QOS, DATA_QOS, ParamSpec, SampleClock, accept, declare,
                           guarded_main, parse_cli, refuse, run_node, stamp)
 
 SPECS: tuple[ParamSpec, ...] = (

@@ -1,0 +1,646 @@
+"""Named features of an experiment, measured or simulated, with noise-aware uncertainty.
+
+An experiment is data (:class:`MeasuredExperiment`): constant-speed segments, each a
+sampled pitch and plunge record that starts from a known state (a pluck, or the
+measured state), optionally tagged as an LCO held by feedback control (CBC, the
+Bristol rig) or as part of an up/down sweep; plus summary values where no time series
+exist (flutter speed and frequency, LCO amplitudes per speed, as in the paper's Table 2).
+
+Features are computed identically on measured data and on the model's replay, so any
+bias of the estimators cancels. For each segment and signal (``h`` in m, ``alpha`` in
+rad) the record is cut into ``n_windows`` equal windows; in each window a truncated
+Fourier series at the dominant frequency (harmonics 1..3 plus a mean) is fitted by
+least squares. Feature kinds:
+
+``mean`` (m or rad), ``amplitude`` (first-harmonic amplitude, m or rad), ``frequency``
+(Hz), ``even`` and ``odd`` (2nd and 3rd harmonic amplitude over the first, -), and per
+segment ``damping`` (decay rate of the envelope as a damping ratio, -, from the first
+and last valid window) for free responses. Summary kinds: ``flutter_speed`` (m/s),
+``flutter_frequency`` (Hz), ``lco_amplitude`` (m or rad) per speed and branch.
+Sweep kinds (free segments tagged ``direction`` 'up' and 'down' at nearly the same
+speeds, :func:`hysteresis_features`): ``hysteresis_amplitude`` (late first-harmonic
+amplitude of the down-sweep record minus the up-sweep one, per speed and signal, m or
+rad), ``hysteresis_width`` (m/s, speed span where the down sweep sustains an LCO and
+the up sweep does not) and ``lco_lowest_speed`` (m/s, lowest speed of a sustained LCO
+among the free records, i.e. how far LCOs reach below the up-sweep onset).
+
+Each :class:`Feature` carries its uncertainty ``sigma`` (same unit), from the fit
+residual (sensor noise and turbulence) and a relative floor, so that a difference can
+be judged against the noise: z = (model - measured) / sigma.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from aeroelastic_twin.errors import DataError, ParameterError
+from aeroelastic_twin.nonlinear.lco import spectral_frequency
+
+SIGNALS = ("h", "alpha")
+SIGNAL_UNITS = {"h": "m", "alpha": "rad"}
+BRANCHES = ("stable", "unstable")
+
+# Relative floors of feature uncertainty: what two nominally equal records of a
+# turbulent tunnel differ by even with perfect sensors (documented in docs/discrepancy.md).
+REL_FLOOR = {"amplitude": 0.01, "mean": 0.005, "frequency": 0.001, "even": 0.005, "odd": 0.005,
+             "damping": 0.05, "lco_amplitude": 0.03}
+# A window is used only when its first harmonic stands this far above the fit residual.
+MIN_SNR = 5.0
+#: Kinds that describe the whole experiment, not one speed: never held out by speed.
+GLOBAL_KINDS = ("flutter_speed", "flutter_frequency", "hysteresis_width", "lco_lowest_speed")
+#: Kinds of :func:`hysteresis_features` (computed from the free sweep records together).
+HYSTERESIS_KINDS = ("hysteresis_amplitude", "hysteresis_width", "lco_lowest_speed")
+#: A record sustains an LCO when its last valid window keeps this fraction of the first
+#: window's pitch amplitude (as the ``sustained`` signature of the report).
+SUSTAINED_RATIO = 0.8
+
+
+# --------------------------------------------------------------------------------------
+# experiment as data
+@dataclass(frozen=True)
+class MeasuredSegment:
+    """One constant-speed record.
+
+    Attributes
+    ----------
+    speed_mps : tunnel speed U (m/s).
+    t_alpha, alpha : pitch sample stamps (s, from the segment start) and pitch (rad).
+    t_h, h : plunge sample stamps (s) and plunge (m, positive down); may be empty.
+    start_state : (h m, h' m/s, alpha rad, alpha' rad/s) at t = 0 as the rig held it,
+        or None (then taken from the first samples).
+    pluck_h_m : plunge release height (m) applied at t = 0 with everything else at rest,
+        or None. Takes precedence over start_state when both are given.
+    controlled : True when the record is an LCO held by feedback (control-based
+        continuation); such a segment cannot be replayed open loop and is compared with
+        the model's LCO branch instead.
+    branch : 'stable' or 'unstable' for controlled LCOs (None otherwise).
+    direction : 'up' or 'down' for a sweep, or None.
+    label : free text (file name, time in session).
+    """
+
+    speed_mps: float
+    t_alpha: np.ndarray
+    alpha: np.ndarray
+    t_h: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    h: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    start_state: tuple[float, float, float, float] | None = None
+    pluck_h_m: float | None = None
+    controlled: bool = False
+    branch: str | None = None
+    direction: str | None = None
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.speed_mps, (int, float)) and math.isfinite(self.speed_mps)
+                and self.speed_mps >= 0):
+            raise ParameterError(f"segment.speed_mps = {self.speed_mps!r} m/s: must be finite and >= 0.")
+        for tn, xn in (("t_alpha", "alpha"), ("t_h", "h")):
+            t = np.asarray(getattr(self, tn), dtype=float)
+            x = np.asarray(getattr(self, xn), dtype=float)
+            if t.shape != x.shape or t.ndim != 1:
+                raise DataError(f"segment at {self.speed_mps} m/s: {tn} and {xn} must be 1-D arrays of "
+                                f"equal length, got {t.shape} and {x.shape}.")
+            if t.size and (not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0)):
+                raise DataError(f"segment at {self.speed_mps} m/s: {tn} (s) must be finite and increasing.")
+            object.__setattr__(self, tn, t)
+            object.__setattr__(self, xn, x)
+        if self.alpha.size == 0 and self.h.size == 0:
+            raise DataError(f"segment at {self.speed_mps} m/s has neither pitch nor plunge samples.")
+        if self.branch is not None and self.branch not in BRANCHES:
+            raise ParameterError(f"segment.branch = {self.branch!r}: expected 'stable' or 'unstable'.")
+        if self.direction is not None and self.direction not in ("up", "down"):
+            raise ParameterError(f"segment.direction = {self.direction!r}: expected 'up' or 'down'.")
+
+    @property
+    def duration_s(self) -> float:
+        ends = [t[-1] for t in (self.t_alpha, self.t_h) if t.size]
+        return float(max(ends))
+
+    def signal(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(t s, x) of signal ``h`` (m) or ``alpha`` (rad)."""
+        if name == "h":
+            return self.t_h, self.h
+        if name == "alpha":
+            return self.t_alpha, self.alpha
+        raise ParameterError(f"signal {name!r}: expected one of {SIGNALS}.")
+
+
+@dataclass(frozen=True)
+class LcoPoint:
+    """A measured limit cycle from a summary (no time series).
+
+    Attributes
+    ----------
+    speed_mps : U (m/s). plunge_amplitude_m, pitch_amplitude_rad : amplitudes (m, rad;
+    NaN when not given). frequency_hz : LCO frequency (Hz, NaN if not given).
+    branch : 'stable' or 'unstable'.
+    """
+
+    speed_mps: float
+    plunge_amplitude_m: float = math.nan
+    pitch_amplitude_rad: float = math.nan
+    frequency_hz: float = math.nan
+    branch: str = "stable"
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.speed_mps) or self.speed_mps <= 0:
+            raise ParameterError(f"lco.speed_mps = {self.speed_mps!r} m/s: must be positive.")
+        if self.branch not in BRANCHES:
+            raise ParameterError(f"lco.branch = {self.branch!r}: expected 'stable' or 'unstable'.")
+
+
+@dataclass(frozen=True)
+class MeasuredExperiment:
+    """What was measured: segments (time series) and/or summary values.
+
+    Attributes
+    ----------
+    segments : constant-speed records. lco_points : summary LCOs.
+    flutter_speed_mps : measured flutter speed (m/s) or None; flutter_speed_range_mps:
+    (low, high) bracket (m/s) or None. flutter_frequency_hz : (Hz) or None.
+    name, source : provenance.
+    """
+
+    segments: tuple[MeasuredSegment, ...] = ()
+    lco_points: tuple[LcoPoint, ...] = ()
+    flutter_speed_mps: float | None = None
+    flutter_speed_range_mps: tuple[float, float] | None = None
+    flutter_frequency_hz: float | None = None
+    name: str = "experiment"
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "segments", tuple(self.segments))
+        object.__setattr__(self, "lco_points", tuple(self.lco_points))
+        if not (self.segments or self.lco_points or self.flutter_speed_mps):
+            raise DataError(f"experiment {self.name!r} holds no segments and no summary values.")
+
+    @property
+    def speeds(self) -> list[float]:
+        """Distinct speeds of segments and LCO points (m/s), sorted."""
+        s = {round(seg.speed_mps, 6) for seg in self.segments}
+        s |= {round(p.speed_mps, 6) for p in self.lco_points}
+        return sorted(s)
+
+    def select(self, speeds: Iterable[float] | None, tol: float = 1e-3) -> "MeasuredExperiment":
+        """The experiment restricted to segments/LCO points at ``speeds`` (m/s)."""
+        if speeds is None:
+            return self
+        want = np.asarray(list(speeds), dtype=float)
+
+        def keep(u: float) -> bool:
+            return bool(want.size and np.min(np.abs(want - u)) <= tol)
+
+        return replace(self, segments=tuple(s for s in self.segments if keep(s.speed_mps)),
+                       lco_points=tuple(p for p in self.lco_points if keep(p.speed_mps)))
+
+
+# --------------------------------------------------------------------------------------
+# features
+@dataclass(frozen=True)
+class Feature:
+    """One named number of an experiment.
+
+    name : unique key, e.g. ``seg02.alpha.amplitude.w1``. kind : feature kind (see module
+    docstring). signal : 'h', 'alpha' or ''. speed_mps : where it was measured (m/s).
+    value, sigma : the number and its uncertainty (unit of the kind). scale : a natural
+    magnitude for relative errors (same unit). window : window index or -1.
+    """
+
+    name: str
+    kind: str
+    signal: str
+    speed_mps: float
+    value: float
+    sigma: float
+    scale: float
+    window: int = -1
+
+
+@dataclass(frozen=True)
+class WindowFit:
+    """Harmonic fit of one window: mean, first-harmonic amplitude, frequency (Hz),
+    harmonic amplitudes 1..3, residual RMS and number of cycles."""
+
+    mean: float
+    amplitude: float
+    frequency_hz: float
+    harmonics: tuple[float, float, float]
+    residual_rms: float
+    cycles: float
+
+    @property
+    def snr(self) -> float:
+        return self.amplitude / max(self.residual_rms, 1e-300)
+
+
+def _harmonic_design(t: np.ndarray, f: float, n_harm: int = 3, modulated: bool = True) -> np.ndarray:
+    """Columns: mean, harmonics 1..n_harm and, if ``modulated``, a first harmonic growing
+    linearly in t (t centred on the window) so that a decay within the window leaves no
+    residual. The frequency search uses the unmodulated set: a linear-in-t harmonic would
+    absorb a small frequency error as a phase drift."""
+    w = 2 * np.pi * f * t
+    cols = [np.ones_like(t)]
+    for k in range(1, n_harm + 1):
+        cols += [np.cos(k * w), np.sin(k * w)]
+    if modulated:
+        cols += [t * np.cos(w), t * np.sin(w)]
+    return np.stack(cols, axis=1)
+
+
+def fit_window(t: np.ndarray, x: np.ndarray, f_min: float = 0.3, f_max: float = 40.0) -> WindowFit:
+    """Least-squares fit of mean + 3 harmonics at the refined dominant frequency.
+
+    The spectral peak comes from :func:`aeroelastic_twin.nonlinear.lco.spectral_frequency`; it is
+    refined by three parabolic steps on the fit residual, so it is not limited to the FFT
+    grid.
+    """
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if t.size < 16:
+        raise DataError(f"window of {t.size} samples is too short for a harmonic fit (need 16).")
+    tc = t - 0.5 * (t[0] + t[-1])  # centred: fitted values are those at mid-window
+    T = float(tc[-1] - tc[0])
+    f0, _prominence = spectral_frequency(x, 1.0 / float(np.median(np.diff(tc))), f_min)
+    if not math.isfinite(f0) or f0 > f_max:
+        return WindowFit(float(x.mean()), 0.0, math.nan, (0.0, 0.0, 0.0), float(x.std()), 0.0)
+
+    def rss(f: float) -> float:
+        A = _harmonic_design(tc, f, modulated=False)
+        c, *_ = np.linalg.lstsq(A, x, rcond=None)
+        r = x - A @ c
+        return float(r @ r)
+
+    # Parabolic refinements of the residual around the peak (a few lstsq solves).
+    f, step = f0, 0.15 / max(T, 1e-9)
+    for _ in range(3):
+        e = [rss(f - step), rss(f), rss(f + step)]
+        den = e[0] - 2 * e[1] + e[2]
+        if den > 0:
+            f = f + float(np.clip(0.5 * (e[0] - e[2]) / den, -1.0, 1.0)) * step
+        step *= 0.25
+    A = _harmonic_design(tc, f)
+    c, *_ = np.linalg.lstsq(A, x, rcond=None)
+    r = x - A @ c
+    harm = tuple(float(math.hypot(c[2 * k - 1], c[2 * k])) for k in (1, 2, 3))
+    return WindowFit(mean=float(c[0]), amplitude=harm[0], frequency_hz=f, harmonics=harm,
+                     residual_rms=float(np.sqrt(np.mean(r * r))), cycles=f * T)
+
+
+def _windows(t: np.ndarray, n_windows: int, skip_s: float) -> list[np.ndarray]:
+    """Index arrays of ``n_windows`` equal windows after ``skip_s`` seconds."""
+    if t.size == 0:
+        return []
+    start, end = t[0] + skip_s, t[-1]
+    edges = np.linspace(start, end, n_windows + 1)
+    out = []
+    for i in range(n_windows):
+        idx = np.nonzero((t >= edges[i]) & (t < edges[i + 1] if i < n_windows - 1 else t <= end))[0]
+        out.append(idx)
+    return out
+
+
+def segment_features(seg: MeasuredSegment, index: int, *, n_windows: int = 4,
+                     skip_s: float = 0.25, signals: Sequence[str] = SIGNALS) -> list[Feature]:
+    """Windowed features of one free (or controlled) segment, see the module docstring.
+
+    Windows whose first harmonic is below MIN_SNR times the fit residual give only a
+    ``mean`` feature (an amplitude lost in noise carries no frequency or shape).
+    """
+    out: list[Feature] = []
+    tag = f"seg{index:02d}"
+    U = seg.speed_mps
+    for sig in signals:
+        t, x = seg.signal(sig)
+        if t.size < 64:
+            continue
+        fits = [fit_window(t[i], x[i]) for i in _windows(t, n_windows, skip_s) if i.size >= 16]
+        if not fits:
+            continue
+        ref = max(max(f.amplitude for f in fits), 1e-12)
+        for w, f in enumerate(fits):
+            cyc = max(f.cycles, 1.0)
+            noise = f.residual_rms / math.sqrt(cyc)
+            base = f"{tag}.{sig}"
+            out.append(Feature(f"{base}.mean.w{w}", "mean", sig, U, f.mean,
+                               noise + REL_FLOOR["mean"] * ref, ref, w))
+            if f.snr < MIN_SNR:
+                continue
+            s_amp = noise + REL_FLOOR["amplitude"] * f.amplitude
+            out.append(Feature(f"{base}.amplitude.w{w}", "amplitude", sig, U, f.amplitude, s_amp, ref, w))
+            T = cyc / f.frequency_hz
+            s_f = (s_amp / f.amplitude) * math.sqrt(3.0) / (math.pi * T) + REL_FLOOR["frequency"] * f.frequency_hz
+            out.append(Feature(f"{base}.frequency.w{w}", "frequency", sig, U, f.frequency_hz, s_f,
+                               f.frequency_hz, w))
+            for kind, k in (("even", 1), ("odd", 2)):
+                ratio = f.harmonics[k] / f.amplitude
+                out.append(Feature(f"{base}.{kind}.w{w}", kind, sig, U, ratio,
+                                   s_amp / f.amplitude + REL_FLOOR[kind], 1.0, w))
+        if not seg.controlled:
+            good = [(w, f) for w, f in enumerate(fits) if f.snr >= MIN_SNR]
+            if len(good) >= 2:
+                (w0, f0), (w1, f1) = good[0], good[-1]
+                dt = (w1 - w0) * (t[-1] - t[0] - skip_s) / n_windows
+                omega = 2 * math.pi * 0.5 * (f0.frequency_hz + f1.frequency_hz)
+                zeta = math.log(f0.amplitude / f1.amplitude) / (omega * dt)
+                s = (math.hypot(f0.residual_rms / f0.amplitude, f1.residual_rms / f1.amplitude)
+                     / (omega * dt) + REL_FLOOR["damping"] * abs(zeta) + 1e-4)
+                out.append(Feature(f"{tag}.{sig}.damping", "damping", sig, U, zeta, s,
+                                   max(abs(zeta), 1e-3)))
+    return out
+
+
+def _late_amplitude(seg: MeasuredSegment, sig: str, n_windows: int, skip_s: float
+                    ) -> tuple[float, float, bool] | None:
+    """(late first-harmonic amplitude, its sigma, sustained) of one signal of a record.
+
+    Late = the last of ``n_windows`` windows. A silent window (no spectral peak) counts
+    as amplitude 0 with the residual as sigma. Sustained: the last window is above the
+    noise (MIN_SNR) and keeps SUSTAINED_RATIO of the first window's amplitude.
+    """
+    t, x = seg.signal(sig)
+    if t.size < 64:
+        return None
+    wins = [i for i in _windows(t, n_windows, skip_s) if i.size >= 16]
+    if not wins:
+        return None
+    first, last = fit_window(t[wins[0]], x[wins[0]]), fit_window(t[wins[-1]], x[wins[-1]])
+    amp = last.amplitude if math.isfinite(last.frequency_hz) else 0.0
+    sigma = (last.residual_rms / math.sqrt(max(last.cycles, 1.0)) + REL_FLOOR["amplitude"] * amp)
+    sustained = (last.snr >= MIN_SNR and math.isfinite(last.frequency_hz)
+                 and amp >= SUSTAINED_RATIO * first.amplitude)
+    return amp, max(sigma, 1e-12), bool(sustained)
+
+
+def _speed_cells(speeds: Sequence[float]) -> np.ndarray:
+    """Width (m/s) each sorted speed stands for: half the gaps to its neighbours on both
+    sides (an end speed takes its one neighbour's gap on both sides)."""
+    u = np.asarray(sorted(speeds), dtype=float)
+    if u.size == 1:
+        return np.array([max(0.05 * u[0], 0.1)])
+    gaps = np.diff(u)
+    left = np.concatenate([[gaps[0]], gaps])
+    right = np.concatenate([gaps, [gaps[-1]]])
+    return 0.5 * (left + right)
+
+
+def hysteresis_features(exp: MeasuredExperiment, *, n_windows: int = 4, skip_s: float = 0.25,
+                        speed_tol_mps: float = 0.1) -> list[Feature]:
+    """Up/down hysteresis of the free records (see the module docstring).
+
+    Pairs each free 'down' record with the free 'up' record closest in speed (within
+    ``speed_tol_mps``, m/s). Per pair and signal: ``hyst.<sig>.amplitude_difference.U<speed>``
+    = late amplitude down - up (m or rad), sigma the two late-window sigmas in quadrature
+    plus 1 % of the largest late amplitude of that signal. Scalars:
+    ``hysteresis_width`` (m/s) = sum of the speed cells (:func:`_speed_cells`) of the
+    pairs whose down record sustains a pitch LCO while the up record does not, sigma half
+    the mean cell (the speed resolution of the sweep); ``lco_lowest_speed`` (m/s) = lowest
+    speed of any free record sustaining a pitch LCO, or the highest free speed plus one
+    cell when none does, sigma half the mean cell. Empty without an up/down pair.
+    Deterministic in the records, so measured data and model replays give the same names.
+    """
+    free = [s for s in exp.segments if not s.controlled]
+    ups = [s for s in free if s.direction == "up"]
+    downs = [s for s in free if s.direction == "down"]
+    pairs: list[tuple[float, MeasuredSegment, MeasuredSegment]] = []
+    for d in downs:
+        if not ups:
+            break
+        u = min(ups, key=lambda s: abs(s.speed_mps - d.speed_mps))
+        if abs(u.speed_mps - d.speed_mps) <= speed_tol_mps:
+            pairs.append((0.5 * (u.speed_mps + d.speed_mps), u, d))
+    if not pairs:
+        return []
+    pairs.sort(key=lambda p: p[0])
+    late = {id(s): {sig: _late_amplitude(s, sig, n_windows, skip_s) for sig in SIGNALS} for s in free}
+    out: list[Feature] = []
+    for sig in SIGNALS:
+        vals = [v[sig][0] for v in late.values() if v[sig] is not None]
+        ref = max(max(vals, default=0.0), 1e-12)
+        for U, up, dn in pairs:
+            a_u, a_d = late[id(up)][sig], late[id(dn)][sig]
+            if a_u is None or a_d is None:
+                continue
+            out.append(Feature(f"hyst.{sig}.amplitude_difference.U{U:.3f}", "hysteresis_amplitude", sig, U,
+                               a_d[0] - a_u[0], math.hypot(a_d[1], a_u[1]) + REL_FLOOR["amplitude"] * ref,
+                               ref))
+
+    def sustained(s: MeasuredSegment) -> bool | None:
+        v = late[id(s)]["alpha"] or late[id(s)]["h"]
+        return None if v is None else v[2]
+
+    pair_speeds = [U for U, _, _ in pairs]
+    cells = _speed_cells(pair_speeds)
+    res = 0.5 * float(np.mean(cells))
+    width = sum(c for c, (_, up, dn) in zip(cells, pairs) if sustained(dn) and sustained(up) is False)
+    span = float(pair_speeds[-1] - pair_speeds[0] + np.mean(cells))
+    U_mid = float(np.mean(pair_speeds))
+    out.append(Feature("hysteresis_width", "hysteresis_width", "", U_mid, float(width), res, span))
+    free_speeds = sorted({s.speed_mps for s in free})
+    cell_all = 0.5 * float(np.mean(_speed_cells(free_speeds)))
+    lco_speeds = [s.speed_mps for s in free if sustained(s)]
+    lowest = min(lco_speeds) if lco_speeds else free_speeds[-1] + 2 * cell_all
+    out.append(Feature("lco_lowest_speed", "lco_lowest_speed", "", float(lowest), float(lowest), cell_all,
+                       float(free_speeds[-1])))
+    return out
+
+
+def summary_features(exp: MeasuredExperiment) -> list[Feature]:
+    """Features of the summary values (flutter point, LCO amplitudes per speed)."""
+    out: list[Feature] = []
+    if exp.flutter_speed_mps:
+        U = float(exp.flutter_speed_mps)
+        lo, hi = exp.flutter_speed_range_mps or (U * 0.995, U * 1.005)
+        out.append(Feature("flutter_speed", "flutter_speed", "", U, U, max(0.5 * (hi - lo), 1e-6), U))
+        if exp.flutter_frequency_hz:
+            f = float(exp.flutter_frequency_hz)
+            out.append(Feature("flutter_frequency", "flutter_frequency", "", U, f, 0.01 * f, f))
+    out.extend(lco_point_features(exp.lco_points))
+    return out
+
+
+def lco_point_features(points: Sequence[LcoPoint]) -> list[Feature]:
+    """LCO amplitude features of summary points, one per signal given."""
+    out: list[Feature] = []
+    ref = {"h": max([p.plunge_amplitude_m for p in points if math.isfinite(p.plunge_amplitude_m)] or [1.0]),
+           "alpha": max([p.pitch_amplitude_rad for p in points if math.isfinite(p.pitch_amplitude_rad)] or [1.0])}
+    for i, p in enumerate(points):
+        for sig, v in (("h", p.plunge_amplitude_m), ("alpha", p.pitch_amplitude_rad)):
+            if math.isfinite(v):
+                out.append(Feature(f"lco{i:02d}.{p.branch}.{sig}.amplitude", "lco_amplitude", sig,
+                                   p.speed_mps, v, REL_FLOOR["lco_amplitude"] * max(v, 0.05 * ref[sig]),
+                                   ref[sig]))
+    return out
+
+
+def controlled_lco_points(exp: MeasuredExperiment, n_windows: int = 4) -> list[LcoPoint]:
+    """LCO points from controlled (CBC) segments: mean first-harmonic amplitudes, frequency."""
+    pts = []
+    for seg in exp.segments:
+        if not seg.controlled:
+            continue
+        amp = {}
+        freq = math.nan
+        for sig in SIGNALS:
+            t, x = seg.signal(sig)
+            if t.size < 64:
+                amp[sig] = math.nan
+                continue
+            fits = [fit_window(t[i], x[i]) for i in _windows(t, n_windows, 0.0) if i.size >= 16]
+            amp[sig] = float(np.mean([f.amplitude for f in fits]))
+            if sig == "alpha" or not math.isfinite(freq):
+                freq = float(np.mean([f.frequency_hz for f in fits]))
+        pts.append(LcoPoint(seg.speed_mps, amp["h"], amp["alpha"], freq, seg.branch or "stable"))
+    return pts
+
+
+def experiment_features(exp: MeasuredExperiment, *, n_windows: int = 4) -> list[Feature]:
+    """All features: windowed features of free segments, up/down hysteresis of free
+    sweeps (when both directions exist), then summary and CBC LCOs."""
+    out: list[Feature] = []
+    for i, seg in enumerate(exp.segments):
+        if not seg.controlled:
+            out.extend(segment_features(seg, i, n_windows=n_windows))
+    out.extend(hysteresis_features(exp, n_windows=n_windows))
+    out.extend(summary_features(exp))
+    cbc = controlled_lco_points(exp, n_windows)
+    if cbc:
+        feats = lco_point_features(cbc)
+        out.extend(replace(f, name="cbc" + f.name[3:]) for f in feats)
+    return out
+
+
+def features_by_name(features: Iterable[Feature]) -> dict[str, Feature]:
+    return {f.name: f for f in features}
+
+
+# --------------------------------------------------------------------------------------
+# summary files
+def _opt_float(d: dict, key: str) -> float:
+    v = d.get(key)
+    return math.nan if v is None or v == "" else float(v)
+
+
+def load_summary(path: str | Path) -> MeasuredExperiment:
+    """Read a measured summary (YAML or CSV).
+
+    YAML layout (units in the key names)::
+
+        name: abdelkefi2013_table2
+        flutter_speed_mps: 10.905          # or give the bracket below
+        flutter_speed_range_mps: [10.89, 10.92]
+        flutter_frequency_hz: 2.63
+        lco:                               # optional
+          - {speed_mps: 14.9, plunge_amplitude_m: 0.0196, branch: stable}
+
+    CSV: columns speed_mps, plunge_amplitude_m, pitch_amplitude_rad, frequency_hz, branch
+    (one LCO per row; missing cells allowed).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"measured summary {p} not found.")
+    if p.suffix.lower() == ".csv":
+        with p.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        if not rows or "speed_mps" not in rows[0]:
+            raise DataError(f"{p}: expected a CSV with a speed_mps column.")
+        pts = tuple(LcoPoint(float(r["speed_mps"]), _opt_float(r, "plunge_amplitude_m"),
+                             _opt_float(r, "pitch_amplitude_rad"), _opt_float(r, "frequency_hz"),
+                             (r.get("branch") or "stable").strip()) for r in rows)
+        return MeasuredExperiment(lco_points=pts, name=p.stem, source=str(p))
+    try:
+        data: Any = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise DataError(f"{p}: not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise DataError(f"{p}: expected a mapping at the top level.")
+    rng = data.get("flutter_speed_range_mps")
+    U = data.get("flutter_speed_mps")
+    if rng is not None:
+        if not (isinstance(rng, (list, tuple)) and len(rng) == 2 and float(rng[0]) <= float(rng[1])):
+            raise DataError(f"{p}: flutter_speed_range_mps = {rng!r}: expected [low, high] in m/s.")
+        rng = (float(rng[0]), float(rng[1]))
+        if U is None:
+            U = 0.5 * (rng[0] + rng[1])
+    lco = data.get("lco") or data.get("lco_points") or []
+    pts = []
+    for i, item in enumerate(lco):
+        if not isinstance(item, dict) or "speed_mps" not in item:
+            raise DataError(f"{p}: lco[{i}] = {item!r}: expected a mapping with speed_mps (m/s).")
+        pts.append(LcoPoint(float(item["speed_mps"]), _opt_float(item, "plunge_amplitude_m"),
+                            _opt_float(item, "pitch_amplitude_rad"), _opt_float(item, "frequency_hz"),
+                            str(item.get("branch", "stable"))))
+    return MeasuredExperiment(
+        lco_points=tuple(pts), flutter_speed_mps=None if U is None else float(U),
+        flutter_speed_range_mps=rng,
+        flutter_frequency_hz=None if data.get("flutter_frequency_hz") is None
+        else float(data["flutter_frequency_hz"]),
+        name=str(data.get("name", p.stem)), source=str(p))
+
+
+# --------------------------------------------------------------------------------------
+# recorded sessions (SessionData from bagio.read_session or the lab importer)
+def experiment_from_session(session: Any, *, controlled: bool | None = None, branch: str | None = None,
+                            min_duration_s: float = 2.0, name: str | None = None) -> MeasuredExperiment:
+    """Constant-speed segments of a recorded session as a MeasuredExperiment.
+
+    ``session`` is a :class:`aeroelastic_twin.session.data.SessionData`. Each segment
+    starts from the measured state: h, h' from the plunge topic and alpha, alpha' from
+    the encoder, averaged over the first 5 ms. ``controlled`` marks LCOs held by
+    control-based continuation; None guesses it from the source name ('cbc' in it),
+    and ``branch`` None takes 'unstable' or 'stable' from the name likewise.
+    """
+    s = session.cleaned()
+    src = str(getattr(s, "source", "") or "")
+    low = Path(src).name.lower() if src else ""
+    if controlled is None:
+        controlled = "cbc" in low
+    if branch is None and controlled:
+        branch = "unstable" if "unstable" in low else "stable"
+    segs = []
+    for seg in s.segments(min_duration_s=min_duration_s):
+        p = s.pitch.window(seg.start_s, seg.end_s)
+        h = s.plunge.window(seg.start_s, seg.end_s)
+        if len(p) < 64 and len(h) < 64:
+            continue
+
+        def first(sig: Any, key: str) -> float:
+            if len(sig) == 0:
+                return 0.0
+            sel = sig.t <= sig.t[0] + 0.005
+            return float(np.mean(sig[key][sel]))
+
+        start = (first(h, "h"), first(h, "h_dot"), first(p, "alpha"), first(p, "alpha_dot"))
+        segs.append(MeasuredSegment(
+            seg.speed_mps, p.t - seg.start_s, p["alpha"], h.t - seg.start_s, h["h"],
+            start_state=None if controlled else start, controlled=bool(controlled),
+            branch=branch if controlled else None, direction=seg.direction,
+            label=f"{Path(src).name or 'session'} {seg.start_s:.1f}-{seg.end_s:.1f} s"))
+    if not segs:
+        raise DataError(f"session {src or '(arrays)'}: no constant-speed segment of at least "
+                        f"{min_duration_s} s with pitch or plunge samples.")
+    return MeasuredExperiment(segments=tuple(segs), name=name or (Path(src).name or "session"), source=src)
+
+
+def merge_experiments(parts: Sequence[MeasuredExperiment], name: str | None = None) -> MeasuredExperiment:
+    """One experiment from several (segments and LCO points concatenated; the first
+    flutter point given wins)."""
+    if not parts:
+        raise DataError("no measured data given.")
+    if len(parts) == 1:
+        return parts[0]
+    fl = next((p for p in parts if p.flutter_speed_mps), None)
+    return MeasuredExperiment(
+        segments=tuple(s for p in parts for s in p.segments),
+        lco_points=tuple(q for p in parts for q in p.lco_points),
+        flutter_speed_mps=fl.flutter_speed_mps if fl else None,
+        flutter_speed_range_mps=fl.flutter_speed_range_mps if fl else None,
+        flutter_frequency_hz=fl.flutter_frequency_hz if fl else None,
+        name=name or "+".join(p.name for p in parts), source="; ".join(p.source for p in parts))

@@ -1,0 +1,355 @@
+"""Output-only modal identification: covariance-driven stochastic subspace identification.
+
+Method: covariance-driven SSI (SSI-cov), B. Peeters and G. De Roeck, "Reference-based
+stochastic subspace identification for output-only modal analysis", Mechanical Systems
+and Signal Processing 13(6):855-878, 1999. The output covariances R_k = E[y_{t+k} y_t^T]
+(k >= 1) of a linear system are R_k = C A^(k-1) G, for turbulence-excited (stationary)
+response and equally for a free decay (the sum over a decaying record has the same
+form), so one algorithm serves both a pluck and tunnel turbulence:
+
+1. block Toeplitz matrix T of R_1 .. R_(2i-1), SVD T = U S V^T;
+2. observability matrix O = U_n S_n^(1/2) for model order n; C = first block row of O,
+   A = pinv(O_up) O_down (shift invariance);
+3. eigenvalues mu of A give continuous-time poles lambda = ln(mu) / dt (1/s), with
+   frequency |Im lambda| / 2 pi (Hz) and damping ratio -Re lambda / |lambda|.
+
+Physical poles are separated from noise poles with a stabilisation check over several
+model orders (or, when the caller knows roughly where the modes are, by nearest
+reference eigenvalue). Uncertainty is the delete-one-segment jackknife of the whole
+estimate (B. Efron, "The jackknife, the bootstrap and other resampling plans", SIAM 1982):
+the record is cut into segments, covariance sums are kept per segment, and the
+identification is repeated with each segment left out.
+
+The aeroelastic modes identified here are the two oscillatory poles of B(U) (plunge-
+and pitch-like); the real aerodynamic lag poles are ignored by construction.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from aeroelastic_twin.errors import DataError, ParameterError
+
+
+@dataclass(frozen=True)
+class ModalIdSettings:
+    """Settings of the SSI-cov identification.
+
+    Attributes
+    ----------
+    block_rows : i, number of block rows of the Toeplitz matrix (lags 1 .. 2i-1 used).
+    orders : model orders (state dimension) tried in the stabilisation check.
+    n_modes : oscillatory modes reported (2 for the pitch-plunge section).
+    f_min_hz, f_max_hz : frequency band of admissible poles (Hz); f_max_hz None = 0.45 fs.
+    max_damping : admissible damping ratios are in (-max_damping, max_damping).
+    n_segments : segments of the jackknife uncertainty estimate (>= 3; 0 disables it).
+    """
+
+    block_rows: int = 30
+    orders: tuple[int, ...] = (8, 10, 12, 14, 16)
+    n_modes: int = 2
+    f_min_hz: float = 0.3
+    f_max_hz: float | None = None
+    max_damping: float = 0.8
+    n_segments: int = 8
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.block_rows, int) or self.block_rows < 2:
+            raise ParameterError(f"block_rows = {self.block_rows!r}: must be an integer >= 2.")
+        if len(self.orders) == 0 or any((not isinstance(n, int)) or n < 2 for n in self.orders):
+            raise ParameterError(f"orders = {self.orders!r}: must be integers >= 2 (states).")
+        if not isinstance(self.n_modes, int) or self.n_modes < 1:
+            raise ParameterError(f"n_modes = {self.n_modes!r}: must be a positive integer.")
+        if min(self.orders) < 2 * self.n_modes:
+            raise ParameterError(f"orders = {self.orders!r}: each must be >= 2 n_modes = "
+                                 f"{2 * self.n_modes} states.")
+        if not (np.isfinite(self.f_min_hz) and self.f_min_hz >= 0):
+            raise ParameterError(f"f_min_hz = {self.f_min_hz!r} Hz: must be finite and >= 0.")
+        if self.f_max_hz is not None and not (np.isfinite(self.f_max_hz)
+                                              and self.f_max_hz > self.f_min_hz):
+            raise ParameterError(f"f_max_hz = {self.f_max_hz!r} Hz: must exceed f_min_hz.")
+        if not (0 < self.max_damping <= 1):
+            raise ParameterError(f"max_damping = {self.max_damping!r}: must be in (0, 1].")
+        if not isinstance(self.n_segments, int) or (self.n_segments != 0 and self.n_segments < 3):
+            raise ParameterError(f"n_segments = {self.n_segments!r}: must be 0 or an integer >= 3.")
+
+
+@dataclass(frozen=True)
+class ModalEstimate:
+    """Identified oscillatory modes, ordered by frequency (lower first).
+
+    Attributes
+    ----------
+    eigenvalues : (n_modes,) complex continuous-time poles (1/s), Im > 0.
+    frequencies_hz : damped frequencies |Im lambda| / 2 pi (Hz).
+    damping_ratios : -Re lambda / |lambda| (-); negative means growing.
+    frequency_std_hz, damping_std : jackknife standard deviations (NaN if not computed).
+    decay_rate_std : standard deviation of -Re lambda (1/s).
+    mode_shapes : (n_outputs, n_modes) complex, output-normalised (largest entry 1).
+    stability : (n_modes,) fraction of the orders in which each mode was found.
+    sample_rate_hz : rate of the analysed samples (Hz). duration_s : record length (s).
+    """
+
+    eigenvalues: np.ndarray
+    frequencies_hz: np.ndarray
+    damping_ratios: np.ndarray
+    frequency_std_hz: np.ndarray
+    damping_std: np.ndarray
+    decay_rate_std: np.ndarray
+    mode_shapes: np.ndarray
+    stability: np.ndarray
+    sample_rate_hz: float
+    duration_s: float
+    method: str = "ssi-cov"
+    jackknife_eigenvalues: np.ndarray = field(default_factory=lambda: np.empty((0, 0), complex))
+
+    @property
+    def decay_rates(self) -> np.ndarray:
+        """-Re lambda (1/s), positive when the mode decays."""
+        return -self.eigenvalues.real
+
+    def to_dict(self) -> dict:
+        return {
+            "method": self.method,
+            "frequencies_hz": self.frequencies_hz.tolist(),
+            "damping_ratios": self.damping_ratios.tolist(),
+            "frequency_std_hz": self.frequency_std_hz.tolist(),
+            "damping_std": self.damping_std.tolist(),
+            "eigenvalues_per_s": [[complex(v).real, complex(v).imag] for v in self.eigenvalues],
+            "stability": self.stability.tolist(),
+            "sample_rate_hz": self.sample_rate_hz,
+            "duration_s": self.duration_s,
+        }
+
+
+# -- covariances ----------------------------------------------------------------------
+def covariance_sums(y: np.ndarray, max_lag: int, n_segments: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Per-segment sums S[s, k] = sum_{t in segment s} y_{t+k} y_t^T, k = 0 .. max_lag.
+
+    ``y`` is (N, l), zero-mean. Only start indices t < N - max_lag are used, the same
+    set for every lag: then the sums are exactly C A^k G for a free decay as well as for
+    stationary response (a lag-dependent count, as in the usual unbiased estimator,
+    would bend a decay's covariance and bias its damping by about 1/record length).
+    Segment s owns a contiguous part of the start indices (t + k may run into the next
+    segment), so summing over segments gives the full-record sum. Returns
+    (S (n_seg, max_lag+1, l, l), counts (n_seg,)).
+    """
+    N, n_out = y.shape
+    n_start = N - max_lag
+    edges = np.linspace(0, n_start, n_segments + 1).astype(int)
+    # lagged[t, p, k] = y_p[t + k]: a view, no copy
+    lagged = np.lib.stride_tricks.sliding_window_view(y, max_lag + 1, axis=0)
+    S = np.empty((n_segments, max_lag + 1, n_out, n_out))
+    for s in range(n_segments):
+        a, b = edges[s], edges[s + 1]
+        S[s] = np.einsum("tpk,tq->kpq", lagged[a:b], y[a:b], optimize=True)
+    return S, np.diff(edges).astype(float)
+
+
+def _toeplitz(R: np.ndarray, i: int) -> np.ndarray:
+    """Block Toeplitz of R_1..R_(2i-1): block (r, c) = R_(i + r - c)."""
+    l = R.shape[1]
+    T = np.empty((i * l, i * l))
+    for r in range(i):
+        for c in range(i):
+            T[r * l:(r + 1) * l, c * l:(c + 1) * l] = R[i + r - c]
+    return T
+
+
+def _poles_all_orders(R: np.ndarray, i: int, orders: tuple[int, ...], dt: float):
+    """Continuous poles and output mode shapes for every order, from one SVD."""
+    l = R.shape[1]
+    T = _toeplitz(R, i)
+    # gesvd: much faster than numpy's gesdd on small matrices when BLAS threads compete
+    U, s, _ = scipy.linalg.svd(T, full_matrices=False, lapack_driver="gesvd", check_finite=False)
+    out = []
+    for n in orders:
+        n = min(n, i * l - l)
+        O = U[:, :n] * np.sqrt(s[:n])
+        A = np.linalg.lstsq(O[:-l], O[l:], rcond=None)[0]
+        C = O[:l]
+        mu, psi = np.linalg.eig(A)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = np.log(mu.astype(complex)) / dt
+        out.append((lam, C @ psi))
+    return out
+
+
+def _admissible(lam: np.ndarray, f_min: float, f_max: float, max_zeta: float) -> np.ndarray:
+    f = lam.imag / (2 * np.pi)
+    zeta = -lam.real / np.abs(lam)
+    return np.isfinite(lam) & (f > f_min) & (f < f_max) & (np.abs(zeta) < max_zeta)
+
+
+def _log_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Relative pole distance |a - b| / |b| (dimensionless), broadcast."""
+    return np.abs(a - b) / np.abs(b)
+
+
+def _select(pole_sets, settings: ModalIdSettings, f_max: float,
+            reference: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pick n_modes physical poles: median over orders of the matched poles.
+
+    Returns (eigenvalues, shapes, stability fraction), eigenvalues sorted by frequency.
+    """
+    cand = []
+    for lam, shapes in pole_sets:
+        ok = _admissible(lam, settings.f_min_hz, f_max, settings.max_damping)
+        cand.append((lam[ok], shapes[:, ok]))
+    n_orders = len(cand)
+    if reference is not None:
+        anchors = np.asarray(reference, dtype=complex)
+    else:
+        # Stabilisation: poles of the highest order that recur (within 2 % in pole
+        # distance) at most other orders are physical; rank by recurrence, then by
+        # how lightly damped (noise poles are scattered and usually heavily damped).
+        top = cand[-1][0]
+        if top.size == 0:
+            raise DataError("no admissible oscillatory poles found: record too short or no response.")
+        score = np.zeros(top.size)
+        for lam_o, _ in cand:
+            if lam_o.size:
+                score += (_log_distance(lam_o[None, :], top[:, None]).min(axis=1) < 0.02)
+        zeta = -top.real / np.abs(top)
+        order = np.lexsort((np.abs(zeta), -score))
+        anchors = []
+        for k in order:  # skip near-duplicates of an anchor already taken
+            if all(_log_distance(top[k], a) > 0.05 for a in anchors):
+                anchors.append(top[k])
+            if len(anchors) == settings.n_modes:
+                break
+        anchors = np.array(anchors, dtype=complex)
+    picked = np.full((n_orders, anchors.size), np.nan + 0j)
+    shapes = np.full((pole_sets[0][1].shape[0], anchors.size), np.nan + 0j)
+    tol = 0.3 if reference is not None else 0.05  # relative pole distance of a match
+    for o, (lam_o, sh_o) in enumerate(cand):
+        if lam_o.size == 0:
+            continue
+        d = _log_distance(lam_o[None, :], anchors[:, None])  # (anchor, pole)
+        for a in range(anchors.size):
+            j = int(np.argmin(d[a]))
+            if d[a, j] < tol:
+                picked[o, a] = lam_o[j]
+                shapes[:, a] = sh_o[:, j]  # the highest order found wins
+    found = np.isfinite(picked)
+    stability = found.mean(axis=0)
+    if np.any(stability == 0):
+        raise DataError("a mode was not found at any model order: record too short, "
+                        "too noisy, or the mode is not excited.")
+    lam = np.array([np.median(picked[found[:, a], a].real) + 1j * np.median(picked[found[:, a], a].imag)
+                    for a in range(anchors.size)])
+    order = np.argsort(lam.imag)
+    shapes = shapes[:, order]
+    if shapes.size:
+        mags = np.where(np.isfinite(shapes), np.abs(shapes), -1.0)
+        shapes = shapes / shapes[np.argmax(mags, axis=0), np.arange(shapes.shape[1])]
+    return lam[order], shapes, stability[order]
+
+
+def identify_modes(y: np.ndarray, sample_rate_hz: float, settings: ModalIdSettings | None = None,
+                   reference: np.ndarray | None = None) -> ModalEstimate:
+    """Identify the oscillatory modes of an output-only record by SSI-cov.
+
+    Parameters
+    ----------
+    y : (N,) or (N, l) outputs (any units; each channel is centred and scaled to unit
+        variance first), uniformly sampled, no NaN.
+    sample_rate_hz : sampling rate of ``y`` (Hz).
+    settings : ModalIdSettings; defaults if None.
+    reference : optional (n_modes,) complex poles (1/s), e.g. the model's eigenvalues at
+        the current speed, used only to pick which identified poles are the modes.
+
+    Returns
+    -------
+    ModalEstimate, with jackknife standard deviations when settings.n_segments >= 3.
+    """
+    settings = settings or ModalIdSettings()
+    y = np.asarray(y, dtype=float)
+    if y.ndim == 1:
+        y = y[:, None]
+    if y.ndim != 2 or y.shape[0] < 8 * settings.block_rows:
+        raise DataError(f"record of shape {y.shape}: need at least {8 * settings.block_rows} "
+                        f"samples of (N, channels) for block_rows = {settings.block_rows}.")
+    if not np.all(np.isfinite(y)):
+        raise DataError("record contains NaN or infinite samples; drop them first.")
+    if not (np.isfinite(sample_rate_hz) and sample_rate_hz > 0):
+        raise ParameterError(f"sample_rate_hz = {sample_rate_hz!r} Hz: must be positive.")
+    if reference is not None and np.size(reference) != settings.n_modes:
+        raise ParameterError(f"reference has {np.size(reference)} poles; n_modes = {settings.n_modes}.")
+    y = y - y.mean(axis=0)
+    std = y.std(axis=0)
+    if np.any(std == 0):
+        raise DataError("a channel is constant: no response to identify.")
+    y = y / std
+    dt = 1.0 / sample_rate_hz
+    f_max = settings.f_max_hz if settings.f_max_hz is not None else 0.45 * sample_rate_hz
+    i = settings.block_rows
+    n_seg = max(settings.n_segments, 1)
+    S, counts = covariance_sums(y, 2 * i, n_seg)
+    total = S.sum(axis=0)
+    cnt = counts.sum()
+    R = total / cnt
+    lam, shapes, stability = _select(_poles_all_orders(R, i, settings.orders, dt), settings, f_max,
+                                     reference)
+    nan = np.full(lam.size, np.nan)
+    f_std, z_std, s_std = nan.copy(), nan.copy(), nan.copy()
+    jack = np.empty((0, lam.size), complex)
+    if settings.n_segments >= 3:
+        jack = np.full((n_seg, lam.size), np.nan + 0j)
+        for s in range(n_seg):
+            R_s = (total - S[s]) / (cnt - counts[s])
+            try:
+                lam_s, _, _ = _select(_poles_all_orders(R_s, i, settings.orders, dt), settings, f_max,
+                                      lam)
+            except DataError:
+                continue
+            jack[s] = lam_s
+        ok = np.all(np.isfinite(jack), axis=1)
+        if ok.sum() >= 3:
+            J = jack[ok]
+            n = J.shape[0]
+            fz = np.abs(J.imag) / (2 * np.pi)
+            zz = -J.real / np.abs(J)
+            f_std = np.sqrt((n - 1) / n * ((fz - fz.mean(0)) ** 2).sum(0))
+            z_std = np.sqrt((n - 1) / n * ((zz - zz.mean(0)) ** 2).sum(0))
+            s_std = np.sqrt((n - 1) / n * ((J.real - J.real.mean(0)) ** 2).sum(0))
+    return ModalEstimate(
+        eigenvalues=lam,
+        frequencies_hz=np.abs(lam.imag) / (2 * np.pi),
+        damping_ratios=-lam.real / np.abs(lam),
+        frequency_std_hz=f_std,
+        damping_std=z_std,
+        decay_rate_std=s_std,
+        mode_shapes=shapes,
+        stability=stability,
+        sample_rate_hz=float(sample_rate_hz),
+        duration_s=y.shape[0] / sample_rate_hz,
+        jackknife_eigenvalues=jack,
+    )
+
+
+def resample_uniform(t: np.ndarray, x: np.ndarray, t0: float, rate_hz: float, n: int) -> np.ndarray:
+    """Bin-average samples (t, x) onto n bins of width 1/rate_hz starting at t0.
+
+    Averaging is a boxcar anti-alias filter (an FIR filter: it adds no poles, so the
+    identified modes are unchanged). Empty bins are filled by linear interpolation;
+    bins beyond the data hold NaN.
+    """
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    k = np.floor((t - t0) * rate_hz).astype(np.int64)
+    ok = (k >= 0) & (k < n) & np.isfinite(x)
+    k, xs = k[ok], x[ok]
+    num = np.bincount(k, weights=xs, minlength=n)
+    den = np.bincount(k, minlength=n).astype(float)
+    out = np.full(n, np.nan)
+    have = den > 0
+    out[have] = num[have] / den[have]
+    if have.sum() >= 2 and not have.all():
+        idx = np.arange(n)
+        first, last = idx[have][0], idx[have][-1]
+        inner = (~have) & (idx > first) & (idx < last)
+        out[inner] = np.interp(idx[inner], idx[have], out[have])
+    return out

@@ -1,0 +1,694 @@
+"""Online flutter-margin and LCO estimator: sensor samples in, an Estimate out.
+
+Pure numpy/scipy (no ROS): the estimator node feeds it the sensor topics' samples with
+their header stamps and publishes what :meth:`OnlineEstimator.update` returns.
+
+What it does, each ``update_period_s`` of sample time:
+
+- keeps the pitch, plunge, plunge-acceleration and airspeed samples of the current
+  *dwell* (constant tunnel speed), at most ``window_s`` seconds; a speed change or a
+  stamp going back in time (new session, replay) resets the windows;
+- identifies the two aeroelastic modes from the window (modal_id: SSI-cov with a
+  jackknife standard deviation) once the dwell is ``min_dwell_s`` long;
+- keeps the last identification of every finished dwell and predicts the flutter speed
+  from them and the current dwell (flutter_prediction: Zimmerman-Weissenburger margin
+  fitted against dynamic pressure, Monte Carlo 95 % band);
+- gives the model-based flutter speed of the current model (updated from the identified
+  modes by model_update when ``model_update`` is on), and the LCO amplitude the normal
+  form predicts (lco_prediction), calibrated on the measured amplitude after onset;
+- flags LCO onset, sensor dropout, NaN and out-of-order samples, speed changes and time
+  jumps as events, and sets a level OK / WARN / ERROR from the flutter margin.
+
+Flutter margin (dimensionless): the Zimmerman-Weissenburger margin expressed as the
+fraction of dynamic pressure left, 1 - q / q_f, where q_f is the root of the fitted ZW
+margin F(q) (or, before two dwells are identified, of the model). 1 at wind-off, 0 at
+flutter, negative beyond.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.signal import hilbert  # imported here, not on first use: it takes ~1 s
+
+from aeroelastic_twin.errors import DataError, NoFlutterError, ParameterError, SolverError
+from aeroelastic_twin.physics.flutter import oscillatory_eigenvalues, flutter_speed
+from aeroelastic_twin.estimation.flutter_prediction import predict_flutter, zw_margin
+from aeroelastic_twin.nonlinear.lco import characterize
+from aeroelastic_twin.estimation.modal_id import ModalEstimate, ModalIdSettings, identify_modes, resample_uniform
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import RigParameters
+
+#: Rate (Hz) the recent pitch and plunge are resampled to for the LCO amplitude.
+LCO_ANALYSIS_RATE_HZ = 200.0
+
+PITCH, PLUNGE, ACCEL, SPEED = "encoder/pitch", "plunge", "accelerometer/plunge", "tunnel/airspeed"
+TOPICS = (PITCH, PLUNGE, ACCEL, SPEED)
+LEVELS = ("OK", "WARN", "ERROR")
+NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Settings of the online estimator (SI units, sample time).
+
+    Attributes
+    ----------
+    window_s : longest analysis window (s). update_period_s : time between estimates (s).
+    min_dwell_s : shortest dwell (s) before modes are identified.
+    warn_margin, error_margin : flutter-margin levels (dimensionless, 1 - q/q_f) below
+        which the level is WARN / ERROR (error_margin < warn_margin).
+    dropout_timeout_s : a topic silent this long (s) is reported as a dropout.
+    speed_tolerance_mps : a speed sample further than this from the dwell's mean speed
+        (m/s) starts a new dwell. time_jump_s : a stamp this far (s) behind the newest
+        one is a time jump (reset); a smaller step back is an out-of-order sample.
+    speed_window_s : the current speed is the median of the last speed_window_s (s).
+    analysis_rate_hz : rate (Hz) the samples are averaged to before identification.
+    block_rows, model_orders, n_segments : SSI-cov settings (modal_id.ModalIdSettings).
+    use_acceleration : also use the accelerometer as an output channel.
+    model_update : after each finished dwell, refit c_a and c_h of the model to the
+        modes identified so far (model_update.update_model); the model-based flutter
+        speed and the LCO prediction then use the updated model.
+    flutter_predictor : 'zimmerman-weissenburger', 'damping-extrapolation' or 'auto'
+        (both, the one with the narrower 95 % band is reported).
+    lco_window_s : recent span (s) used to measure the oscillation amplitude.
+    lco_min_pitch_amplitude_rad : smallest pitch amplitude (rad) counted as an LCO.
+    lco_max_envelope_cv : an oscillation whose envelope varies less than this
+        (std/mean) is periodic (an LCO); random response has about 0.52 (Rayleigh).
+    lco_max_growth_rate_per_s : ... and whose RMS decays slower than this from the
+        previous lco_window_s to the last (1/s) is self-sustained; one decaying faster is
+        a disturbance dying out (a pluck near U_f decays at about 0.02 1/s).
+    """
+
+    window_s: float = 60.0
+    update_period_s: float = 1.0
+    min_dwell_s: float = 20.0
+    warn_margin: float = 0.3
+    error_margin: float = 0.1
+    dropout_timeout_s: float = 0.5
+    speed_tolerance_mps: float = 0.25
+    time_jump_s: float = 1.0
+    speed_window_s: float = 1.0
+    analysis_rate_hz: float = 100.0
+    block_rows: int = 40
+    model_orders: tuple[int, ...] = (8, 10, 12, 14, 16, 18, 20)
+    n_segments: int = 4
+    use_acceleration: bool = False
+    model_update: bool = False
+    flutter_predictor: str = "auto"
+    lco_window_s: float = 8.0
+    lco_min_pitch_amplitude_rad: float = 0.01
+    lco_max_envelope_cv: float = 0.2
+    lco_max_growth_rate_per_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        positive = {"window_s": "s", "update_period_s": "s", "min_dwell_s": "s",
+                    "dropout_timeout_s": "s", "speed_tolerance_mps": "m/s", "time_jump_s": "s",
+                    "speed_window_s": "s", "analysis_rate_hz": "Hz", "lco_window_s": "s",
+                    "lco_min_pitch_amplitude_rad": "rad", "lco_max_envelope_cv": "-",
+                    "lco_max_growth_rate_per_s": "1/s"}
+        for key, unit in positive.items():
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ParameterError(f"estimator.{key} = {v!r} {unit}: must be a finite positive number.")
+        for key in ("warn_margin", "error_margin"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ParameterError(f"estimator.{key} = {v!r} (dimensionless): must be a finite number.")
+        if not self.error_margin < self.warn_margin:
+            raise ParameterError(f"estimator.error_margin = {self.error_margin} must be below "
+                                 f"warn_margin = {self.warn_margin} (dimensionless).")
+        if self.min_dwell_s > self.window_s:
+            raise ParameterError(f"estimator.min_dwell_s = {self.min_dwell_s} s must not exceed "
+                                 f"window_s = {self.window_s} s.")
+        if self.lco_window_s > self.window_s:
+            raise ParameterError(f"estimator.lco_window_s = {self.lco_window_s} s must not exceed "
+                                 f"window_s = {self.window_s} s.")
+        if self.flutter_predictor not in ("auto", "zimmerman-weissenburger", "damping-extrapolation"):
+            raise ParameterError(f"estimator.flutter_predictor = {self.flutter_predictor!r}: use 'auto', "
+                                 "'zimmerman-weissenburger' or 'damping-extrapolation'.")
+        # the SSI settings are checked by ModalIdSettings itself
+        self.modal_settings()
+
+    def modal_settings(self) -> ModalIdSettings:
+        return ModalIdSettings(block_rows=self.block_rows, orders=tuple(self.model_orders),
+                               n_segments=self.n_segments)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One output of the estimator; unknown numbers are NaN.
+
+    Attributes
+    ----------
+    stamp_s : sample time of the estimate (s). speed_mps : current tunnel speed (m/s).
+    frequencies_hz (2,) : identified mode frequencies (Hz), plunge-like first.
+    damping_ratios (2,), damping_std (2,) : identified damping ratios and their std (-).
+    flutter_margin : 1 - q/q_f (dimensionless), see the module docstring.
+    predicted_flutter_speed_mps, ..._low_mps, ..._high_mps : data-driven U_f and its 95 %
+        band (m/s). model_flutter_speed_mps : the current model's linear U_f (m/s).
+    lco_predicted_pitch_amplitude_rad, lco_predicted_plunge_amplitude_m : normal-form
+        LCO amplitude at the current speed (rad, m); 0 below a supercritical U_f.
+    lco_measured_pitch_amplitude_rad, lco_measured_plunge_amplitude_m : measured
+        oscillation amplitude over the last lco_window_s (rad, m).
+    lco_onset : a sustained periodic oscillation is present.
+    level : 'OK' | 'WARN' | 'ERROR'. message : one line for the operator.
+    events : what happened since the previous estimate (see module docstring).
+    values : key numbers for /diagnostics (floats, SI units, names carry the unit).
+    """
+
+    stamp_s: float
+    speed_mps: float
+    frequencies_hz: np.ndarray
+    damping_ratios: np.ndarray
+    damping_std: np.ndarray
+    flutter_margin: float
+    predicted_flutter_speed_mps: float
+    predicted_flutter_speed_low_mps: float
+    predicted_flutter_speed_high_mps: float
+    model_flutter_speed_mps: float
+    lco_predicted_pitch_amplitude_rad: float
+    lco_predicted_plunge_amplitude_m: float
+    lco_measured_pitch_amplitude_rad: float
+    lco_measured_plunge_amplitude_m: float
+    lco_onset: bool
+    level: str
+    message: str
+    events: tuple[str, ...]
+    values: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class DwellResult:
+    """Last identification of one dwell: speed (m/s) and the modes."""
+
+    speed_mps: float
+    start_s: float
+    end_s: float
+    modes: ModalEstimate
+    lco: bool = False  # a limit cycle was measured in this dwell
+
+
+class _Channel:
+    """Sample buffer of one topic: accepted samples in stamp order."""
+
+    def __init__(self, topic: str):
+        self.topic = topic
+        self.t = np.empty(0)
+        self.v = np.empty(0)
+        self._chunks_t: list[np.ndarray] = []
+        self._chunks_v: list[np.ndarray] = []
+        self.last_stamp = -np.inf  # newest accepted stamp (s), kept across resets
+        self.dropped_out = False
+
+    def append(self, t: np.ndarray, v: np.ndarray) -> None:
+        if t.size:
+            self._chunks_t.append(t)
+            self._chunks_v.append(v)
+            self.last_stamp = float(t[-1])
+            self.dropped_out = False
+
+    def consolidate(self, keep_from: float) -> None:
+        if self._chunks_t:
+            self.t = np.concatenate([self.t] + self._chunks_t)
+            self.v = np.concatenate([self.v] + self._chunks_v)
+            self._chunks_t.clear()
+            self._chunks_v.clear()
+        if self.t.size and self.t[0] < keep_from:
+            k = int(np.searchsorted(self.t, keep_from))
+            self.t, self.v = self.t[k:], self.v[k:]
+
+    def clear(self) -> None:
+        self.t, self.v = np.empty(0), np.empty(0)
+        self._chunks_t.clear()
+        self._chunks_v.clear()
+
+    @property
+    def seen(self) -> bool:
+        return np.isfinite(self.last_stamp)
+
+
+class OnlineEstimator:
+    """Live flutter margin, modal parameters and LCO prediction from sensor samples.
+
+    Parameters
+    ----------
+    params : the rig model (for the model-based margin, the LCO normal form and to pick
+        the identified poles); None for a purely data-driven estimator.
+    config : EstimatorConfig; defaults if None.
+
+    The ``add_*`` methods take arrays of sample stamps (s) and values; NaN samples and
+    stamps not after the newest one are dropped and reported as events, never raised.
+    """
+
+    def __init__(self, params: RigParameters | None, config: EstimatorConfig | None = None):
+        self.config = config or EstimatorConfig()
+        self.params = params
+        self._channels = {topic: _Channel(topic) for topic in TOPICS}
+        self._events: list[str] = []
+        self._lco = None
+        self._initial_params = params
+        self._set_model(params)
+        self._reset_session()
+
+    # -- model ---------------------------------------------------------------------
+    def _set_model(self, params: RigParameters | None) -> None:
+        self.params = params
+        self.model = AeroelasticModel(params) if params is not None else None
+        self.model_flutter_speed_mps = NAN
+        if self.model is not None:
+            try:
+                self.model_flutter_speed_mps = flutter_speed(self.model).flutter_speed_mps
+            except (NoFlutterError, SolverError):
+                self.model_flutter_speed_mps = NAN
+        self._lco = None
+        if params is not None:
+            try:
+                from aeroelastic_twin.estimation.lco_prediction import LcoPredictor
+                self._lco = LcoPredictor(params)
+            except Exception:  # noqa: BLE001 - the normal form is optional here
+                self._lco = None
+
+    def _reset_session(self) -> None:
+        """Forget everything measured (a new session or a replay)."""
+        if self.config.model_update and self.params is not self._initial_params:
+            self._set_model(self._initial_params)
+        for ch in self._channels.values():
+            ch.clear()
+            ch.last_stamp = -np.inf
+            ch.dropped_out = False
+        self.dwells: list[DwellResult] = []
+        self._dwell_start = NAN
+        self._dwell_speed_sum = 0.0
+        self._dwell_speed_n = 0
+        self._last_update = NAN
+        self._newest = -np.inf
+        self._current: ModalEstimate | None = None
+        self._predictions: dict = {}
+        self._in_lco = False
+        if self._lco is not None and hasattr(self._lco, "reset_calibration"):
+            self._lco.reset_calibration()
+
+    def _reset_windows(self, start: float) -> None:
+        for topic in (PITCH, PLUNGE, ACCEL):
+            self._channels[topic].consolidate(start)
+        self._current = None
+
+    def _event(self, name: str) -> None:
+        if name not in self._events:
+            self._events.append(name)
+
+    # -- input ---------------------------------------------------------------------
+    def add_pitch(self, t: np.ndarray, alpha: np.ndarray) -> None:
+        """Pitch encoder samples: stamps (s), alpha (rad)."""
+        self._add(PITCH, t, alpha)
+
+    def add_plunge(self, t: np.ndarray, h: np.ndarray) -> None:
+        """Plunge samples: stamps (s), h (m, positive down)."""
+        self._add(PLUNGE, t, h)
+
+    def add_acceleration(self, t: np.ndarray, h_ddot: np.ndarray) -> None:
+        """Plunge accelerometer samples: stamps (s), h'' (m/s^2)."""
+        self._add(ACCEL, t, h_ddot)
+
+    def add_speed(self, t: np.ndarray, U: np.ndarray) -> None:
+        """Airspeed samples: stamps (s), U (m/s)."""
+        self._add(SPEED, t, U)
+
+    def _add(self, topic: str, t, v) -> None:
+        t = np.atleast_1d(np.asarray(t, dtype=float)).ravel()
+        v = np.atleast_1d(np.asarray(v, dtype=float)).ravel()
+        if t.size != v.size:
+            n = min(t.size, v.size)
+            self._event(f"size_mismatch:{topic}")
+            t, v = t[:n], v[:n]
+        good = np.isfinite(t) & np.isfinite(v)
+        if not good.all():
+            self._event(f"nan_samples:{topic}")
+            t, v = t[good], v[good]
+        ch = self._channels[topic]
+        while t.size:
+            # newest stamp before each sample (this topic only: topics arrive independently)
+            prev = np.maximum.accumulate(np.concatenate(([ch.last_stamp], t[:-1])))
+            jump = np.nonzero(t < prev - self.config.time_jump_s)[0]
+            stop = int(jump[0]) if jump.size else t.size
+            head_t, head_v, head_prev = t[:stop], v[:stop], prev[:stop]
+            ok = head_t > head_prev
+            if not ok.all():
+                self._event(f"out_of_order:{topic}")
+            self._accept(topic, head_t[ok], head_v[ok])
+            if not jump.size:
+                break
+            self._event("time_jump")
+            self._reset_session()
+            t, v = t[stop:], v[stop:]
+
+    def _accept(self, topic: str, t: np.ndarray, v: np.ndarray) -> None:
+        if t.size == 0:
+            return
+        ch = self._channels[topic]
+        self._newest = max(self._newest, float(t[-1]))
+        if topic != SPEED:
+            ch.append(t, v)
+            return
+        # Speed: split the block where it leaves the current dwell's band.
+        tol = self.config.speed_tolerance_mps
+        start = 0
+        for k in range(t.size):
+            if self._dwell_speed_n == 0:
+                self._dwell_start = float(t[k]) if not np.isfinite(self._dwell_start) else self._dwell_start
+            else:
+                mean = self._dwell_speed_sum / self._dwell_speed_n
+                if abs(v[k] - mean) > tol:
+                    ch.append(t[start:k], v[start:k])
+                    self._finish_dwell(float(t[k]))
+                    start = k
+            self._dwell_speed_sum += float(v[k])
+            self._dwell_speed_n += 1
+        ch.append(t[start:], v[start:])
+
+    def _finish_dwell(self, stamp: float) -> None:
+        """Store the finished dwell's identification and start a new dwell at ``stamp``."""
+        if self._current is not None and np.isfinite(self._dwell_start):
+            self.dwells.append(DwellResult(self._dwell_speed_sum / self._dwell_speed_n,
+                                           self._dwell_start, stamp, self._current,
+                                           lco=self._in_lco))
+            if self.config.model_update and self._initial_params is not None:
+                self._update_model()
+        self._event("speed_change")
+        self._dwell_start = stamp
+        self._dwell_speed_sum = 0.0
+        self._dwell_speed_n = 0
+        self._reset_windows(stamp)
+
+    def _update_model(self) -> None:
+        from aeroelastic_twin.estimation.model_update import ModeObservation, update_model
+
+        obs = [ModeObservation(d.speed_mps, d.modes.eigenvalues, d.modes.decay_rate_std,
+                               2 * np.pi * d.modes.frequency_std_hz) for d in self.dwells]
+        try:
+            result = update_model(self._initial_params, obs, ("c_a", "c_h"))
+        except (DataError, ParameterError, SolverError):
+            self._event("model_update_failed")
+            return
+        self._set_model(result.params)
+        self._event("model_updated")
+
+    # -- estimation ----------------------------------------------------------------
+    @property
+    def dwell_speed_mps(self) -> float:
+        return self._dwell_speed_sum / self._dwell_speed_n if self._dwell_speed_n else NAN
+
+    def current_speed(self) -> float:
+        """Median of the last speed_window_s of airspeed samples (m/s), NaN if none."""
+        ch = self._channels[SPEED]
+        ch.consolidate(-np.inf)
+        if ch.t.size == 0:
+            return NAN
+        recent = ch.v[ch.t >= ch.t[-1] - self.config.speed_window_s]
+        return float(np.median(recent))
+
+    def update(self, now_s: float) -> Estimate | None:
+        """Estimate at sample time ``now_s`` (s), or None when not yet due.
+
+        Call it as often as convenient; it computes at most once per update_period_s.
+        """
+        cfg = self.config
+        now = float(now_s)
+        if not math.isfinite(now):
+            return None
+        if np.isfinite(self._last_update) and now < self._last_update - cfg.time_jump_s:
+            self._event("time_jump")
+            self._reset_session()
+        if np.isfinite(self._last_update) and now - self._last_update < cfg.update_period_s:
+            return None
+        self._last_update = now
+        dropouts = []
+        for topic, ch in self._channels.items():
+            if ch.seen and now - ch.last_stamp > cfg.dropout_timeout_s:
+                if not ch.dropped_out:
+                    self._event(f"sensor_dropout:{topic}")
+                ch.dropped_out = True
+                dropouts.append(topic)
+        keep_from = now - cfg.window_s
+        if np.isfinite(self._dwell_start):
+            keep_from = max(keep_from, self._dwell_start)
+        for topic in (PITCH, PLUNGE, ACCEL):
+            self._channels[topic].consolidate(keep_from)
+        speed = self.current_speed()
+        notes: list[str] = []
+        modes = self._identify(now, speed, notes)
+        if modes is not None:
+            self._current = modes
+        return self._estimate(now, speed, modes, dropouts, notes)
+
+    def _window(self, now: float):
+        """Uniform (N, l) samples of the analysis window, or None."""
+        cfg = self.config
+        pitch, plunge = self._channels[PITCH], self._channels[PLUNGE]
+        if pitch.t.size == 0:
+            return None
+        start = max(pitch.t[0], now - cfg.window_s)
+        if np.isfinite(self._dwell_start):
+            start = max(start, self._dwell_start)
+        end = min(now, pitch.t[-1])
+        n = int(np.floor((end - start) * cfg.analysis_rate_hz))
+        if n / cfg.analysis_rate_hz < cfg.min_dwell_s:
+            return None
+        cols = [resample_uniform(pitch.t, pitch.v, start, cfg.analysis_rate_hz, n)]
+        for ch in ([plunge] + ([self._channels[ACCEL]] if cfg.use_acceleration else [])):
+            if ch.t.size and ch.t[-1] - ch.t[0] >= cfg.min_dwell_s:
+                cols.append(resample_uniform(ch.t, ch.v, start, cfg.analysis_rate_hz, n))
+        y = np.column_stack(cols)
+        good = np.all(np.isfinite(y), axis=1)
+        if good.sum() < cfg.min_dwell_s * cfg.analysis_rate_hz:
+            return None
+        first, last = np.argmax(good), good.size - np.argmax(good[::-1])
+        y = y[first:last]
+        if not np.all(np.isfinite(y)):
+            return None
+        return y
+
+    def _reference(self, speed: float) -> np.ndarray | None:
+        if self.model is None or not np.isfinite(speed):
+            return None
+        lam = oscillatory_eigenvalues(np.linalg.eigvals(self.model.state_matrix(speed)))[0]
+        if not np.all(np.isfinite(lam)):
+            return None
+        return np.sort_complex(lam[np.argsort(lam.imag)])
+
+    @property
+    def _modal_settings(self) -> ModalIdSettings:
+        # derived on use: the node may replace self.config while running
+        return self.config.modal_settings()
+
+    def _identify(self, now: float, speed: float, notes: list[str]) -> ModalEstimate | None:
+        y = self._window(now)
+        if y is None:
+            return None
+        try:
+            ref = self._reference(speed)
+            if y.shape[1] < 2 and ref is None:
+                notes.append("one channel only")
+            try:
+                return identify_modes(y, self.config.analysis_rate_hz, self._modal_settings, reference=ref)
+            except DataError:
+                if ref is None:
+                    raise
+                # the model is too far from the rig to pick the poles: stabilisation alone
+                notes.append("modes far from the model's")
+                return identify_modes(y, self.config.analysis_rate_hz, self._modal_settings)
+        except (DataError, ParameterError, np.linalg.LinAlgError) as exc:
+            notes.append(f"identification failed: {exc}")
+            return None
+
+    def _prediction(self, speed: float, modes: ModalEstimate | None):
+        # A dwell in limit cycle has the linearised damping of the cycle (about zero), not
+        # the rest state's: it would drag the extrapolated crossing to its own speed.
+        rows = [(d.speed_mps, d.modes) for d in self.dwells if not d.lco]
+        if modes is not None and np.isfinite(speed) and not self._in_lco:
+            rows.append((speed, modes))
+        # one row per distinct speed: the latest wins
+        by_speed: dict[float, ModalEstimate] = {}
+        for u, m in rows:
+            key = min(by_speed, key=lambda k: abs(k - u), default=None)
+            if key is not None and abs(key - u) <= self.config.speed_tolerance_mps:
+                del by_speed[key]
+            by_speed[u] = m
+        if len(by_speed) < 2 or self.params is None:
+            return None, by_speed
+        speeds = np.array(sorted(by_speed))
+        ms = [by_speed[u] for u in speeds]
+        lam = np.array([m.eigenvalues for m in ms])
+        s_sig = np.array([m.decay_rate_std for m in ms])
+        f_sig = np.array([m.frequency_std_hz for m in ms])
+        methods = (("zimmerman-weissenburger", "damping-extrapolation")
+                   if self.config.flutter_predictor == "auto" else (self.config.flutter_predictor,))
+        best = None
+        for method in methods:
+            try:
+                pred = predict_flutter(speeds, lam, s_sig, f_sig, self.params.rho, method=method)
+            except (DataError, ParameterError):
+                continue
+            self._predictions[method] = pred
+            width = pred.high_mps - pred.low_mps if np.isfinite(pred.flutter_speed_mps) else np.inf
+            if best is None or width < best[0]:
+                best = (width, pred)
+        if (best is None or not np.isfinite(best[1].flutter_speed_mps)) and speeds.size >= 3:
+            # A quadratic through noisy decay rates can bend away and lose its root; the
+            # damping trend of the last two speeds, a straight line, still has one (it
+            # errs high when the decay rate falls ever faster towards flutter).
+            try:
+                pred = predict_flutter(speeds[-2:], lam[-2:], s_sig[-2:], f_sig[-2:], self.params.rho,
+                                       method="damping-extrapolation")
+                self._predictions["damping-trend-last-two"] = pred
+                if np.isfinite(pred.flutter_speed_mps):
+                    best = (pred.high_mps - pred.low_mps, pred)
+            except (DataError, ParameterError):
+                pass
+        return (best[1] if best is not None else None), by_speed
+
+    def _pred_speed(self, method: str) -> float:
+        p = self._predictions.get(method)
+        return p.flutter_speed_mps if p is not None else NAN
+
+    def _measured_amplitudes(self) -> tuple[float, float, float, float]:
+        """Oscillation over the last lco_window_s: (pitch amplitude rad, plunge amplitude m,
+        pitch envelope CV, pitch amplitude growth rate 1/s).
+
+        Amplitudes are half peak-to-peak per cycle (lco.characterize) once the pitch
+        oscillation exceeds the LCO threshold, else sqrt(2) x RMS (a sinusoid's amplitude).
+        """
+        cfg = self.config
+        amps, cv, growth = [NAN, NAN], NAN, NAN
+        for j, topic in enumerate((PITCH, PLUNGE)):
+            ch = self._channels[topic]
+            if ch.t.size < 32 or ch.t[-1] - ch.t[0] < cfg.lco_window_s:
+                continue
+            sel = ch.t >= ch.t[-1] - cfg.lco_window_s
+            t, x = ch.t[sel], ch.v[sel] - ch.v[sel].mean()
+            amps[j] = float(np.sqrt(2.0) * x.std())
+            if j == 0:
+                env = np.abs(hilbert(x))
+                inner = env[env.size // 10: env.size - env.size // 10]
+                if inner.size and inner.mean() > 0:
+                    cv = float(inner.std() / inner.mean())
+            if j == 0 and ch.t[-1] - ch.t[0] >= 2 * cfg.lco_window_s:
+                # Growth of the RMS from the previous window to this one: a lightly
+                # damped decay near U_f is told from a steady cycle by this, more
+                # robustly than by a fit within one window.
+                prev = (ch.t >= ch.t[-1] - 2 * cfg.lco_window_s) & ~sel
+                rms_prev = float(np.std(ch.v[prev]))
+                if rms_prev > 0 and x.std() > 0:
+                    growth = float(np.log(x.std() / rms_prev) / cfg.lco_window_s)
+            if amps[0] >= cfg.lco_min_pitch_amplitude_rad:
+                try:
+                    # characterize wants uniform samples; 200 Hz resolves the cycle's
+                    # first harmonics and costs a fifth of the 1 kHz encoder rate
+                    n = min(t.size, int((t[-1] - t[0]) * LCO_ANALYSIS_RATE_HZ) + 1)
+                    tu = np.linspace(t[0], t[-1], n)
+                    c = characterize(tu, np.interp(tu, t, x), settle_time=float(t[0]))
+                    if c.state != "none":
+                        amps[j] = float(c.amplitude)
+                except DataError:
+                    pass
+        return amps[0], amps[1], cv, growth
+
+    def _estimate(self, now: float, speed: float, modes: ModalEstimate | None,
+                  dropouts: list[str], notes: list[str]) -> Estimate:
+        cfg = self.config
+        nan2 = np.full(2, np.nan)
+        freqs = modes.frequencies_hz if modes is not None else nan2
+        zetas = modes.damping_ratios if modes is not None else nan2
+        zstd = modes.damping_std if modes is not None else nan2
+        pred, by_speed = self._prediction(speed, modes)
+        U_pred = pred.flutter_speed_mps if pred is not None else NAN
+        lo = pred.low_mps if pred is not None else NAN
+        hi = pred.high_mps if pred is not None else NAN
+        U_ref = U_pred if np.isfinite(U_pred) else self.model_flutter_speed_mps
+        margin = 1.0 - (speed / U_ref) ** 2 if np.isfinite(speed) and np.isfinite(U_ref) else NAN
+        zw_now = float(zw_margin(modes.eigenvalues)) if modes is not None else NAN
+        a_meas, h_meas, cv, growth = self._measured_amplitudes()
+        # an LCO: large enough, periodic (steady envelope) and not decaying (a growing
+        # oscillation is the same self-excited motion on its way to the cycle)
+        onset = bool(np.isfinite(a_meas) and a_meas >= cfg.lco_min_pitch_amplitude_rad
+                     and np.isfinite(cv) and cv <= cfg.lco_max_envelope_cv
+                     and np.isfinite(growth) and growth >= -cfg.lco_max_growth_rate_per_s)
+        a_pred, h_pred, fold = NAN, NAN, NAN
+        subcritical = False
+        if self._lco is not None and np.isfinite(speed):
+            try:
+                if onset:
+                    self._lco.calibrate(speed, a_meas, h_meas)
+                lp = self._lco.predict(speed)
+                a_pred, h_pred = lp.pitch_amplitude_rad, lp.plunge_amplitude_m
+                subcritical = bool(self._lco.subcritical)
+                fold = float(self._lco.fold_speed_mps)
+            except Exception as exc:  # noqa: BLE001 - report, do not stop the estimator
+                notes.append(f"LCO prediction failed: {exc}")
+        if onset and not self._in_lco:
+            self._event("lco_onset")
+        self._in_lco = onset
+        # level
+        level, reasons = "OK", []
+        if np.isfinite(margin) and margin < cfg.error_margin:
+            level = "ERROR"
+            reasons.append(f"flutter margin {margin:.2f} < {cfg.error_margin}")
+        elif np.isfinite(margin) and margin < cfg.warn_margin:
+            level = "WARN"
+            reasons.append(f"flutter margin {margin:.2f} < {cfg.warn_margin}")
+        if onset:
+            level = "ERROR"
+            reasons.append(f"LCO, pitch amplitude {a_meas:.4f} rad")
+        if modes is not None and np.any(modes.damping_ratios < 0):
+            level = "ERROR"
+            reasons.append("a mode has negative damping")
+        if subcritical and np.isfinite(fold) and np.isfinite(speed) and speed >= fold:
+            level = "WARN" if level == "OK" else level
+            reasons.append(f"subcritical rig above the fold speed {fold:.2f} m/s: LCO possible")
+        if dropouts and level == "OK":
+            level = "WARN"
+        if dropouts:
+            reasons.append("no data from " + ", ".join(dropouts))
+        reasons += notes
+        if not reasons:
+            reasons.append("identifying" if modes is None else "nominal")
+        dwell = now - self._dwell_start if np.isfinite(self._dwell_start) else NAN
+        values = {
+            "speed_mps": speed,
+            "dwell_s": dwell,
+            "flutter_margin": margin,
+            "zw_margin_per_s4": zw_now,
+            "predicted_flutter_speed_mps": U_pred,
+            "predicted_flutter_speed_low_mps": lo,
+            "predicted_flutter_speed_high_mps": hi,
+            "model_flutter_speed_mps": self.model_flutter_speed_mps,
+            "frequency_1_hz": float(freqs[0]), "frequency_2_hz": float(freqs[1]),
+            "damping_ratio_1": float(zetas[0]), "damping_ratio_2": float(zetas[1]),
+            "damping_std_1": float(zstd[0]), "damping_std_2": float(zstd[1]),
+            "identified_speeds": float(len(by_speed)),
+            "lco_measured_pitch_amplitude_rad": a_meas,
+            "lco_measured_plunge_amplitude_m": h_meas,
+            "lco_predicted_pitch_amplitude_rad": a_pred,
+            "lco_predicted_plunge_amplitude_m": h_pred,
+            "pitch_envelope_cv": cv,
+            "pitch_amplitude_growth_rate_per_s": growth,
+            "fold_speed_mps": fold,
+            "zw_flutter_speed_mps": self._pred_speed("zimmerman-weissenburger"),
+            "damping_extrapolation_flutter_speed_mps": self._pred_speed("damping-extrapolation"),
+            "damping_trend_last_two_flutter_speed_mps": self._pred_speed("damping-trend-last-two"),
+        }
+        events = tuple(self._events)
+        self._events = []
+        return Estimate(
+            stamp_s=now, speed_mps=speed, frequencies_hz=np.array(freqs, dtype=float),
+            damping_ratios=np.array(zetas, dtype=float), damping_std=np.array(zstd, dtype=float),
+            flutter_margin=margin, predicted_flutter_speed_mps=U_pred,
+            predicted_flutter_speed_low_mps=lo, predicted_flutter_speed_high_mps=hi,
+            model_flutter_speed_mps=self.model_flutter_speed_mps,
+            lco_predicted_pitch_amplitude_rad=a_pred, lco_predicted_plunge_amplitude_m=h_pred,
+            lco_measured_pitch_amplitude_rad=a_meas, lco_measured_plunge_amplitude_m=h_meas,
+            lco_onset=onset, level=level, message="; ".join(reasons), events=events,
+            values={k: float(v) for k, v in values.items()},
+        )

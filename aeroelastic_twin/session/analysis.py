@@ -1,0 +1,461 @@
+"""Offline analysis of a recorded session (pure numpy/scipy; plotting is separate).
+
+For each constant-speed segment of a ``SessionData`` (``SessionData.segments``):
+
+1. the first ``settle_s`` seconds are skipped (the transient after a speed change);
+2. pitch and plunge are characterised as oscillations (``lco.characterize``: half
+   peak-to-peak amplitude, RMS, mean, frequency, growth);
+3. a segment is an LCO when a signal's amplitude exceeds its threshold and it is not
+   decaying; otherwise its modes are identified output-only by SSI-cov
+   (``modal_id.identify_modes``) on [h, alpha] bin-averaged to ``id_rate_hz``;
+4. as the speed rises (up-sweep segments without LCO, in time order) the flutter speed is
+   predicted from the identified modes (``flutter_prediction.predict_flutter``,
+   Zimmerman-Weissenburger margin by default), once per new speed, like the live
+   estimator would;
+5. the LCO onset speed is the first up-sweep segment speed showing an LCO; up and down
+   sweeps are kept apart (the down sweep may keep an LCO below onset: hysteresis).
+
+The result is a ``SessionAnalysis`` (``to_dict`` gives the JSON of ``analyse``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from aeroelastic_twin.errors import DataError, ParameterError, SolverError
+from aeroelastic_twin.session.data import Segment, SessionData
+
+
+@dataclass(frozen=True)
+class AnalysisSettings:
+    """Settings of the session analysis (SI units).
+
+    Attributes
+    ----------
+    settle_s : time skipped at the start of each segment before LCO characterisation (s).
+    id_settle_s : time skipped before modal identification (s); short, because the free
+        response after a speed step or pluck is what identification uses.
+    min_segment_s : shortest segment analysed (s), after the split (before settle).
+    speed_tolerance_mps, speed_relative_tolerance : airspeed band of one segment (m/s, -).
+    id_rate_hz : rate the signals are bin-averaged to before identification (Hz).
+    lco_rate_hz : faster signals are bin-averaged to this rate before LCO characterisation
+        (Hz; 250 Hz keeps the 5th harmonic of a 3 Hz LCO within 0.5 %, and is 4-20x faster).
+    block_rows : SSI-cov Toeplitz block rows. id_segments : jackknife segments.
+    lco_pitch_threshold_rad, lco_plunge_threshold_m : amplitude above which a sustained
+        oscillation is an LCO (rad, m).
+    lco_max_amplitude_cv : largest spread (std/mean) of the cycle amplitudes of an LCO (-);
+        turbulence-driven random response (Rayleigh envelope, ~0.5) and decays exceed it.
+    prediction_method : 'zimmerman-weissenburger' or 'damping-extrapolation'.
+    rho : air density for dynamic pressure (kg/m^3); from the config when given.
+    """
+
+    settle_s: float = 5.0
+    id_settle_s: float = 0.5
+    min_segment_s: float = 6.0
+    speed_tolerance_mps: float = 0.05
+    speed_relative_tolerance: float = 0.002
+    id_rate_hz: float = 100.0
+    lco_rate_hz: float = 250.0
+    block_rows: int = 30
+    id_segments: int = 8
+    lco_pitch_threshold_rad: float = 0.005
+    lco_max_amplitude_cv: float = 0.2
+    lco_plunge_threshold_m: float = 0.002
+    prediction_method: str = "zimmerman-weissenburger"
+    rho: float = 1.225
+
+    def __post_init__(self) -> None:
+        units = {"settle_s": "s", "id_settle_s": "s", "min_segment_s": "s", "speed_tolerance_mps": "m/s",
+                 "speed_relative_tolerance": "-", "lco_pitch_threshold_rad": "rad",
+                 "lco_plunge_threshold_m": "m", "lco_max_amplitude_cv": "-"}
+        for key, unit in units.items():
+            v = getattr(self, key)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ParameterError(f"analysis.{key} = {v!r} {unit}: must be a finite number >= 0")
+        for key, unit in {"id_rate_hz": "Hz", "lco_rate_hz": "Hz", "rho": "kg/m^3"}.items():
+            v = getattr(self, key)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ParameterError(f"analysis.{key} = {v!r} {unit}: must be positive")
+        if self.prediction_method not in ("zimmerman-weissenburger", "damping-extrapolation"):
+            raise ParameterError(f"analysis.prediction_method = {self.prediction_method!r}: use "
+                                 "'zimmerman-weissenburger' or 'damping-extrapolation'")
+        if not isinstance(self.block_rows, int) or self.block_rows < 2:
+            raise ParameterError(f"analysis.block_rows = {self.block_rows!r}: an integer >= 2")
+
+
+@dataclass(frozen=True)
+class SegmentResult:
+    """Analysis of one constant-speed segment.
+
+    Attributes
+    ----------
+    segment : the Segment (speed m/s, start/end s, direction).
+    window_s : (start, end) of the LCO window (s). id_window_s : that of identification (s).
+    lco : signal name ('alpha', 'h') -> lco.LcoCharacter dict (amplitude in rad or m).
+    is_lco : True when a sustained oscillation above threshold is present.
+    modes : modal_id.ModalEstimate or None (LCO segments, too short, or failed).
+    note : why modes are missing, if they are.
+    """
+
+    segment: Segment
+    window_s: tuple[float, float]
+    id_window_s: tuple[float, float]
+    lco: dict[str, dict[str, Any]]
+    is_lco: bool
+    modes: Any = None
+    note: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        s = self.segment
+        return {
+            "index": s.index, "speed_mps": s.speed_mps, "start_s": s.start_s, "end_s": s.end_s,
+            "direction": s.direction, "window_s": list(self.window_s),
+            "id_window_s": list(self.id_window_s), "is_lco": self.is_lco,
+            "modes": self.modes.to_dict() if self.modes is not None else None,
+            "lco": self.lco, "note": self.note,
+        }
+
+
+@dataclass(frozen=True)
+class SessionAnalysis:
+    """Everything ``analyse`` reports about a session (see ``to_dict`` for the JSON)."""
+
+    segments: list[SegmentResult]
+    predictions: list[dict[str, Any]]
+    predicted_flutter_speed_mps: float
+    lco_onset_speed_mps: float
+    lco_onset_bracket_mps: tuple[float, float]
+    lco_lowest_down_speed_mps: float
+    settings: AnalysisSettings
+    source: str = ""
+    model: dict[str, Any] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "source": self.source,
+            "segments": [s.to_dict() for s in self.segments],
+            "predicted_flutter_speed_mps": self.predicted_flutter_speed_mps,
+            "flutter_predictions": self.predictions,
+            "lco_onset_speed_mps": self.lco_onset_speed_mps,
+            "lco_onset_bracket_mps": list(self.lco_onset_bracket_mps),
+            "lco_lowest_down_sweep_speed_mps": self.lco_lowest_down_speed_mps,
+            "bifurcation": bifurcation_table(self),
+            "model": self.model,
+            "settings": {k: getattr(self.settings, k) for k in self.settings.__dataclass_fields__},
+            "notes": list(self.notes),
+        }
+
+
+def bifurcation_table(result: SessionAnalysis) -> list[dict[str, Any]]:
+    """Measured bifurcation diagram: one row per segment (speed, sweep, amplitudes...)."""
+    rows = []
+    for r in result.segments:
+        row: dict[str, Any] = {"speed_mps": r.segment.speed_mps, "direction": r.segment.direction,
+                               "is_lco": r.is_lco}
+        for sig, unit in (("alpha", "rad"), ("h", "m")):
+            c = r.lco.get(sig)
+            for key in ("amplitude", "rms", "mean", "frequency_hz"):
+                suffix = "" if key == "frequency_hz" else f"_{unit}"
+                row[f"{sig}_{key}{suffix}"] = c[key] if c else math.nan
+        rows.append(row)
+    return rows
+
+
+def _window(session: SessionData, seg: Segment, settle: float) -> tuple[float, float]:
+    t0 = seg.start_s + min(settle, 0.5 * seg.duration_s)
+    return t0, seg.end_s
+
+
+def identification_input(session: SessionData, t0: float, t1: float, rate_hz: float
+                         ) -> tuple[np.ndarray, list[str]]:
+    """The [h, alpha] record (columns present) bin-averaged to ``rate_hz`` over [t0, t1).
+
+    This is exactly what ``analyse_session`` identifies; exposed so that identification
+    can be reproduced from raw arrays.
+    """
+    from aeroelastic_twin.estimation.modal_id import resample_uniform
+
+    n = int(math.floor((t1 - t0) * rate_hz))
+    cols, names = [], []
+    for sig, key, name in ((session.plunge, "h", "h"), (session.pitch, "alpha", "alpha")):
+        if len(sig):
+            w = sig.window(t0, t1)
+            if len(w) < 2:
+                continue
+            x = resample_uniform(w.t, w[key], t0, rate_hz, n)
+            cols.append(x)
+            names.append(name)
+    if not cols:
+        return np.zeros((0, 0)), names
+    y = np.column_stack(cols)
+    ok = np.all(np.isfinite(y), axis=1)
+    # trailing bins beyond the data are NaN: keep the leading finite run
+    if not ok.all():
+        first_bad = int(np.argmin(ok)) if not ok[0] else 0
+        y = y[:first_bad] if ok[0] else y[:0]
+    return y, names
+
+
+def analyse_segment(session: SessionData, seg: Segment, settings: AnalysisSettings,
+                    reference: np.ndarray | None = None) -> SegmentResult:
+    """Characterise and identify one segment (see the module docstring)."""
+    from aeroelastic_twin.nonlinear.lco import characterize
+    from aeroelastic_twin.estimation.modal_id import ModalIdSettings, identify_modes
+
+    t0, t1 = _window(session, seg, settings.settle_s)
+    lco: dict[str, dict[str, Any]] = {}
+    is_lco = False
+    thresholds = {"alpha": settings.lco_pitch_threshold_rad, "h": settings.lco_plunge_threshold_m}
+    for sig, key in ((session.pitch, "alpha"), (session.plunge, "h")):
+        if not len(sig):
+            continue
+        w = sig.window(t0, t1)
+        if len(w) < 16:
+            continue
+        tw, xw = _decimated(w.t, w[key], settings.lco_rate_hz)
+        try:
+            c = characterize(tw, xw)
+        except DataError as exc:
+            lco[key] = {"state": "none", "note": str(exc)}
+            continue
+        d = c.to_dict()
+        # spread of the cycle amplitudes over the analysed (settled) cycles only
+        amps = c.cycle_amplitudes[c.cycle_times >= c.settle_time]
+        d["cycle_amplitude_cv"] = (float(np.std(amps) / np.mean(amps))
+                                   if amps.size >= 3 and np.mean(amps) > 0 else math.nan)
+        lco[key] = d
+        sustained = d["cycle_amplitude_cv"] <= settings.lco_max_amplitude_cv
+        if c.state in ("steady", "growing") and sustained and c.amplitude >= thresholds[key]:
+            is_lco = True
+    modes, note = None, ""
+    id_window = _window(session, seg, settings.id_settle_s)
+    if is_lco:
+        note = "LCO: modes not identified"
+    else:
+        y, names = identification_input(session, *id_window, settings.id_rate_hz)
+        mset = ModalIdSettings(block_rows=settings.block_rows, n_segments=settings.id_segments,
+                               f_max_hz=0.4 * settings.id_rate_hz)
+        if y.shape[0] < 8 * settings.block_rows:
+            note = (f"window {id_window[1] - id_window[0]:.1f} s too short for identification at "
+                    f"{settings.id_rate_hz} Hz")
+        else:
+            try:
+                modes = identify_modes(y, settings.id_rate_hz, mset, reference=reference)
+            except (DataError, SolverError, np.linalg.LinAlgError) as exc:
+                # A heavily damped second mode may not be excited (a pluck): keep the
+                # least-damped one, which is the mode that flutters.
+                try:
+                    modes = identify_modes(y, settings.id_rate_hz, replace(mset, n_modes=1),
+                                           reference=None if reference is None
+                                           else reference[np.argmin(-reference.real)][None])
+                    note = f"one mode identified ({exc})"
+                except (DataError, SolverError, np.linalg.LinAlgError) as exc1:
+                    note = f"identification failed: {exc1}"
+    return SegmentResult(seg, (t0, t1), id_window, lco, is_lco, modes, note)
+
+
+def _decimated(t: np.ndarray, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t, x) bin-averaged to ``rate_hz`` (stamps at bin centres) if they are much faster."""
+    from aeroelastic_twin.estimation.modal_id import resample_uniform
+
+    native = (t.size - 1) / (t[-1] - t[0]) if t.size > 1 and t[-1] > t[0] else 0.0
+    if native < 1.5 * rate_hz:
+        return t, x
+    n = int(np.floor((t[-1] - t[0]) * rate_hz))
+    y = resample_uniform(t, x, float(t[0]), rate_hz, n)
+    tc = t[0] + (np.arange(n) + 0.5) / rate_hz
+    ok = np.isfinite(y)
+    return tc[ok], y[ok]
+
+
+def _model_reference(model: Any, speed: float) -> np.ndarray | None:
+    """The model's two oscillatory eigenvalues (Im > 0) at ``speed``, lower frequency first."""
+    from aeroelastic_twin.physics.flutter import eigenvalues
+
+    lam = np.asarray(eigenvalues(model, speed))
+    osc = lam[lam.imag > 1e-6]
+    if osc.size < 2:
+        return None
+    return osc[np.argsort(osc.imag)][:2]
+
+
+def analyse_session(session: SessionData, settings: AnalysisSettings | None = None, *,
+                    params: Any = None, show_progress: bool | None = None) -> SessionAnalysis:
+    """Analyse a whole session (see the module docstring).
+
+    Parameters
+    ----------
+    session : the recorded signals (pitch required; plunge and airspeed used when present).
+    settings : AnalysisSettings (defaults if None); ``rho`` is taken from ``params`` if given.
+    params : RigParameters of a model: its eigenvalues guide mode selection and its flutter
+        speed, root locus and LCO branch are reported next to the measurement.
+    """
+    from aeroelastic_twin.progress import progress
+
+    settings = settings or AnalysisSettings()
+    if params is not None:
+        settings = replace(settings, rho=float(params.rho))
+    session.require("pitch", "airspeed")
+    clean = session.cleaned()
+    segs = [s for s in clean.segments(tolerance_mps=settings.speed_tolerance_mps,
+                                      relative_tolerance=settings.speed_relative_tolerance,
+                                      min_duration_s=settings.min_segment_s)]
+    if not segs:
+        raise DataError(f"session {session.source or '(arrays)'}: no constant-speed segment of at "
+                        f"least {settings.min_segment_s} s")
+    model = None
+    if params is not None:
+        from aeroelastic_twin.physics.model import AeroelasticModel
+
+        model = AeroelasticModel(params)
+    results = []
+    for seg in progress(segs, "analysing segments", total=len(segs), enabled=show_progress):
+        ref = _model_reference(model, seg.speed_mps) if model is not None else None
+        results.append(analyse_segment(clean, seg, settings, reference=ref))
+    predictions, notes = _predictions(results, settings)
+    best = best_prediction(predictions, settings.prediction_method)
+    onset, bracket, lowest_down = _onset(results)
+    model_info = model_summary(params, results) if params is not None else {}
+    return SessionAnalysis(results, predictions, best, onset, bracket, lowest_down, settings,
+                           session.source, model_info, tuple(notes) + tuple(session.notes))
+
+
+def _predictions(results: list[SegmentResult], settings: AnalysisSettings
+                 ) -> tuple[list[dict[str, Any]], list[str]]:
+    """Flutter predictions after each new up-sweep speed (subcritical segments only).
+
+    Zimmerman-Weissenburger needs both modes at every speed used; damping extrapolation
+    uses the least-damped mode (so it also works when only that mode was identified).
+    """
+    from aeroelastic_twin.estimation.flutter_prediction import predict_flutter
+
+    notes: list[str] = []
+    usable = []
+    for r in results:
+        if r.segment.direction != "up":
+            continue
+        if r.is_lco:
+            break  # past onset the linear modes are no longer what the margin describes
+        m = r.modes
+        if m is None or m.eigenvalues.size < 1 or not np.all(np.isfinite(m.eigenvalues)):
+            continue
+        usable.append(r)
+    out: list[dict[str, Any]] = []
+    for k in range(2, len(usable) + 1):
+        use = usable[:k]
+        U = np.array([r.segment.speed_mps for r in use])
+        if np.unique(np.round(U, 6)).size < 2:
+            continue
+        both = all(r.modes.eigenvalues.size == 2 for r in use)
+        for method in ("zimmerman-weissenburger", "damping-extrapolation"):
+            if method == "zimmerman-weissenburger" and not both:
+                continue
+            lam, s_sig, f_sig = _mode_arrays(use, two=(method == "zimmerman-weissenburger"))
+            try:
+                p = predict_flutter(U, lam, s_sig, f_sig, settings.rho, method=method, n_draws=500)
+            except (DataError, ParameterError, np.linalg.LinAlgError) as exc:
+                notes.append(f"{method} after {U[-1]:.3f} m/s failed: {exc}")
+                continue
+            d = p.to_dict()
+            d["after_speed_mps"] = float(U[-1])
+            d["n_speeds"] = int(k)
+            out.append(d)
+    if len(usable) < 2:
+        notes.append(f"flutter prediction needs identified modes at >= 2 up-sweep speeds below "
+                     f"LCO onset; have {len(usable)}")
+    return out, notes
+
+
+def _mode_arrays(use: list[SegmentResult], two: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(n, 2) eigenvalues and standard deviations; with ``two`` False the least-damped mode
+    is repeated in both columns (damping extrapolation looks at that mode only)."""
+    lam, s_sig, f_sig = [], [], []
+    for r in use:
+        m = r.modes
+        e, sd, fd = m.eigenvalues, np.nan_to_num(m.decay_rate_std, nan=0.0), \
+            np.nan_to_num(m.frequency_std_hz, nan=0.0)
+        if not two:
+            j = int(np.argmax(e.real))
+            e, sd, fd = np.repeat(e[j], 2), np.repeat(sd[j], 2), np.repeat(fd[j], 2)
+        lam.append(e)
+        s_sig.append(sd)
+        f_sig.append(fd)
+    return np.array(lam), np.array(s_sig), np.array(f_sig)
+
+
+def best_prediction(predictions: list[dict[str, Any]], method: str) -> float:
+    """The prediction that used the most speeds, of ``method`` if it has one (m/s; NaN if none)."""
+    if not predictions:
+        return math.nan
+    most = max(p["n_speeds"] for p in predictions)
+    latest = [p for p in predictions if p["n_speeds"] == most]
+    chosen = next((p for p in latest if p["method"] == method), latest[-1])
+    return float(chosen["flutter_speed_mps"])
+
+
+def _onset(results: list[SegmentResult]) -> tuple[float, tuple[float, float], float]:
+    """LCO onset on the up sweep (speed, bracket) and lowest down-sweep speed with an LCO."""
+    onset, below = math.nan, math.nan
+    for r in results:
+        if r.segment.direction != "up":
+            continue
+        if r.is_lco:
+            onset = r.segment.speed_mps
+            break
+        below = r.segment.speed_mps if math.isnan(below) else max(below, r.segment.speed_mps)
+    down = [r.segment.speed_mps for r in results if r.segment.direction == "down" and r.is_lco]
+    return onset, (below, onset), (min(down) if down else math.nan)
+
+
+def model_summary(params: Any, results: list[SegmentResult]) -> dict[str, Any]:
+    """The model's flutter speed and frequency, and its modes at the segment speeds."""
+    from aeroelastic_twin.errors import NoFlutterError
+    from aeroelastic_twin.physics.flutter import flutter_speed
+    from aeroelastic_twin.physics.model import AeroelasticModel
+
+    model = AeroelasticModel(params)
+    out: dict[str, Any] = {"name": getattr(params, "name", "")}
+    speeds = [r.segment.speed_mps for r in results]
+    try:
+        fr = flutter_speed(model, 0.1, max(3.0 * max(speeds), 1.0))
+        out["flutter_speed_mps"] = fr.flutter_speed_mps
+        out["flutter_frequency_hz"] = fr.flutter_frequency_hz
+    except (NoFlutterError, SolverError) as exc:
+        out["flutter_speed_mps"] = math.nan
+        out["note"] = str(exc)
+    modes = []
+    for U in speeds:
+        ref = _model_reference(model, U)
+        if ref is None:
+            modes.append(None)
+            continue
+        modes.append({"speed_mps": U, "frequencies_hz": (np.abs(ref.imag) / (2 * np.pi)).tolist(),
+                      "damping_ratios": (-ref.real / np.abs(ref)).tolist()})
+    out["modes_at_segments"] = modes
+    return out
+
+
+CSV_COLUMNS = ("index", "direction", "speed_mps", "start_s", "end_s", "is_lco",
+               "alpha_amplitude_rad", "alpha_rms_rad", "alpha_mean_rad", "alpha_frequency_hz",
+               "h_amplitude_m", "h_rms_m", "h_mean_m", "h_frequency_hz",
+               "mode1_frequency_hz", "mode1_damping", "mode2_frequency_hz", "mode2_damping")
+
+
+def csv_rows(result: SessionAnalysis) -> list[list[Any]]:
+    """Rows of the segment table (columns ``CSV_COLUMNS``)."""
+    rows = []
+    for r, b in zip(result.segments, bifurcation_table(result)):
+        s = r.segment
+        f = list(r.modes.frequencies_hz) if r.modes is not None else []
+        z = list(r.modes.damping_ratios) if r.modes is not None else []
+        f += [math.nan] * (2 - len(f))
+        z += [math.nan] * (2 - len(z))
+        rows.append([s.index, s.direction, s.speed_mps, s.start_s, s.end_s, int(r.is_lco),
+                     b["alpha_amplitude_rad"], b["alpha_rms_rad"], b["alpha_mean_rad"],
+                     b["alpha_frequency_hz"], b["h_amplitude_m"], b["h_rms_m"], b["h_mean_m"],
+                     b["h_frequency_hz"], f[0], z[0], f[1], z[1]])
+    return rows

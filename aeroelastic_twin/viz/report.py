@@ -1,0 +1,229 @@
+"""Report folder of a discrepancy diagnosis: JSON, Markdown, PNG plots, updated YAML.
+
+Computing is in discrepancy.py; this module only writes what a :class:`Diagnosis`
+holds. Plots use matplotlib's Agg backend (headless). Files written to ``out_dir``:
+
+- ``diagnosis.json``: ``Diagnosis.to_dict()`` plus ``updated_model`` (path) and ``files``;
+- ``report.md``: where the gap is, the ranking, the feature table before/after;
+- ``updated_model.yaml``: the baseline with the named effect added (or unchanged);
+- ``time_histories.png``: measured versus old and new model, per free segment;
+- ``damping_curves.png``: modal damping and frequency versus speed (measured, old, new);
+- ``bifurcation.png``: LCO / oscillation amplitude versus speed (measured, old, new).
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from aeroelastic_twin.discrepancy.workflow import Diagnosis
+from aeroelastic_twin.discrepancy.features import MeasuredExperiment
+from aeroelastic_twin.physics.parameters import save_parameters
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def write_report(diag: Diagnosis, exp: MeasuredExperiment, out_dir: str | Path, *,
+                 plots: bool = True, overwrite: bool = False) -> dict[str, Any]:
+    """Write the report folder; returns the JSON document (also written to disk).
+
+    Refuses a non-empty existing folder unless ``overwrite``.
+    """
+    out = Path(out_dir)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise FileExistsError(f"report folder {out} exists and is not empty; refusing to overwrite it.")
+    out.mkdir(parents=True, exist_ok=True)
+    yaml_path = save_parameters(diag.updated, out / "updated_model.yaml", overwrite=True)
+    files = {"updated_model": str(yaml_path)}
+    if plots:
+        files["time_histories"] = str(plot_time_histories(diag, exp, out / "time_histories.png"))
+        files["damping_curves"] = str(plot_damping_curves(diag, out / "damping_curves.png"))
+        files["bifurcation"] = str(plot_bifurcation(diag, exp, out / "bifurcation.png"))
+    files = {k: v for k, v in files.items() if v != "None"}
+    doc = diag.to_dict()
+    doc["updated_model"] = str(yaml_path)
+    doc["baseline_model"] = diag.baseline.name
+    doc["experiment"] = {"name": exp.name, "source": exp.source, "segments": len(exp.segments),
+                         "lco_points": len(exp.lco_points), "flutter_speed_mps": exp.flutter_speed_mps}
+    doc["files"] = files
+    from aeroelastic_twin.cli import _jsonable
+
+    (out / "diagnosis.json").write_text(json.dumps(_jsonable(doc), indent=2))
+    (out / "report.md").write_text(markdown(diag, exp, files))
+    files["json"] = str(out / "diagnosis.json")
+    files["markdown"] = str(out / "report.md")
+    doc["files"] = files
+    return doc
+
+
+def _fmt(v: float, unit: str = "") -> str:
+    if v is None or not math.isfinite(v):
+        return "-"
+    return f"{v:.4g}{(' ' + unit) if unit else ''}"
+
+
+def markdown(diag: Diagnosis, exp: MeasuredExperiment, files: dict[str, str]) -> str:
+    """The Markdown report text."""
+    L = [f"# Discrepancy diagnosis: {exp.name}", "",
+         f"Baseline model: `{diag.baseline.name}` (aerodynamics {diag.baseline.aero}).",
+         f"Training speeds (m/s): {', '.join(f'{u:g}' for u in diag.train_speeds) or '-'}; "
+         f"held-out speeds (m/s): {', '.join(f'{u:g}' for u in diag.holdout_speeds) or 'none (scored on training)'}.",
+         "", "## Verdict", "",
+         f"**Missing effect: `{diag.missing_effect}`**. {diag.reason}.", ""]
+    for eff, params in diag.parameters.items():
+        for k, v in params.items():
+            u = diag.uncertainty.get(eff, {}).get(k, math.nan)
+            L.append(f"- {eff}.{k} = {v:.5g} +- {u:.2g} (1 sigma)")
+    L += ["", f"Gap (RMS of z = (model - measured)/sigma over held-out features; 1 = within noise): "
+              f"**{diag.gap_before:.3g} -> {diag.gap_after:.3g}** (training {diag.gap_train_before:.3g} -> "
+              f"{diag.gap_train_after:.3g}).", "",
+          "## Where the baseline disagrees (|z| > 3)", ""]
+    L += [f"- {w}" for w in diag.where] or ["- nowhere beyond noise"]
+    L += ["", "## Ranking", "", "| candidate | k | AIC | evidence ratio | train gap | held-out gap | parameters | note |",
+          "|---|---|---|---|---|---|---|---|"]
+    for r in diag.ranking:
+        ps = "; ".join(f"{k}={v:.4g}" for p in r.parameters.values() for k, v in p.items())
+        L.append(f"| {r.name} | {r.n_params} | {r.aic:.1f} | {r.evidence_ratio:.3g} | {_fmt(r.gap_train)} | "
+                 f"{_fmt(r.gap_heldout)} | {ps} | {r.note} |")
+    L += ["", "## Signatures", "", "```", json.dumps(_clean(diag.signatures), indent=1), "```", "",
+          "## Features, before and after", "",
+          "| feature | speed (m/s) | measured | sigma | old model | new model | z old | z new | held out |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for g in sorted(diag.features, key=lambda g: -abs(g.z_before))[:80]:
+        L.append(f"| {g.name} | {g.speed_mps:.4g} | {_fmt(g.measured)} | {_fmt(g.sigma)} | {_fmt(g.before)} | "
+                 f"{_fmt(g.after)} | {g.z_before:+.2f} | {g.z_after:+.2f} | {'yes' if g.heldout else ''} |")
+    if len(diag.features) > 80:
+        L.append(f"\n({len(diag.features) - 80} smaller gaps omitted; all are in diagnosis.json.)")
+    L += ["", "## Files", ""] + [f"- {k}: `{Path(v).name}`" for k, v in files.items()]
+    return "\n".join(L) + "\n"
+
+
+def _clean(obj: Any) -> Any:
+    from aeroelastic_twin.cli import _jsonable
+
+    return _jsonable(obj)
+
+
+def plot_time_histories(diag: Diagnosis, exp: MeasuredExperiment, path: Path) -> Path | None:
+    """Pitch of each free segment: measured, baseline replay, updated replay."""
+    free = [s for s in exp.segments if not s.controlled]
+    old = diag.evaluations.get("baseline")
+    new = diag.evaluations.get("updated")
+    if not free or old is None or not old.replayed:
+        return None
+    plt = _pyplot()
+    n = len(free)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.2 * n), sharex=True, squeeze=False)
+    for ax, seg, ro in zip(axes[:, 0], free, old.replayed):
+        ax.plot(seg.t_alpha, seg.alpha, color="0.3", lw=0.8, label="measured")
+        ax.plot(ro.t_alpha, ro.alpha, color="tab:red", lw=0.9, ls="--", label="old model")
+        if new is not None and new.replayed:
+            rn = min(new.replayed, key=lambda r: abs(r.speed_mps - seg.speed_mps))
+            ax.plot(rn.t_alpha, rn.alpha, color="tab:blue", lw=0.9, label="new model")
+        held = any(abs(seg.speed_mps - u) < 1e-3 for u in diag.holdout_speeds)
+        ax.set_ylabel("alpha (rad)")
+        ax.set_title(f"U = {seg.speed_mps:.3g} m/s{' (held out)' if held else ''}", fontsize=9)
+    axes[0, 0].legend(fontsize=8, loc="upper right")
+    axes[-1, 0].set_xlabel("time in segment (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _by_speed(diag: Diagnosis, kind: str, signal: str) -> tuple[np.ndarray, ...]:
+    rows = [g for g in diag.features if g.kind == kind and g.signal == signal]
+    if not rows:
+        return (np.zeros(0),) * 4
+    speeds = sorted({round(g.speed_mps, 6) for g in rows})
+    out = []
+    for attr in ("measured", "before", "after"):
+        out.append(np.array([np.nanmean([getattr(g, attr) for g in rows if abs(g.speed_mps - u) < 1e-6])
+                             for u in speeds]))
+    return (np.array(speeds), *out)
+
+
+def plot_damping_curves(diag: Diagnosis, path: Path) -> Path | None:
+    """Modal damping ratio and frequency of the free decays versus speed."""
+    U, m, b, a = _by_speed(diag, "damping", "alpha")
+    Uf, fm, fb, fa = _by_speed(diag, "frequency", "alpha")
+    if U.size == 0 and Uf.size == 0:
+        return None
+    plt = _pyplot()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, x, ys, ylabel in ((ax1, U, (m, b, a), "damping ratio (-)"),
+                              (ax2, Uf, (fm, fb, fa), "frequency (Hz)")):
+        if x.size:
+            ax.plot(x, ys[0], "ko", label="measured")
+            ax.plot(x, ys[1], "r--s", mfc="none", label="old model")
+            ax.plot(x, ys[2], "b-^", mfc="none", label="new model")
+        ax.set_xlabel("speed U (m/s)")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    ax1.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_bifurcation(diag: Diagnosis, exp: MeasuredExperiment, path: Path) -> Path | None:
+    """Amplitude versus speed: measured LCOs (or first-window amplitudes) and both models.
+
+    Where the models have an LCO branch (harmonic balance), it is drawn (solid stable,
+    dotted unstable).
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    drawn = False
+    lco = [g for g in diag.features if g.kind == "lco_amplitude" and g.signal == "h"]
+    if lco:
+        for br_name, mk in (("stable", "o"), ("unstable", "s")):
+            rows = [g for g in lco if f".{br_name}." in g.name]
+            if rows:
+                ax.plot([g.speed_mps for g in rows], [g.measured for g in rows], "k" + mk, ls="none",
+                        label=f"measured ({br_name})")
+        for key, color, label in (("baseline", "tab:red", "old model"), ("updated", "tab:blue", "new model")):
+            ev = diag.evaluations.get(key)
+            br = ev.branch if ev is not None else None
+            if br is None:
+                continue
+            U = br.speed_mps
+            for stable, ls in ((True, "-"), (False, ":")):
+                y = np.where(br.stable == stable, br.plunge_amplitude_m, np.nan)
+                ax.plot(U, y, color=color, ls=ls, label=f"{label} ({'stable' if stable else 'unstable'})")
+        ax.set_ylabel("plunge LCO amplitude (m)")
+        # Frame the measured points and the Hopf speed, not the whole computed branch.
+        speeds = [g.speed_mps for g in lco]
+        hopf = [ev.branch.hopf_speed_mps for ev in diag.evaluations.values() if ev.branch is not None]
+        ax.set_xlim(0.85 * min(speeds), 1.08 * max(speeds + hopf))
+        ax.set_ylim(0.0, 1.6 * max(g.measured for g in lco))
+        drawn = True
+    else:
+        U, m, b, a = _by_speed(diag, "amplitude", "alpha")
+        if U.size:
+            ax.plot(U, m, "ko", label="measured")
+            ax.plot(U, b, "r--s", mfc="none", label="old model")
+            ax.plot(U, a, "b-^", mfc="none", label="new model")
+            ax.set_ylabel("mean pitch amplitude over windows (rad)")
+            drawn = True
+    if not drawn:
+        plt.close(fig)
+        return None
+    ax.set_xlabel("speed U (m/s)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
