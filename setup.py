@@ -31,6 +31,9 @@ setup(
         ('share/' + PACKAGE_NAME, ['package.xml']),
         ('share/' + PACKAGE_NAME + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + PACKAGE_NAME + '/config/mappings', sorted(glob('config/mappings/*.yaml'))),
+        ('share/' + PACKAGE_NAME + '/data/bristol-flutter-rig', sorted(glob('data/bristol-flutter-rig/*.md'))
+         + ['data/bristol-flutter-rig/LICENSE']),
+        ('share/' + PACKAGE_NAME + '/data/bristol-flutter-rig/model1', sorted(glob('data/bristol-flutter-rig/model1/*.mat'))),
     ],
     install_requires=['setuptools'],
     python_requires='>=3.11',

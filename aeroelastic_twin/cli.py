@@ -14,8 +14,10 @@ import pkgutil
 import sys
 from typing import Any
 
-from . import __version__, commands
 from aeroelastic_twin.errors import ConfigFileError, DataError, ParameterError, SolverError
+from aeroelastic_twin.jsonable import jsonable
+
+from . import __version__, commands
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,28 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def print_json(data: Any) -> None:
     """Print ``data`` as JSON (NaN becomes null, numpy scalars become numbers)."""
-    print(json.dumps(_jsonable(data), indent=2))
-
-
-def _jsonable(obj: Any) -> Any:
-    import math
-
-    import numpy as np
-
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
+    print(json.dumps(jsonable(data), indent=2))
 
 
 def main(argv: list[str] | None = None) -> int:

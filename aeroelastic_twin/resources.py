@@ -1,4 +1,5 @@
-"""Locate files shipped with the package, such as the YAML configs in ``config/``.
+"""Locate files shipped with the package: the YAML configs in ``config/`` and the
+measured data in ``data/`` (e.g. ``data/bristol-flutter-rig``).
 
 The top-level ``config/`` folder of the source tree is the single source of the
 default configurations. It is reachable in three layouts:
@@ -87,3 +88,32 @@ def config_path(name: str | Path) -> Path:
             looked.append(candidate)
     places = ", ".join(str(p) for p in looked)
     raise FileNotFoundError(f"config file {str(name)!r} not found; looked at: {places}")
+
+
+def data_dirs() -> list[Path]:
+    """Folders searched for shipped data sets, in the order they are tried (as :func:`config_dirs`)."""
+    dirs = [SOURCE_ROOT / "data"]
+    share = _ament_share_dir()
+    if share is not None:
+        dirs.append(share / "data")
+    dirs.append(Path(sys.prefix) / "share" / PACKAGE_NAME / "data")
+    return dirs
+
+
+def data_path(name: str | Path) -> Path:
+    """Resolve a shipped data file or folder, e.g. ``"bristol-flutter-rig/model1"``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If no data folder holds ``name``; the message lists every place looked.
+    """
+    if str(name) == "":
+        raise FileNotFoundError("data name must not be empty")
+    looked = []
+    for folder in data_dirs():
+        candidate = folder / name
+        if candidate.exists():
+            return candidate
+        looked.append(candidate)
+    raise FileNotFoundError(f"data {str(name)!r} not found; looked at: {', '.join(map(str, looked))}")

@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from aeroelastic_twin.bags import bagio
-from aeroelastic_twin.session.analysis import analyse_session
-from aeroelastic_twin.commands.simulate import simulate_to_bag
+from aeroelastic_twin.bags.simulated import simulate_to_bag
 from aeroelastic_twin.physics.parameters import load_parameters
 from aeroelastic_twin.rig.schedule import SpeedSchedule
+from aeroelastic_twin.session.analysis import analyse_session
 
 
 def main() -> None:

@@ -18,8 +18,8 @@ sys.path.insert(0, str(ROOT / "test"))
 
 import discrepancy_data as dd  # noqa: E402
 
-from aeroelastic_twin.discrepancy.workflow import DiagnoseSettings, diagnose, evaluate  # noqa: E402
 from aeroelastic_twin.discrepancy.features import experiment_features, load_summary  # noqa: E402
+from aeroelastic_twin.discrepancy.workflow import DiagnoseSettings, diagnose, evaluate  # noqa: E402
 from aeroelastic_twin.physics.parameters import load_parameters  # noqa: E402
 
 

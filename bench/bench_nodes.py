@@ -39,8 +39,8 @@ def cpu_seconds(pid: int) -> float:
 def baseline_core(seconds: float = 5.0) -> float:
     """Simulated seconds per CPU second of RigSimulator alone (1 kHz, gust on)."""
     from aeroelastic_twin.physics.parameters import load_parameters
-    from aeroelastic_twin.rig.simulator import RigSimulator
     from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.simulator import RigSimulator
 
     sim = RigSimulator(load_parameters("abdelkefi2013.yaml"), schedule=SpeedSchedule.constant(9.5, 100),
                        turbulence_intensity_mps=0.02, plucks=[(0.0, 0.005)])

@@ -1,7 +1,7 @@
 # Measured limit cycles of the Bristol flutter rig (model-1 configuration), held by
 # control-based continuation (Lee, Barton, Renson). Heave amplitudes in metres from the
 # authors' own summary (control-target amplitude in volts * 0.18 m/V), as listed in
-# shared/data/bristol-flutter-rig/README.md. Pitch amplitudes were not summarised.
+# data/bristol-flutter-rig/README.md. Pitch amplitudes were not summarised.
 name: bristol_cbc_model1
 points:
   - {speed_mps: 14.9, plunge_amplitude_m: 0.0196, branch: stable}

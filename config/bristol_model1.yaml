@@ -1,6 +1,6 @@
 # University of Bristol pitch-plunge flutter rig, model-1 parameters identified by
 # K. H. Lee, D. A. W. Barton, L. Renson ("Analysis of self-excited flutter oscillations
-# with control-based continuation"); see shared/data/bristol-flutter-rig/README.md.
+# with control-based continuation"); see data/bristol-flutter-rig/README.md.
 name: bristol_model1
 description: Bristol flutter rig, model 1 (identified parameters)
 rig:

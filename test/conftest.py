@@ -66,18 +66,8 @@ def repo_root() -> Path:
 
 
 @pytest.fixture(scope="session")
-def shared_dir(repo_root: Path) -> Path:
-    """The team's shared folder beside the repository (``<repo>/../shared``)."""
-    path = repo_root.parent / "shared"
-    if not path.is_dir():
-        pytest.skip(f"shared folder not found at {path} (expected beside the repository)")
-    return path
+def bristol_dir() -> Path:
+    """Measured data of the Bristol flutter rig, vendored in ``data/bristol-flutter-rig`` (MIT)."""
+    from aeroelastic_twin.resources import data_path
 
-
-@pytest.fixture(scope="session")
-def bristol_dir(shared_dir: Path) -> Path:
-    """Measured data of the Bristol flutter rig (``shared/data/bristol-flutter-rig``)."""
-    path = shared_dir / "data" / "bristol-flutter-rig"
-    if not path.is_dir():
-        pytest.skip(f"Bristol flutter-rig data not found at {path}")
-    return path
+    return data_path("bristol-flutter-rig")

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from aeroelastic_twin.physics.effects import pitch_sensor_offset
 from aeroelastic_twin.discrepancy.features import MeasuredExperiment, MeasuredSegment
 from aeroelastic_twin.nonlinear.integrate import simulate
+from aeroelastic_twin.physics.effects import pitch_sensor_offset
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import RigParameters, load_parameters
 from aeroelastic_twin.rig.sensors import SensorConfig, SensorSuite

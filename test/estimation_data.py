@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from aeroelastic_twin.physics.flutter import flutter_speed, root_locus
 from aeroelastic_twin.nonlinear.integrate import simulate
+from aeroelastic_twin.physics.flutter import flutter_speed, root_locus
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters
 from aeroelastic_twin.rig.sensors import SensorConfig, SensorSuite

@@ -1,6 +1,6 @@
 """Import of the Bristol rig's MAT files into bags, then analysis of the bags.
 
-References: shared/data/bristol-flutter-rig/README.md (heave = volts * 0.18 m/V; the
+References: data/bristol-flutter-rig/README.md (heave = volts * 0.18 m/V; the
 authors' heave amplitudes amplitude*0.18 per file; 5 kHz; Measured_data.mat free decay at
 16.4 m/s) and each CBC file's freq_actual scalar (the LCO frequency).
 
@@ -23,8 +23,8 @@ import scipy.io
 from aeroelastic_twin.bags import bagio
 from aeroelastic_twin.cli import main
 from aeroelastic_twin.errors import DataError, ParameterError
-from aeroelastic_twin.session.lab_import import import_recording, load_mapping, mapping_from_dict
 from aeroelastic_twin.nonlinear.lco import characterize
+from aeroelastic_twin.session.lab_import import import_recording, load_mapping, mapping_from_dict
 
 # (file stem, README heave amplitude m)
 CBC = [("CBC_stable_v14_9", 0.0196), ("CBC_stable_v15_6", 0.0251), ("CBC_stable_v16_5", 0.0322),
@@ -72,9 +72,8 @@ def test_cbc_lco_amplitudes_and_frequencies(cbc: dict) -> None:
 
 
 def test_free_decay_modes_equal_direct_identification(bristol_dir: Path, tmp_path: Path) -> None:
-    from aeroelastic_twin.session.analysis import AnalysisSettings, analyse_session, identification_input
     from aeroelastic_twin.estimation.modal_id import ModalIdSettings, identify_modes, resample_uniform
-    from aeroelastic_twin.session.data import SessionData
+    from aeroelastic_twin.session.analysis import AnalysisSettings, analyse_session, identification_input
 
     path = bristol_dir / "model1" / "Measured_data.mat"
     rec = import_recording(path, load_mapping("bristol_decay"))

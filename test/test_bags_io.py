@@ -11,8 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aeroelastic_twin.bags import bagio
-from aeroelastic_twin.bags import cdr
+from aeroelastic_twin.bags import bagio, cdr
 from aeroelastic_twin.errors import BagError, DataError
 from aeroelastic_twin.session.data import SessionData
 

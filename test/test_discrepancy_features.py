@@ -6,10 +6,15 @@ import math
 import numpy as np
 import pytest
 
+from aeroelastic_twin.discrepancy.features import (
+    MeasuredExperiment,
+    MeasuredSegment,
+    fit_window,
+    load_summary,
+    segment_features,
+)
 from aeroelastic_twin.discrepancy.workflow import DiagnoseSettings, overall_gap
 from aeroelastic_twin.errors import DataError, ParameterError
-from aeroelastic_twin.discrepancy.features import (MeasuredExperiment, MeasuredSegment, fit_window,
-                                       load_summary, segment_features)
 
 
 def test_fit_window_recovers_known_signal():

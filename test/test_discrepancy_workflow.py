@@ -11,13 +11,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
-
-import pytest
 
 import discrepancy_data as dd
-from aeroelastic_twin.discrepancy.workflow import diagnose
+import pytest
+
 from aeroelastic_twin.discrepancy.features import load_summary
+from aeroelastic_twin.discrepancy.workflow import diagnose
 from aeroelastic_twin.physics.parameters import load_parameters
 
 CASES = [(eff, v) for eff, (_k, weak, strong) in dd.HIDDEN.items() for v in (weak, strong)]

@@ -1,4 +1,4 @@
-"""Bristol rig free decay (shared/data/bristol-flutter-rig, model1/Measured_data.mat) and
+"""Bristol rig free decay (data/bristol-flutter-rig, model1/Measured_data.mat) and
 model updating.
 
 Reference for the identification: the data README (free decay at 16.4 m/s, 5 kHz,
@@ -13,11 +13,11 @@ import pytest
 import scipy.io
 from scipy.signal import find_peaks
 
-from aeroelastic_twin.physics.flutter import oscillatory_eigenvalues
-from aeroelastic_twin.nonlinear.lco import spectral_frequency
 from aeroelastic_twin.estimation.modal_id import ModalIdSettings, identify_modes
-from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.estimation.model_update import ModeObservation, fit_decay_authors_grey_box, update_model
+from aeroelastic_twin.nonlinear.lco import spectral_frequency
+from aeroelastic_twin.physics.flutter import oscillatory_eigenvalues
+from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters
 
 SPEED = 16.4  # m/s, Wind_sped in the file

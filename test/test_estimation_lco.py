@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aeroelastic_twin.nonlinear.integrate import simulate
-from aeroelastic_twin.nonlinear.lco import characterize
 from aeroelastic_twin.estimation.lco_prediction import LcoPredictor
 from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
+from aeroelastic_twin.nonlinear.integrate import simulate
+from aeroelastic_twin.nonlinear.lco import characterize
 from aeroelastic_twin.physics.parameters import load_parameters
 from aeroelastic_twin.rig.sensors import SensorConfig, SensorSuite
 

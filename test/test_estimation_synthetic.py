@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from estimation_data import dwell, model_modes, seed_rig
 
 from aeroelastic_twin.estimation.flutter_prediction import predict_flutter, zw_margin
 from aeroelastic_twin.estimation.modal_id import ModalIdSettings, identify_modes
 from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
-from estimation_data import dwell, model_modes, seed_rig
 
 FRACTIONS = (0.5, 0.6, 0.7, 0.8, 0.9)
 RATE = 200.0

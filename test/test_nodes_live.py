@@ -7,7 +7,6 @@ k * dt, Imu orientation_covariance[0] = -1) and issue 5's list of what must be s
 from __future__ import annotations
 
 import collections
-import math
 import os
 import shutil
 import signal

@@ -8,7 +8,6 @@ import time
 
 import numpy as np
 import pytest
-
 from test_nodes_live import _env, _start, _wait
 
 

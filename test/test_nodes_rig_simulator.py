@@ -14,11 +14,11 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from aeroelastic_twin.errors import ParameterError
-from aeroelastic_twin.physics.model import ALPHA, H, H_DOT
+from aeroelastic_twin.physics.model import ALPHA, H_DOT, H
 from aeroelastic_twin.physics.parameters import load_parameters
-from aeroelastic_twin.rig.simulator import RigSimulator, SampleBlock
 from aeroelastic_twin.rig.schedule import SpeedSchedule
 from aeroelastic_twin.rig.sensors import SensorConfig
+from aeroelastic_twin.rig.simulator import RigSimulator, SampleBlock
 
 IDEAL = SensorConfig(accel_noise_std=0.0, plunge_noise_std=0.0, plunge_velocity_noise_std=0.0)
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from aeroelastic_twin.nonlinear.continuation import amplitude_branch, continue_lco
-from aeroelastic_twin.physics.model import ALPHA, H, AeroelasticModel
+from aeroelastic_twin.physics.model import ALPHA, AeroelasticModel, H
 from aeroelastic_twin.physics.parameters import load_parameters
 
 

@@ -8,12 +8,12 @@ import sys
 import numpy as np
 import pytest
 
-from aeroelastic_twin.nonlinear.continuation import continue_lco, periodic_orbit
 from aeroelastic_twin.errors import ParameterError, SolverError
+from aeroelastic_twin.nonlinear.continuation import continue_lco, periodic_orbit
 from aeroelastic_twin.nonlinear.integrate import simulate
 from aeroelastic_twin.nonlinear.lco import characterize
-from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.nonlinear.normal_form import hopf_normal_form
+from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters
 
 

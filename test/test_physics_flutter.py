@@ -22,7 +22,7 @@ def model(config: str, aero: str) -> AeroelasticModel:
 
 
 # (config, aero, U_f m/s, tol, f Hz, tol): paper Table 2 / MODEL.md "Checked numbers" for
-# abdelkefi2013; shared/data/bristol-flutter-rig/README.md for bristol_model1.
+# abdelkefi2013; data/bristol-flutter-rig/README.md for bristol_model1.
 TABLE = [
     ("abdelkefi2013.yaml", "quasi-steady", 14.35, 0.01, 2.79, 0.01),
     ("abdelkefi2013.yaml", "unsteady", 10.902, 0.002, 2.59, 0.01),

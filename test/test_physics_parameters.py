@@ -16,7 +16,7 @@ def base_dict() -> dict:
 
 
 def test_shipped_configs_hold_the_papers_values():
-    # Seed paper Table 1 and shared/data/bristol-flutter-rig/README.md.
+    # Seed paper Table 1 and data/bristol-flutter-rig/README.md.
     p = load_parameters("abdelkefi2013.yaml")
     assert (p.b, p.a, p.m_T, p.I_a, p.k_h, p.k_a0) == (0.0325, -0.5, 3.836, 0.0004438, 895.10, 0.942)
     assert p.effects["pitch_quadratic_stiffness"]["k_a1"] == 3.95

@@ -83,8 +83,8 @@ def run(args: argparse.Namespace) -> int:
         out = br.to_dict()
         points = br.points
     else:
-        from aeroelastic_twin.nonlinear.sweep import sweep
         from aeroelastic_twin.nonlinear.normal_form import hopf_normal_form
+        from aeroelastic_twin.nonlinear.sweep import sweep
 
         speeds = np.linspace(lo, hi, args.points)
         res = sweep(model, speeds, dwell=args.dwell, window=min(10.0, args.dwell / 2))
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
             for p in out["branch"]:
                 w.writerow([p[k] for k in keys])
     if args.plot:
-        from aeroelastic_twin.nonlinear.sweep import plot_branch
+        from aeroelastic_twin.viz.plotting import plot_branch
 
         plot_branch(points, args.plot, measured=measured,
                     title=f"{model.params.name}: {args.method}")

@@ -52,8 +52,8 @@ def load_measured(path: str, controlled: str = "auto"):
 
 
 def run(args: argparse.Namespace) -> int:
-    from aeroelastic_twin.discrepancy.workflow import DiagnoseSettings, diagnose
     from aeroelastic_twin.discrepancy.features import merge_experiments
+    from aeroelastic_twin.discrepancy.workflow import DiagnoseSettings, diagnose
     from aeroelastic_twin.physics.parameters import load_parameters
     from aeroelastic_twin.viz.report import write_report
 

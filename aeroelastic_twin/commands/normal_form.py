@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 
 from aeroelastic_twin.cli import print_json
-from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.nonlinear.normal_form import hopf_normal_form
+from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters
 
 

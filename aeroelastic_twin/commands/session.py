@@ -24,8 +24,6 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-import numpy as np
-
 from aeroelastic_twin.errors import ParameterError
 
 #: Default schedule: (speed m/s, dwell s); the last dwell is above flutter.
@@ -96,8 +94,6 @@ def _write_params(path: Path, node: str, values: dict) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aeroelastic_twin.physics.flutter import flutter_speed
-    from aeroelastic_twin.physics.model import AeroelasticModel
     from aeroelastic_twin.physics.parameters import load_parameters
     from aeroelastic_twin.resources import config_path
 
@@ -178,10 +174,13 @@ def run(args: argparse.Namespace) -> int:
         for f in logs.values():
             f.close()
     sim_code = codes.get("simulator")
+    from aeroelastic_twin.jsonable import jsonable
+    from aeroelastic_twin.viz.session_report import report_markdown, summarise, text_summary
+
     summary = summarise(out, params, speeds, dwells, times, args, codes)
     summary["wall_time_s"] = round(time.monotonic() - wall0, 1)
     summary["interrupted"] = interrupted
-    (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2))
+    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2))
     (out / "report.md").write_text(report_markdown(summary))
     if args.json:
         from aeroelastic_twin.cli import print_json
@@ -210,154 +209,3 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
     return codes
 
 
-def _clean(obj):
-    from aeroelastic_twin.cli import _jsonable
-    return _jsonable(obj)
-
-
-def _amplitude(x: np.ndarray) -> float:
-    """Half the peak-to-peak of x (robust: 0.5-99.5 percentiles)."""
-    if x.size < 10:
-        return float("nan")
-    lo, hi = np.percentile(x, [0.5, 99.5])
-    return float(0.5 * (hi - lo))
-
-
-def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
-    """Numbers of the session: truth from the model, estimates from the bag."""
-    from aeroelastic_twin.bags.bagio import iter_raw, read_session, typestore
-    from aeroelastic_twin.errors import NoFlutterError
-    from aeroelastic_twin.physics.flutter import flutter_speed
-    from aeroelastic_twin.physics.model import AeroelasticModel
-    from aeroelastic_twin.nodes.ros_common import ESTIMATE_LAYOUT
-
-    s: dict = {"output": str(out), "config": params.name, "schedule_speeds_mps": speeds,
-               "schedule_dwells_s": dwells, "time_factor": args.time_factor, "exit_codes": codes}
-    try:
-        fr = flutter_speed(AeroelasticModel(params))
-        s["actual_flutter_speed_mps"] = fr.flutter_speed_mps
-        s["actual_flutter_frequency_hz"] = fr.flutter_frequency_hz
-    except NoFlutterError:
-        s["actual_flutter_speed_mps"] = float("nan")
-    bag = out / "bag"
-    s["files"] = {"bag": str(bag), "rrd": str(out / "session.rrd"), "report": str(out / "report.md"),
-                  "summary": str(out / "summary.json"), "logs": str(out / "logs")}
-    if not bag.exists():
-        s["error"] = "no bag was written"
-        return s
-    data = read_session(bag, require=(), show_progress=False)
-    s["samples"] = {"pitch": int(data.pitch.t.size), "plunge": int(data.plunge.t.size),
-                    "accel": int(data.accel.t.size), "airspeed": int(data.airspeed.t.size)}
-    # measured LCO at the last dwell: its last 10 s (or half of it if shorter)
-    t_end = times[-1]
-    span = min(10.0, 0.5 * dwells[-1])
-    sel = data.pitch.t >= t_end - span
-    s["measured_lco_speed_mps"] = speeds[-1]
-    s["measured_lco_pitch_amplitude_rad"] = _amplitude(data.pitch.values["alpha"][sel])
-    selh = data.plunge.t >= t_end - span
-    s["measured_lco_plunge_amplitude_m"] = _amplitude(data.plunge.values["h"][selh])
-    # estimator outputs as recorded
-    ts = typestore()
-    rows = []
-    for topic, msgtype, _, raw in iter_raw(bag):
-        if topic.endswith("estimator/state"):
-            rows.append(list(ts.deserialize_cdr(raw, msgtype).data))
-    s["estimates"] = len(rows)
-    if rows:
-        names = [n for n, _ in ESTIMATE_LAYOUT]
-        arr = np.array([r[:len(names)] for r in rows if len(r) >= len(names)], dtype=float)
-        last = {n: float(arr[-1, i]) for i, n in enumerate(names)}
-
-        def last_finite(name: str, rows_ok: np.ndarray | None = None) -> float:
-            col = arr[:, names.index(name)]
-            ok = np.isfinite(col) if rows_ok is None else np.isfinite(col) & rows_ok
-            return float(col[ok][-1]) if ok.any() else float("nan")
-
-        # The flutter prediction that matters is the one made before the last step,
-        # from the speeds below flutter only: what the engineer sees before stepping up.
-        # (not on the ramp to the last speed: a dwell of the estimator needs 20 s)
-        top = speeds[-2] if len(speeds) > 1 else speeds[-1]
-        below = arr[:, names.index("speed_mps")] <= top + 0.25
-        s["predicted_flutter_speed_from_speeds_up_to_mps"] = (
-            float(np.nanmax(arr[below, names.index("speed_mps")])) if below.any() else float("nan"))
-        for key in ("predicted_flutter_speed_mps", "predicted_flutter_speed_low_mps",
-                    "predicted_flutter_speed_high_mps"):
-            s[key] = last_finite(key, below)
-            s["final_" + key] = last_finite(key)
-        s["model_flutter_speed_mps"] = last_finite("model_flutter_speed_mps")
-        s["predicted_lco_pitch_amplitude_rad"] = last_finite("lco_predicted_pitch_amplitude_rad")
-        s["predicted_lco_plunge_amplitude_m"] = last_finite("lco_predicted_plunge_amplitude_m")
-        s["estimator_measured_lco_pitch_amplitude_rad"] = last_finite("lco_measured_pitch_amplitude_rad")
-        onset = arr[:, names.index("lco_onset")] > 0.5
-        s["lco_onset_detected_at_s"] = float(arr[onset, 0][0]) if onset.any() else float("nan")
-        s["last_flutter_margin"] = last["flutter_margin"]
-        try:  # an overview a person reads faster than the table
-            from aeroelastic_twin.viz.plotting import plot_session
-
-            series = {"airspeed": (data.airspeed.t, data.airspeed.values["U"]),
-                      "alpha": (data.pitch.t, data.pitch.values["alpha"]),
-                      "h": (data.plunge.t, data.plunge.values["h"])}
-            png = plot_session(series, {n: arr[:, i] for i, n in enumerate(names)},
-                               s.get("actual_flutter_speed_mps", float("nan")), out / "session.png")
-            s["files"]["plot"] = str(png)
-        except (KeyError, ValueError) as exc:
-            s["plot_error"] = str(exc)
-        s["last_level"] = ("OK", "WARN", "ERROR")[int(last["level"])] if math.isfinite(last["level"]) else "?"
-    return s
-
-
-def _fmt(x, unit: str, digits: int = 4) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "n/a"
-    return f"{x:.{digits}g} {unit}"
-
-
-def text_summary(s: dict) -> str:
-    g = s.get
-    lines = [
-        f"twin session on {g('config')} ({g('wall_time_s')} s wall, time factor {g('time_factor'):g})",
-        f"  flutter speed: predicted {_fmt(g('predicted_flutter_speed_mps'), 'm/s')} "
-        f"(95% {_fmt(g('predicted_flutter_speed_low_mps'), '')}- {_fmt(g('predicted_flutter_speed_high_mps'), 'm/s')}) "
-        f"from speeds up to {_fmt(g('predicted_flutter_speed_from_speeds_up_to_mps'), 'm/s')}, "
-        f"actual (rig model) {_fmt(g('actual_flutter_speed_mps'), 'm/s')}",
-        f"  LCO at {_fmt(g('measured_lco_speed_mps'), 'm/s')}: pitch predicted "
-        f"{_fmt(g('predicted_lco_pitch_amplitude_rad'), 'rad', 3)}, measured "
-        f"{_fmt(g('measured_lco_pitch_amplitude_rad'), 'rad', 3)}; plunge predicted "
-        f"{_fmt(g('predicted_lco_plunge_amplitude_m'), 'm', 3)}, measured "
-        f"{_fmt(g('measured_lco_plunge_amplitude_m'), 'm', 3)}",
-        f"  LCO onset detected at t = {_fmt(g('lco_onset_detected_at_s'), 's')}; "
-        f"{g('estimates', 0)} estimates, samples {g('samples')}",
-        "  files: " + ", ".join(f"{k} {v}" for k, v in (g("files") or {}).items()),
-    ]
-    if g("error"):
-        lines.append(f"  error: {g('error')}")
-    return "\n".join(lines)
-
-
-def report_markdown(s: dict) -> str:
-    g = s.get
-    rows = [
-        ("flutter speed, predicted from speeds below flutter (m/s)", g("predicted_flutter_speed_mps")),
-        ("flutter speed, 95% low (m/s)", g("predicted_flutter_speed_low_mps")),
-        ("flutter speed, 95% high (m/s)", g("predicted_flutter_speed_high_mps")),
-        ("... predicted from speeds up to (m/s)", g("predicted_flutter_speed_from_speeds_up_to_mps")),
-        ("flutter speed, final prediction incl. the last dwell (m/s)", g("final_predicted_flutter_speed_mps")),
-        ("flutter speed, estimator's model (m/s)", g("model_flutter_speed_mps")),
-        ("flutter speed, actual: simulated rig (m/s)", g("actual_flutter_speed_mps")),
-        ("LCO speed (m/s)", g("measured_lco_speed_mps")),
-        ("LCO pitch amplitude, predicted (rad)", g("predicted_lco_pitch_amplitude_rad")),
-        ("LCO pitch amplitude, measured (rad)", g("measured_lco_pitch_amplitude_rad")),
-        ("LCO plunge amplitude, predicted (m)", g("predicted_lco_plunge_amplitude_m")),
-        ("LCO plunge amplitude, measured (m)", g("measured_lco_plunge_amplitude_m")),
-        ("LCO onset detected at (s)", g("lco_onset_detected_at_s")),
-    ]
-    body = "\n".join(f"| {k} | {_fmt(v, '', 5).strip()} |" for k, v in rows)
-    files = "\n".join(f"- {k}: `{v}`" for k, v in (g("files") or {}).items())
-    return (f"# Twin session report\n\nRig config `{g('config')}`; schedule speeds "
-            f"{g('schedule_speeds_mps')} m/s, dwells {g('schedule_dwells_s')} s; time factor "
-            f"{g('time_factor')}; wall time {g('wall_time_s')} s; node exit codes {g('exit_codes')}.\n\n"
-            f"| quantity | value |\n|---|---|\n{body}\n\nMeasured amplitudes: half the "
-            f"0.5-99.5 percentile range of the last 10 s of the final dwell. Samples recorded: "
-            f"{g('samples')}; estimates recorded: {g('estimates')}.\n\n"
-            + ("![session overview](session.png)\n\n" if (g("files") or {}).get("plot") else "")
-            + f"## Files\n{files}\n")

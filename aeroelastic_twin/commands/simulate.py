@@ -22,7 +22,6 @@ from pathlib import Path
 from aeroelastic_twin.errors import ConfigFileError, ParameterError
 
 #: Simulated seconds per block written (bounds memory on long sessions).
-BLOCK_S = 20.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -93,52 +92,6 @@ def parse_plucks(items: list[str]) -> list[tuple[float, float]]:
     return out
 
 
-def simulate_to_bag(params, schedule, out: Path, *, turbulence: float = 0.0,
-                    turbulence_length: float = 0.5, seed: int = 0,
-                    plucks: list[tuple[float, float]] = (), storage: str = "mcap",
-                    clock: bool = False, namespace: str = "", sensors=None,
-                    show_progress: bool | None = None) -> dict:
-    """Simulate ``schedule`` and write the bag ``out``; returns a summary dict."""
-    import time
-
-    import numpy as np
-
-    from aeroelastic_twin.bags import bagio
-    from aeroelastic_twin.progress import progress
-    from aeroelastic_twin.rig.simulator import RigSimulator
-    from aeroelastic_twin.rig.sensors import SensorConfig
-
-    sensors = sensors or SensorConfig()
-    sim = RigSimulator(params, sensors, schedule, turbulence_intensity_mps=turbulence,
-                       turbulence_length_m=turbulence_length, plucks=plucks, seed=seed)
-    duration = float(schedule.duration)
-    n_total = int(round(duration * sensors.encoder_rate_hz))
-    block = int(round(BLOCK_S * sensors.encoder_rate_hz))
-    wall = time.perf_counter()
-    with bagio.BagWriter(out, storage=storage, namespace=namespace) as bag:
-        starts = range(0, n_total, block)
-        for k0 in progress(starts, "simulating", total=len(starts), enabled=show_progress):
-            b = sim.advance(min(block, n_total - k0))
-            series = {
-                "encoder/pitch": (np.round(b.t * 1e9), bagio.jointstate_cdr(b.t, "pitch", b.pitch, b.pitch_rate)),
-                "accelerometer/plunge": (np.round(b.accel_t * 1e9), bagio.imu_cdr(b.accel_t, b.accel)),
-                "plunge": (np.round(b.accel_t * 1e9),
-                           bagio.jointstate_cdr(b.accel_t, "plunge", b.plunge, b.plunge_rate)),
-                "tunnel/airspeed": (np.round(b.airspeed_t * 1e9),
-                                    bagio.twist_stamped_cdr(b.airspeed_t, b.airspeed)),
-            }
-            if clock:
-                series["/clock"] = (np.round(b.t * 1e9), bagio.clock_cdr(b.t))
-            bag.write_interleaved(series)
-        count = bag.message_count
-    wall = time.perf_counter() - wall
-    return {"bag": str(out), "duration_s": duration, "messages": count,
-            "wall_time_s": wall, "real_time_factor": duration / wall if wall > 0 else math.inf,
-            "storage": storage, "config": getattr(params, "name", ""),
-            "encoder_rate_hz": sensors.encoder_rate_hz,
-            "accelerometer_rate_hz": sensors.accelerometer_rate_hz}
-
-
 def run(args: argparse.Namespace) -> int:
     from aeroelastic_twin.cli import print_json
     from aeroelastic_twin.physics.parameters import load_parameters
@@ -156,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists():
         raise FileExistsError(f"--out {out} exists already; not writing over it")
+    from aeroelastic_twin.bags.simulated import simulate_to_bag
+
     summary = simulate_to_bag(params, schedule, out, turbulence=args.turbulence,
                               turbulence_length=args.turbulence_length, seed=args.seed,
                               plucks=plucks, storage=args.storage, clock=args.clock,

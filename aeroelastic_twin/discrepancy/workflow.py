@@ -35,15 +35,23 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from aeroelastic_twin.physics.effects import VOCABULARY, pitch_sensor_offset
+from aeroelastic_twin.discrepancy.features import (
+    GLOBAL_KINDS,
+    HYSTERESIS_KINDS,
+    Feature,
+    MeasuredExperiment,
+    MeasuredSegment,
+    controlled_lco_points,
+    experiment_features,
+    hysteresis_features,
+    segment_features,
+)
 from aeroelastic_twin.errors import DataError, NoFlutterError, ParameterError, SolverError
-from aeroelastic_twin.discrepancy.features import (GLOBAL_KINDS, HYSTERESIS_KINDS, Feature, MeasuredExperiment, MeasuredSegment,
-                       controlled_lco_points, experiment_features, hysteresis_features,
-                       lco_point_features, segment_features)
-from aeroelastic_twin.physics.flutter import flutter_speed
 from aeroelastic_twin.nonlinear.continuation import AmplitudeBranch, amplitude_branch
 from aeroelastic_twin.nonlinear.integrate import simulate
-from aeroelastic_twin.physics.model import ALPHA, ALPHA_DOT, H, H_DOT, AeroelasticModel
+from aeroelastic_twin.physics.effects import VOCABULARY, pitch_sensor_offset
+from aeroelastic_twin.physics.flutter import flutter_speed
+from aeroelastic_twin.physics.model import ALPHA, AeroelasticModel
 from aeroelastic_twin.physics.parameters import RigParameters
 
 NONE = "none"

@@ -23,8 +23,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from aeroelastic_twin.errors import NoFlutterError, ParameterError, SolverError
-from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.nonlinear.normal_form import LcoPrediction, hopf_normal_form
+from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import RigParameters
 
 

@@ -3,7 +3,7 @@ eigenvalues match the measured ones.
 
 As the Bristol rig's authors did from a free decay (K. H. Lee, D. A. W. Barton,
 L. Renson, "Analysis of self-excited flutter oscillations with control-based
-continuation"; see shared/data/bristol-flutter-rig/README.md): the pitch damping c_a,
+continuation"; see data/bristol-flutter-rig/README.md): the pitch damping c_a,
 the plunge damping c_h and the pitch inertia I_a are adjusted; when I_a changes, k_a0 is
 tied to it by the measured wind-off pitch frequency (k_a0 = I_a w_a^2), so the wind-off
 pitch frequency stays what was measured.
@@ -28,7 +28,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from aeroelastic_twin.errors import DataError, NoFlutterError, ParameterError, SolverError
-from aeroelastic_twin.physics.flutter import oscillatory_eigenvalues, flutter_speed
+from aeroelastic_twin.physics.flutter import flutter_speed, oscillatory_eigenvalues
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import RigParameters
 
@@ -233,8 +233,8 @@ def fit_free_decay(params: RigParameters, t: np.ndarray, h: np.ndarray, alpha: n
     pitch (rad), both with any constant offset. speed_mps : tunnel speed (m/s).
     fit_rate_hz : the record is averaged down to this rate (Hz) for the fit.
     """
-    from aeroelastic_twin.nonlinear.integrate import simulate
     from aeroelastic_twin.estimation.modal_id import resample_uniform
+    from aeroelastic_twin.nonlinear.integrate import simulate
 
     names = tuple(parameters)
     bad = [n for n in names if n not in UPDATABLE]

@@ -33,10 +33,10 @@ import numpy as np
 from scipy.signal import hilbert  # imported here, not on first use: it takes ~1 s
 
 from aeroelastic_twin.errors import DataError, NoFlutterError, ParameterError, SolverError
-from aeroelastic_twin.physics.flutter import oscillatory_eigenvalues, flutter_speed
 from aeroelastic_twin.estimation.flutter_prediction import predict_flutter, zw_margin
-from aeroelastic_twin.nonlinear.lco import characterize
 from aeroelastic_twin.estimation.modal_id import ModalEstimate, ModalIdSettings, identify_modes, resample_uniform
+from aeroelastic_twin.nonlinear.lco import characterize
+from aeroelastic_twin.physics.flutter import flutter_speed, oscillatory_eigenvalues
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import RigParameters
 

@@ -29,9 +29,21 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from aeroelastic_twin.errors import ParameterError
 from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
+from aeroelastic_twin.nodes.ros_common import (
+    CONTROL_QOS,
+    DATA_QOS,
+    DATA_SUB_QOS,
+    ParamSpec,
+    accept,
+    declare,
+    guarded_main,
+    parse_cli,
+    refuse,
+    run_node,
+    stamp,
+    stamp_ns,
+)
 from aeroelastic_twin.physics.parameters import load_parameters
-from aeroelastic_twin.nodes.ros_common import (CONTROL_QOS, DATA_QOS, DATA_SUB_QOS, ESTIMATE_LAYOUT, ParamSpec, accept, declare,
-                          guarded_main, parse_cli, refuse, run_node, stamp, stamp_ns)
 
 LEVEL_CODES = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
                "ERROR": DiagnosticStatus.ERROR}

@@ -20,8 +20,17 @@ from rosgraph_msgs.msg import Clock
 
 from aeroelastic_twin.bags.bagio import bag_topics, iter_raw
 from aeroelastic_twin.errors import ParameterError
-from aeroelastic_twin.nodes.ros_common import (CONTROL_QOS, DATA_QOS, ParamSpec, declare, guarded_main, parse_cli,
-                          resolve_ros_type, run_node, stamp)
+from aeroelastic_twin.nodes.ros_common import (
+    CONTROL_QOS,
+    DATA_QOS,
+    ParamSpec,
+    declare,
+    guarded_main,
+    parse_cli,
+    resolve_ros_type,
+    run_node,
+    stamp,
+)
 
 GLOBAL_TOPICS = ("/clock", "/diagnostics", "/rosout", "/parameter_events")
 

@@ -19,9 +19,19 @@ from typing import Any
 from rclpy.node import Node
 
 from aeroelastic_twin.bags.bagio import BagWriter
-from aeroelastic_twin.nodes.ros_common import (CLOCK_TOPIC, DATA_SUB_QOS, DIAGNOSTICS_TOPIC, ESTIMATOR_TOPICS,
-                          SENSOR_TOPICS, ParamSpec, declare, guarded_main, parse_cli,
-                          resolve_ros_type, run_node)
+from aeroelastic_twin.nodes.ros_common import (
+    CLOCK_TOPIC,
+    DATA_SUB_QOS,
+    DIAGNOSTICS_TOPIC,
+    ESTIMATOR_TOPICS,
+    SENSOR_TOPICS,
+    ParamSpec,
+    declare,
+    guarded_main,
+    parse_cli,
+    resolve_ros_type,
+    run_node,
+)
 
 #: Topics recorded by default: the sensor interface, /clock, estimator outputs, diagnostics
 #: and the tunnel commands.

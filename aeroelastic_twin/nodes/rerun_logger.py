@@ -18,12 +18,20 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64MultiArray
 
-from aeroelastic_twin.viz import rerun_io
+from aeroelastic_twin.nodes.ros_common import (
+    DATA_SUB_QOS,
+    ESTIMATE_LAYOUT,
+    ParamSpec,
+    declare,
+    guarded_main,
+    parse_cli,
+    run_node,
+    stamp_ns,
+)
 from aeroelastic_twin.physics.flutter import eigenvalues
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters
-from aeroelastic_twin.nodes.ros_common import (DATA_SUB_QOS, ESTIMATE_LAYOUT, ParamSpec, declare, guarded_main,
-                          parse_cli, run_node, stamp_ns)
+from aeroelastic_twin.viz import rerun_io
 
 SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("output", "session.rrd", "recording file written when neither connect_url nor "

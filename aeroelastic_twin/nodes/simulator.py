@@ -23,12 +23,23 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
 
 from aeroelastic_twin.errors import ParameterError
+from aeroelastic_twin.nodes.ros_common import (
+    CONTROL_QOS,
+    DATA_QOS,
+    ParamSpec,
+    SampleClock,
+    accept,
+    declare,
+    guarded_main,
+    parse_cli,
+    refuse,
+    run_node,
+    stamp,
+)
 from aeroelastic_twin.physics.parameters import load_parameters
-from aeroelastic_twin.rig.simulator import RigSimulator, SampleBlock
 from aeroelastic_twin.rig.schedule import SpeedSchedule
 from aeroelastic_twin.rig.sensors import SensorConfig
-from aeroelastic_twin.nodes.ros_common import (CONTROL_QOS, DATA_QOS, ParamSpec, SampleClock, accept, declare,
-                          guarded_main, parse_cli, refuse, run_node, stamp)
+from aeroelastic_twin.rig.simulator import RigSimulator, SampleBlock
 
 SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("rig_config", "abdelkefi2013.yaml", "rig config: a path or a file name in config/"),

@@ -22,8 +22,8 @@ from scipy.linalg import lu_factor, lu_solve
 
 from aeroelastic_twin.errors import SolverError
 from aeroelastic_twin.nonlinear.integrate import expm_small
-from aeroelastic_twin.physics.model import ALPHA, ALPHA_DOT, H, AeroelasticModel
 from aeroelastic_twin.nonlinear.normal_form import hopf_normal_form
+from aeroelastic_twin.physics.model import ALPHA, ALPHA_DOT, AeroelasticModel, H
 
 DEFAULT_HARMONICS = 10
 

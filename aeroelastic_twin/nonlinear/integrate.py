@@ -39,9 +39,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from aeroelastic_twin.physics.effects import COULOMB_SMOOTHING_RAD_S
 from aeroelastic_twin.errors import SolverError
-from aeroelastic_twin.physics.model import ALPHA, ALPHA_DOT, H, H_DOT, AeroelasticModel
+from aeroelastic_twin.physics.effects import COULOMB_SMOOTHING_RAD_S
+from aeroelastic_twin.physics.model import ALPHA, ALPHA_DOT, H_DOT, AeroelasticModel, H
 
 SpeedInput = float | np.ndarray | Callable[[float], float]
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from aeroelastic_twin.errors import ParameterError
 from aeroelastic_twin.physics.flutter import flutter_speed
-from aeroelastic_twin.physics.model import ALPHA, H, AeroelasticModel
+from aeroelastic_twin.physics.model import ALPHA, AeroelasticModel, H
 
 
 @dataclass(frozen=True)

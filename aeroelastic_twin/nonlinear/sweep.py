@@ -14,7 +14,7 @@ import numpy as np
 from aeroelastic_twin.nonlinear.continuation import BranchPoint
 from aeroelastic_twin.nonlinear.integrate import simulate
 from aeroelastic_twin.nonlinear.lco import characterize
-from aeroelastic_twin.physics.model import ALPHA, H, AeroelasticModel
+from aeroelastic_twin.physics.model import AeroelasticModel, H
 from aeroelastic_twin.progress import progress
 
 
@@ -85,40 +85,3 @@ def sweep(model: AeroelasticModel, speeds, *, dwell: float = 60.0, window: float
     return SweepResult(up=up, down=down)
 
 
-def plot_branch(points: list[BranchPoint], path, measured: list[dict] | None = None,
-                title: str = "") -> None:
-    """PNG of plunge and pitch amplitude versus speed: stable solid, unstable dashed,
-    measured LCOs (dicts with speed_mps, plunge_amplitude_m, pitch_amplitude_rad?, branch)
-    as markers."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    U = np.array([p.speed_mps for p in points])
-    hA = np.array([p.plunge_amplitude_m for p in points]) * 1e3
-    aA = np.array([p.pitch_amplitude_rad for p in points])
-    st = np.array([p.stable for p in points])
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
-    for ax, y, label in ((axes[0], hA, "plunge amplitude (mm)"), (axes[1], aA, "pitch amplitude (rad)")):
-        for flag, style, name in ((True, "-", "stable"), (False, "--", "unstable")):
-            yy = np.where(st == flag, y, np.nan)
-            # include the neighbour at a stability change so segments join
-            ax.plot(U, yy, style, color="C0" if flag else "C3", label=f"model, {name}")
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
-    if measured:
-        for m in measured:
-            mk, col = ("o", "k") if m["branch"] == "stable" else ("s", "C1")
-            axes[0].plot(m["speed_mps"], 1e3 * m["plunge_amplitude_m"], mk, color=col, mfc="none")
-            if m.get("pitch_amplitude_rad") is not None:
-                axes[1].plot(m["speed_mps"], m["pitch_amplitude_rad"], mk, color=col, mfc="none")
-        axes[0].plot([], [], "o", color="k", mfc="none", label="measured, stable")
-        axes[0].plot([], [], "s", color="C1", mfc="none", label="measured, unstable")
-    axes[0].legend(fontsize=8)
-    axes[1].set_xlabel("speed (m/s)")
-    if title:
-        axes[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)

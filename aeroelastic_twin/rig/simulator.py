@@ -22,10 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aeroelastic_twin.physics.effects import pitch_sensor_offset
 from aeroelastic_twin.errors import ParameterError
 from aeroelastic_twin.nonlinear.integrate import step_block
-from aeroelastic_twin.physics.model import ALPHA, H, H_DOT, AeroelasticModel
+from aeroelastic_twin.physics.effects import pitch_sensor_offset
+from aeroelastic_twin.physics.model import ALPHA, H_DOT, AeroelasticModel, H
 from aeroelastic_twin.physics.parameters import RigParameters
 from aeroelastic_twin.rig.schedule import SpeedSchedule
 from aeroelastic_twin.rig.sensors import SensorConfig, SensorSuite

@@ -203,8 +203,8 @@ def identification_input(session: SessionData, t0: float, t1: float, rate_hz: fl
 def analyse_segment(session: SessionData, seg: Segment, settings: AnalysisSettings,
                     reference: np.ndarray | None = None) -> SegmentResult:
     """Characterise and identify one segment (see the module docstring)."""
-    from aeroelastic_twin.nonlinear.lco import characterize
     from aeroelastic_twin.estimation.modal_id import ModalIdSettings, identify_modes
+    from aeroelastic_twin.nonlinear.lco import characterize
 
     t0, t1 = _window(session, seg, settings.settle_s)
     lco: dict[str, dict[str, Any]] = {}

@@ -1,11 +1,14 @@
 """Plots of results (matplotlib, Agg backend: headless). Computing lives elsewhere."""
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from aeroelastic_twin.nonlinear.continuation import BranchPoint
 from aeroelastic_twin.physics.flutter import FlutterResult, RootLocus
 
 
@@ -126,3 +129,130 @@ def plot_session(series: dict[str, tuple[np.ndarray, np.ndarray]], estimates: di
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_branch(points: list[BranchPoint], path, measured: list[dict] | None = None,
+                title: str = "") -> None:
+    """PNG of plunge and pitch amplitude versus speed: stable solid, unstable dashed,
+    measured LCOs (dicts with speed_mps, plunge_amplitude_m, pitch_amplitude_rad?, branch)
+    as markers."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    U = np.array([p.speed_mps for p in points])
+    hA = np.array([p.plunge_amplitude_m for p in points]) * 1e3
+    aA = np.array([p.pitch_amplitude_rad for p in points])
+    st = np.array([p.stable for p in points])
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    for ax, y, label in ((axes[0], hA, "plunge amplitude (mm)"), (axes[1], aA, "pitch amplitude (rad)")):
+        for flag, style, name in ((True, "-", "stable"), (False, "--", "unstable")):
+            yy = np.where(st == flag, y, np.nan)
+            # include the neighbour at a stability change so segments join
+            ax.plot(U, yy, style, color="C0" if flag else "C3", label=f"model, {name}")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    if measured:
+        for m in measured:
+            mk, col = ("o", "k") if m["branch"] == "stable" else ("s", "C1")
+            axes[0].plot(m["speed_mps"], 1e3 * m["plunge_amplitude_m"], mk, color=col, mfc="none")
+            if m.get("pitch_amplitude_rad") is not None:
+                axes[1].plot(m["speed_mps"], m["pitch_amplitude_rad"], mk, color=col, mfc="none")
+        axes[0].plot([], [], "o", color="k", mfc="none", label="measured, stable")
+        axes[0].plot([], [], "s", color="C1", mfc="none", label="measured, unstable")
+    axes[0].legend(fontsize=8)
+    axes[1].set_xlabel("speed (m/s)")
+    if title:
+        axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_analysis(result: Any, out: Path, params: Any = None) -> dict[str, str]:
+    """modes.png (frequency and damping vs speed) and bifurcation.png; model overlaid if given."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from aeroelastic_twin.session.analysis import bifurcation_table
+
+    files: dict[str, str] = {}
+    rows = [r for r in result.segments if r.modes is not None]
+    fig, (ax_f, ax_z) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    speeds_all = [r.segment.speed_mps for r in result.segments]
+    if params is not None:
+        from aeroelastic_twin.physics.flutter import root_locus
+        from aeroelastic_twin.physics.model import AeroelasticModel
+
+        U = np.linspace(max(0.1, 0.5 * min(speeds_all)), 1.2 * max(speeds_all), 200)
+        loc = root_locus(AeroelasticModel(params), U)
+        for j in range(loc.frequencies_hz.shape[1]):
+            ax_f.plot(U, loc.frequencies_hz[:, j], "-", color="0.6", lw=1,
+                      label="model" if j == 0 else None)
+            ax_z.plot(U, loc.damping_ratios[:, j], "-", color="0.6", lw=1)
+    for sweep, marker in (("up", "o"), ("down", "v")):
+        sel = [r for r in rows if r.segment.direction == sweep]
+        if not sel:
+            continue
+        for j in range(2):
+            u = [r.segment.speed_mps for r in sel if r.modes.frequencies_hz.size > j]
+            f = [r.modes.frequencies_hz[j] for r in sel if r.modes.frequencies_hz.size > j]
+            z = [r.modes.damping_ratios[j] for r in sel if r.modes.damping_ratios.size > j]
+            fs = [r.modes.frequency_std_hz[j] for r in sel if r.modes.frequencies_hz.size > j]
+            zs = [r.modes.damping_std[j] for r in sel if r.modes.damping_ratios.size > j]
+            ax_f.errorbar(u, f, yerr=np.nan_to_num(fs), fmt=marker, color=f"C{j}", ms=5,
+                          label=f"mode {j + 1} ({sweep})")
+            ax_z.errorbar(u, z, yerr=np.nan_to_num(zs), fmt=marker, color=f"C{j}", ms=5)
+    if math.isfinite(result.predicted_flutter_speed_mps):
+        for ax in (ax_f, ax_z):
+            ax.axvline(result.predicted_flutter_speed_mps, color="C3", ls="--", lw=1)
+        ax_z.text(result.predicted_flutter_speed_mps, ax_z.get_ylim()[1], " predicted U_f",
+                  color="C3", va="top", fontsize=8)
+    ax_z.axhline(0, color="k", lw=0.5)
+    ax_f.set_ylabel("frequency (Hz)")
+    ax_z.set_ylabel("damping ratio (-)")
+    ax_z.set_xlabel("airspeed U (m/s)")
+    ax_f.legend(fontsize=7)
+    ax_f.set_title("identified modes vs speed")
+    fig.tight_layout()
+    files["modes_png"] = str(out / "modes.png")
+    fig.savefig(files["modes_png"], dpi=110)
+    plt.close(fig)
+
+    table = bifurcation_table(result)
+    fig, (ax_a, ax_h) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    if params is not None:
+        try:
+            from aeroelastic_twin.nonlinear.continuation import amplitude_branch
+            from aeroelastic_twin.physics.model import AeroelasticModel
+
+            br = amplitude_branch(AeroelasticModel(params), np.linspace(1e-3, 0.2, 200))
+            for stable, ls in ((True, "-"), (False, "--")):
+                m = np.where(br.stable == stable, 1.0, np.nan)
+                ax_a.plot(br.speed_mps * m, br.pitch_amplitude_rad * m, ls, color="0.5", lw=1,
+                          label=f"model ({'stable' if stable else 'unstable'})")
+                ax_h.plot(br.speed_mps * m, br.plunge_amplitude_m * m, ls, color="0.5", lw=1)
+            for ax in (ax_a, ax_h):
+                ax.axvline(br.hopf_speed_mps, color="0.5", ls=":", lw=1)
+        except Exception as exc:  # noqa: BLE001 - the overlay is optional; say why it is missing
+            ax_a.text(0.02, 0.95, f"model branch unavailable: {exc}", transform=ax_a.transAxes,
+                      fontsize=7, va="top")
+    for sweep, marker in (("up", "o"), ("down", "v")):
+        sel = [r for r in table if r["direction"] == sweep]
+        ax_a.plot([r["speed_mps"] for r in sel], [r["alpha_amplitude_rad"] for r in sel], marker,
+                  label=f"measured ({sweep})")
+        ax_h.plot([r["speed_mps"] for r in sel], [r["h_amplitude_m"] for r in sel], marker)
+    ax_a.set_ylabel("pitch amplitude (rad)")
+    ax_h.set_ylabel("plunge amplitude (m)")
+    ax_h.set_xlabel("airspeed U (m/s)")
+    ax_a.legend(fontsize=7)
+    ax_a.set_title("bifurcation diagram (half peak-to-peak)")
+    fig.tight_layout()
+    files["bifurcation_png"] = str(out / "bifurcation.png")
+    fig.savefig(files["bifurcation_png"], dpi=110)
+    plt.close(fig)
+    return files

@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from aeroelastic_twin.discrepancy.workflow import Diagnosis
 from aeroelastic_twin.discrepancy.features import MeasuredExperiment
+from aeroelastic_twin.discrepancy.workflow import Diagnosis
+from aeroelastic_twin.jsonable import jsonable
 from aeroelastic_twin.physics.parameters import save_parameters
 
 
@@ -56,9 +57,9 @@ def write_report(diag: Diagnosis, exp: MeasuredExperiment, out_dir: str | Path, 
     doc["experiment"] = {"name": exp.name, "source": exp.source, "segments": len(exp.segments),
                          "lco_points": len(exp.lco_points), "flutter_speed_mps": exp.flutter_speed_mps}
     doc["files"] = files
-    from aeroelastic_twin.cli import _jsonable
+    from aeroelastic_twin.jsonable import jsonable
 
-    (out / "diagnosis.json").write_text(json.dumps(_jsonable(doc), indent=2))
+    (out / "diagnosis.json").write_text(json.dumps(jsonable(doc), indent=2))
     (out / "report.md").write_text(markdown(diag, exp, files))
     files["json"] = str(out / "diagnosis.json")
     files["markdown"] = str(out / "report.md")
@@ -95,7 +96,7 @@ def markdown(diag: Diagnosis, exp: MeasuredExperiment, files: dict[str, str]) ->
         ps = "; ".join(f"{k}={v:.4g}" for p in r.parameters.values() for k, v in p.items())
         L.append(f"| {r.name} | {r.n_params} | {r.aic:.1f} | {r.evidence_ratio:.3g} | {_fmt(r.gap_train)} | "
                  f"{_fmt(r.gap_heldout)} | {ps} | {r.note} |")
-    L += ["", "## Signatures", "", "```", json.dumps(_clean(diag.signatures), indent=1), "```", "",
+    L += ["", "## Signatures", "", "```", json.dumps(jsonable(diag.signatures), indent=1), "```", "",
           "## Features, before and after", "",
           "| feature | speed (m/s) | measured | sigma | old model | new model | z old | z new | held out |",
           "|---|---|---|---|---|---|---|---|---|"]
@@ -106,12 +107,6 @@ def markdown(diag: Diagnosis, exp: MeasuredExperiment, files: dict[str, str]) ->
         L.append(f"\n({len(diag.features) - 80} smaller gaps omitted; all are in diagnosis.json.)")
     L += ["", "## Files", ""] + [f"- {k}: `{Path(v).name}`" for k, v in files.items()]
     return "\n".join(L) + "\n"
-
-
-def _clean(obj: Any) -> Any:
-    from aeroelastic_twin.cli import _jsonable
-
-    return _jsonable(obj)
 
 
 def plot_time_histories(diag: Diagnosis, exp: MeasuredExperiment, path: Path) -> Path | None:

@@ -15,12 +15,14 @@ Entity paths and units are listed in docs/interfaces.md. The time line is
 """
 from __future__ import annotations
 
+import math
 import shutil
 import subprocess
 import sys
 import time
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -139,3 +141,32 @@ def log_points(rec: rr.RecordingStream, entity: str, t: float, xy: np.ndarray,
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     kw = {"radii": [-2.0]} if radius == 0.0 else {"radii": [radius]}  # negative: UI points
     rec.log(entity, rr.Points2D(xy, **kw))
+
+
+def write_analysis_rrd(session: Any, result: Any, path: Path) -> Path:
+    """Log the signals (send_columns) and per-segment results to a Rerun .rrd file."""
+    import rerun as rr
+
+    rec = rr.RecordingStream("aeroelastic_twin_analyse")
+    rec.save(str(path))
+    for name, sig in session.signals().items():
+        for key, values in sig.values.items():
+            if len(sig) == 0:
+                continue
+            rec.send_columns(f"session/{name}/{key}", indexes=[rr.TimeColumn("time", duration=sig.t)],
+                             columns=rr.Scalars.columns(scalars=values))
+    for r in result.segments:
+        rec.set_time("time", duration=r.segment.start_s)
+        a = r.lco.get("alpha", {})
+        if a.get("amplitude") is not None:
+            rec.log("analysis/pitch_amplitude_rad", rr.Scalars(float(a["amplitude"])))
+        if r.modes is not None:
+            for j, (f, z) in enumerate(zip(r.modes.frequencies_hz, r.modes.damping_ratios)):
+                rec.log(f"analysis/mode{j + 1}/frequency_hz", rr.Scalars(float(f)))
+                rec.log(f"analysis/mode{j + 1}/damping", rr.Scalars(float(z)))
+        rec.log("analysis/speed_mps", rr.Scalars(float(r.segment.speed_mps)))
+    if math.isfinite(result.predicted_flutter_speed_mps):
+        rec.log("analysis/predicted_flutter_speed_mps",
+                rr.TextDocument(f"{result.predicted_flutter_speed_mps:.4f} m/s"), static=True)
+    rec.flush()
+    return path

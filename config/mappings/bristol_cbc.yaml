@@ -1,5 +1,5 @@
 # Bristol pitch-plunge flutter rig, control-based continuation files
-# (shared/data/bristol-flutter-rig/model1/CBC_{stable,unstable}_vXX_Y.mat; see its README).
+# (data/bristol-flutter-rig/model1/CBC_{stable,unstable}_vXX_Y.mat; see its README).
 # data rows: 0 heave (V; m = V * 0.18), 1 control target (V), 2 actuator force (V),
 # 3 pitch angle (rad), 4 phase of the control target (rad). 100000 samples at 5 kHz.
 # The rig has no accelerometer: the imported session has no accelerometer/plunge topic.

@@ -1,5 +1,5 @@
 # Bristol pitch-plunge flutter rig, free decay below flutter
-# (shared/data/bristol-flutter-rig/model1/Measured_data.mat; see its README).
+# (data/bristol-flutter-rig/model1/Measured_data.mat; see its README).
 # data rows: 0 pitch angle (rad), 1 heave (V; m = V * sen, sen = 0.18). 80000 samples, fs = 5000 Hz.
 # No accelerometer on the rig: no accelerometer/plunge topic.
 description: Bristol flutter rig, model 1, free decay at 16.4 m/s
