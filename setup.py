@@ -31,9 +31,11 @@ setup(
         ('share/' + PACKAGE_NAME, ['package.xml']),
         ('share/' + PACKAGE_NAME + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + PACKAGE_NAME + '/config/mappings', sorted(glob('config/mappings/*.yaml'))),
+        ('share/' + PACKAGE_NAME + '/launch', sorted(glob('launch/*.launch.py'))),
         ('share/' + PACKAGE_NAME + '/data/bristol-flutter-rig', sorted(glob('data/bristol-flutter-rig/*.md'))
          + ['data/bristol-flutter-rig/LICENSE']),
-        ('share/' + PACKAGE_NAME + '/data/bristol-flutter-rig/model1', sorted(glob('data/bristol-flutter-rig/model1/*.mat'))),
+        ('share/' + PACKAGE_NAME + '/data/bristol-flutter-rig/model1',
+         sorted(glob('data/bristol-flutter-rig/model1/*.mat'))),
     ],
     install_requires=['setuptools'],
     python_requires='>=3.11',

@@ -28,3 +28,7 @@ class DataError(ValueError):
 
 class BagError(DataError):
     """A rosbag2 folder is missing, truncated, foreign or lacks needed topics."""
+
+
+class UsageError(ParameterError):
+    """A command-line argument is malformed or out of range (the CLI exits with code 2)."""

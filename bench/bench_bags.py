@@ -3,7 +3,8 @@
 Generates a session (default one hour at the default sensor rates: about 7.2 million
 messages) with ``simulate``'s code path, then times ``read_session`` (bulk CDR decoding)
 and ``analyse_session`` and prints messages per second, against a baseline measured in
-the same process: rosbags deserialising messages one by one.
+the same process: rosbags deserialising messages one by one; and the writing speed of
+``BagWriter`` against rosbags' and the ``mcap`` library's writers on the same messages.
 
     PYTHONPATH=. python bench/bench_bags.py [--minutes 60] [--keep DIR]
 """
@@ -22,6 +23,64 @@ from aeroelastic_twin.bags.simulated import simulate_to_bag
 from aeroelastic_twin.physics.parameters import load_parameters
 from aeroelastic_twin.rig.schedule import SpeedSchedule
 from aeroelastic_twin.session.analysis import analyse_session
+
+
+def write_rates(bag: Path, n: int = 200_000) -> None:
+    """Writing speed of BagWriter (MCAP written in bulk to the spec) on the first ``n``
+    messages of ``bag``, against, in the same process, rosbags' Writer (the engine of the
+    previous BagWriter) and the ``mcap`` library's Writer (one message at a time)."""
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapWriter
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    msgs = []
+    for item in bagio.iter_raw(bag):
+        msgs.append(item)
+        if len(msgs) >= n:
+            break
+    topics = {topic: msgtype for topic, msgtype, _ts, _d in msgs}
+    out = Path(tempfile.mkdtemp())
+
+    def ours() -> None:
+        with bagio.BagWriter(out / "ours") as w:
+            for topic, msgtype in topics.items():
+                w.add_topic(topic, msgtype)
+            stamps = {t: [] for t in topics}
+            datas = {t: [] for t in topics}
+            for topic, _m, ts, data in msgs:
+                stamps[topic].append(ts)
+                datas[topic].append(data)
+            w.write_interleaved({t: (np.array(stamps[t]), datas[t]) for t in topics})
+
+    def rosbags_writer() -> None:
+        w = Writer(out / "rosbags", version=9, storage_plugin=StoragePlugin.MCAP)
+        w.open()
+        conns = {t: w.add_connection(t, m, typestore=bagio.typestore()) for t, m in topics.items()}
+        for topic, _m, ts, data in msgs:
+            w.write(conns[topic], ts, data)
+        w.close()
+
+    def mcap_writer() -> None:
+        with open(out / "lib.mcap", "wb") as fh:
+            w = McapWriter(fh, compression=CompressionType.NONE)
+            w.start(profile="ros2")
+            ids = {t: w.register_channel(t, "cdr", w.register_schema(m, "ros2msg", b"")) for t, m in topics.items()}
+            for topic, _m, ts, data in msgs:
+                w.add_message(ids[topic], ts, data, ts)
+            w.finish()
+
+    rates: dict[str, float] = {}
+    writers = [("BagWriter", ours), ("rosbags Writer", rosbags_writer), ("mcap Writer", mcap_writer)]
+    for k in range(3):  # rotated order, best of three: the load of other processes varies
+        for name, fn in writers[k:] + writers[:k]:
+            out.mkdir(exist_ok=True)
+            t = time.perf_counter()
+            fn()
+            rates[name] = max(rates.get(name, 0.0), len(msgs) / (time.perf_counter() - t))
+            shutil.rmtree(out, ignore_errors=True)
+    print("write " + ", ".join(f"{k}: {v:,.0f} msg/s" for k, v in rates.items())
+          + f"; BagWriter is {rates['BagWriter'] / rates['rosbags Writer']:.2f}x rosbags', "
+          f"{rates['BagWriter'] / rates['mcap Writer']:.2f}x mcap's")
 
 
 def main() -> None:
@@ -60,6 +119,8 @@ def main() -> None:
         b = time.perf_counter() - t
         print(f"baseline (rosbags iterate + deserialize_cdr): {k / b:,.0f} msg/s; "
               f"bulk read is {session.message_count / r / (k / b):.1f}x faster")
+
+        write_rates(tmp)
 
         t = time.perf_counter()
         result = analyse_session(session, params=params)

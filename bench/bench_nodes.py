@@ -61,9 +61,9 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_nodes_"))
 
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.experimental import EventsExecutor
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
 
     from aeroelastic_twin.bags.bagio import iter_raw
     from aeroelastic_twin.nodes.ros_common import DATA_QOS
@@ -91,11 +91,9 @@ def main() -> None:
 
     def on_state(m):
         counts["state"] += 1
-        t_ns = int(round(m.data[0] * 1e9))
+        t_ns = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec  # the estimate's sample time
         if t_ns in arrivals:
             lags.append(time.monotonic() - arrivals[t_ns])
-
-    from diagnostic_msgs.msg import DiagnosticArray
 
     from aeroelastic_twin.nodes.ros_common import CONTROL_QOS
 
@@ -106,7 +104,7 @@ def main() -> None:
 
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, CONTROL_QOS)
     node.create_subscription(JointState, "encoder/pitch", on_pitch, DATA_QOS)
-    node.create_subscription(Float64MultiArray, "estimator/state", on_state, DATA_QOS)
+    node.create_subscription(DiagnosticArray, "estimator/estimate", on_state, DATA_QOS)
     ex = EventsExecutor()
     ex.add_node(node)
     procs["simulator"] = start("simulator", f"stop_after_s:={duration}", "wait_for_subscribers:=3",

@@ -3,7 +3,7 @@
 # authors' own summary (control-target amplitude in volts * 0.18 m/V), as listed in
 # data/bristol-flutter-rig/README.md. Pitch amplitudes were not summarised.
 name: bristol_cbc_model1
-points:
+lco:
   - {speed_mps: 14.9, plunge_amplitude_m: 0.0196, branch: stable}
   - {speed_mps: 15.6, plunge_amplitude_m: 0.0251, branch: stable}
   - {speed_mps: 16.5, plunge_amplitude_m: 0.0322, branch: stable}

@@ -27,7 +27,7 @@ from aeroelastic_twin.rig.sensors import SensorConfig, SensorSuite
 from aeroelastic_twin.rig.turbulence import DrydenGust
 
 #: Seed-rig baseline of the hidden-effect tests: abdelkefi2013 (unsteady) with a linear
-#: structure; its flutter speed is 10.902 m/s (MODEL.md).
+#: structure; its flutter speed is 10.902 m/s (docs/model.md).
 BASELINE_UF_MPS = 10.90195
 
 
@@ -112,3 +112,35 @@ def bristol_cbc_experiment(folder: Path, step: int = 5) -> MeasuredExperiment:
                                     0.18 * data[0, ::step], controlled=True, branch=m.group(1),
                                     label=f.name))
     return MeasuredExperiment(segments=tuple(segs), name="bristol_cbc", source=str(folder))
+
+
+def controlled_lco_records(truth: RigParameters, speeds: Sequence[float], *, duration_s: float = 3.0,
+                           rate_hz: float = 500.0, noise_rad: float = 2e-4, noise_m: float = 2e-5,
+                           seed: int = 0) -> MeasuredExperiment:
+    """Short controlled (CBC-like) LCO records of ``truth`` on both branches at ``speeds``.
+
+    An unstable LCO cannot be flown open loop, and the project has no CBC controller
+    model, so each record is the truth's harmonic-balance orbit (first harmonic, mean;
+    continuation.amplitude_branch with H = 6) sampled at ``rate_hz`` with white sensor
+    noise (rad, m). A speed without an orbit on a branch gives no record there.
+    """
+    from aeroelastic_twin.nonlinear.continuation import amplitude_branch
+
+    br = amplitude_branch(AeroelasticModel(truth), np.linspace(0.002, 0.3, 120), harmonics=6)
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration_s, 1.0 / rate_hz)
+    segs = []
+    for u in speeds:
+        for branch in ("stable", "unstable"):
+            a = br.amplitude_at(u, branch, "alpha")
+            if not a > 0:
+                continue
+            k = int(np.nanargmin(np.abs(br.pitch_amplitude_rad - a)))
+            h, f, mean = br.plunge_amplitude_m[k] * a / br.pitch_amplitude_rad[k], br.frequency_hz[k], \
+                br.pitch_mean_rad[k]
+            w = 2 * np.pi * f * t
+            alpha = mean + a * np.cos(w) + noise_rad * rng.standard_normal(t.size)
+            plunge = h * np.cos(w + 1.0) + noise_m * rng.standard_normal(t.size)
+            segs.append(MeasuredSegment(float(u), t, alpha, t, plunge, controlled=True, branch=branch,
+                                        label=f"synthetic CBC {branch} U={u:g}"))
+    return MeasuredExperiment(segments=tuple(segs), name="synthetic_cbc", source="test/discrepancy_data.py")

@@ -80,7 +80,9 @@ def test_free_decay_modes_equal_direct_identification(bristol_dir: Path, tmp_pat
     assert rec.metadata["Wind_sped"] == pytest.approx(16.4)
     bag = tmp_path / "decay"
     assert main(["import-mat", str(path), "--mapping", "bristol_decay", "--out", str(bag)]) == 0
-    settings = AnalysisSettings()
+    # SSI on both sides: this checks that the import adds no error, not the free-decay
+    # fit that the analysis combines with SSI by default
+    settings = AnalysisSettings(free_decay=False)
     via_bag = analyse_session(bagio.read_session(bag), settings)
     (seg,) = via_bag.segments
     assert seg.modes is not None and not seg.is_lco
@@ -133,11 +135,110 @@ def test_csv_import_and_bad_data(tmp_path: Path) -> None:
     rec = import_recording(good, m)
     np.testing.assert_allclose(rec.session.pitch["alpha"], alpha, atol=1e-12)
     assert rec.topics == ("encoder/pitch", "tunnel/airspeed")
-    bad = tmp_path / "bad.csv"
-    bad.write_text("time,theta_deg,U\n0,0,9\n0.001,nan,9\n0.002,0,9\n")
-    with pytest.raises(DataError, match=r"channel pitch has 1 non-finite sample\(s\), first at t = 0.001000 s"):
-        import_recording(bad, m)
+    # a NaN sample is masked (filled from its neighbours) and reported with its time
+    rows = [f"{a},{b},9" for a, b in zip(t, np.degrees(alpha))]
+    rows[1000] = "1.0,nan,9"
+    nan_csv = tmp_path / "nan.csv"
+    nan_csv.write_text("time,theta_deg,U\n" + "\n".join(rows))
+    rec = import_recording(nan_csv, m)
+    assert rec.warnings() == ["encoder/pitch: 1 of 4000 samples (0.03 %) invalid (nan 1) at t = 1.000-1.000 s"]
+    np.testing.assert_allclose(rec.session.pitch["alpha"], alpha, atol=1e-9)
     with pytest.raises(DataError, match="no variable 'theta'"):
         import_recording(good, mapping_from_dict({**{"format": "csv", "time": {"rate_hz": 1000},
                                                       "airspeed": {"value": 9}},
                                                   "channels": {"pitch": {"variable": "theta"}}}))
+
+
+BASE = {"format": "mat", "time": {"rate_hz": 5000}, "airspeed": {"value": 10.0},
+        "channels": {"pitch": {"variable": "data", "row": 0}}}
+
+
+@pytest.mark.parametrize("patch, message", [
+    ({"channels": {"plunge": {"variable": "data", "row": 0, "scael": 0.18}}},
+     "unknown key 'scael' in channels.plunge; allowed: variable, row, scale, offset, angle"),
+    ({"time": {"rate_hz": 5000, "rate": 1}}, "unknown key 'rate' in time; allowed: rate_hz, start_s"),
+    ({"airspeed": {"value": 10.0, "units": "m/s"}}, "unknown key 'units' in airspeed; allowed: variable"),
+    ({"chanels": {}}, "unknown key 'chanels' in the top level; allowed: format, time"),
+    ({"quality": {"spikes": False}}, "unknown key 'spikes' in quality; allowed: nan, wrap"),
+    ({"channels": {"pitch": {"variable": "data", "offset": "median"}}}, "offset = 'median'.*or 'mean'"),
+])
+def test_strict_mapping(patch: dict, message: str) -> None:
+    with pytest.raises(ParameterError, match=message):
+        mapping_from_dict({**BASE, **patch})
+
+
+def test_unreadable_files_are_one_line_errors(bristol_dir: Path, tmp_path: Path) -> None:
+    good = (bristol_dir / "model1" / "CBC_stable_v14_9.mat").read_bytes()
+    cases = {"empty.mat": b"", "hundred.mat": good[:100], "truncated.mat": good[: len(good) // 2],
+             "text.mat": b"time,alpha\n0,1\n" * 20}
+    mapping = load_mapping("bristol_cbc")
+    for name, content in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(DataError) as err:
+            import_recording(tmp_path / name, mapping)
+        assert name in str(err.value) and "\n" not in str(err.value), str(err.value)
+    assert "empty (0 bytes)" in _error(tmp_path / "empty.mat", mapping)
+    assert "not a readable MAT file" in _error(tmp_path / "truncated.mat", mapping)
+    # a variable or row the file does not have
+    cbc = bristol_dir / "model1" / "CBC_stable_v14_9.mat"
+    bad_row = mapping_from_dict({**BASE, "channels": {"pitch": {"variable": "data", "row": 7}}})
+    assert "pitch wants row 7 of data, which has 5 row(s)" in _error(cbc, bad_row)
+    bad_var = mapping_from_dict({**BASE, "channels": {"pitch": {"variable": "theta"}}})
+    assert "no variable 'theta'" in _error(cbc, bad_var)
+
+
+def _error(path: Path, mapping) -> str:
+    with pytest.raises(DataError) as err:
+        import_recording(path, mapping)
+    return str(err.value)
+
+
+def test_multi_file_import_table_and_quality_in_analysis(bristol_dir: Path, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture) -> None:
+    # two shipped files by glob plus a copy with a glitching encoder: one bag each, a table
+    # row each, quality.yaml in each bag, and analyse --json reports it as data_quality
+    mat = scipy.io.loadmat(str(bristol_dir / "model1" / "CBC_stable_v14_9.mat"))
+    data = mat["data"].copy()
+    data[3, 20000:20100] = 2 * np.pi  # encoder full scale for 20 ms
+    scipy.io.savemat(str(tmp_path / "glitch.mat"),
+                     {**{k: v for k, v in mat.items() if not k.startswith("__")}, "data": data})
+    pattern = str(bristol_dir / "model1" / "CBC_stable_v1[45]*.mat")
+    out = tmp_path / "bags"
+    assert main(["import-mat", pattern, str(tmp_path / "glitch.mat"), "--mapping", "bristol_cbc",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr()
+    lines = printed.out.strip().splitlines()
+    assert lines[0].split() == ["bag", "messages", "encoder/pitch", "masked", "plunge", "masked", "findings"]
+    assert [ln.split()[0] for ln in lines[1:]] == ["CBC_stable_v14_9", "CBC_stable_v15_6", "glitch"]
+    assert lines[1].endswith("clean") and lines[3].split()[-1] == "pitch:stuck=100"
+    assert "glitch: encoder/pitch: 100 of 100000 samples (0.10 %) invalid (stuck 100) at t = 4.000-4.020 s" \
+        in printed.err
+    assert sorted(p.name for p in (out / "glitch").iterdir()) == ["glitch.mcap", "metadata.yaml", "quality.yaml"]
+    assert main(["analyse", str(out / "glitch"), "--json", "--no-plots", "--out", str(tmp_path / "a")]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    q = payload["data_quality"]["encoder/pitch"]
+    assert q["import"]["counts"]["stuck"] == 100 and q["import"]["spans_s"] == [[4.0, 4.0198]]
+    assert q["analysis"]["masked"] == 0  # the bag holds the masked record
+    assert any("at import: encoder/pitch: 100 of 100000" in n for n in payload["notes"])
+
+
+def test_multi_file_csv_import(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    # CSV with the same mapping layout: one bag per file; a NaN stretch is reported
+    t = np.arange(6000) / 1000.0
+    for name, speed in (("run_a", 9.0), ("run_b", 9.5)):
+        alpha = 0.01 * np.sin(2 * np.pi * 3 * t)
+        if name == "run_b":
+            alpha[2000:2300] = np.nan
+        (tmp_path / f"{name}.csv").write_text("time,theta,U\n" + "\n".join(
+            f"{a},{b},{speed}" for a, b in zip(t, alpha)))
+    (tmp_path / "map.yaml").write_text("format: csv\ntime: {variable: time}\nairspeed: {variable: U}\n"
+                                       "channels:\n  pitch: {variable: theta, angle: true}\n")
+    assert main(["import-mat", str(tmp_path / "run_*.csv"), "--mapping", str(tmp_path / "map.yaml"),
+                 "--out", str(tmp_path / "bags")]) == 0
+    out = capsys.readouterr()
+    rows = out.out.strip().splitlines()[1:]
+    assert [r.split()[0] for r in rows] == ["run_a", "run_b"]
+    assert rows[0].endswith("clean") and rows[1].split()[2:] == ["5.00", "%", "pitch:nan=300"]
+    assert "run_b: encoder/pitch: 300 of 6000 samples (5.00 %) invalid (nan 300) at t = 2.000-2.299 s" in out.err
+    s = bagio.read_session(tmp_path / "bags" / "run_b")
+    assert len(s.pitch) == 5700 and s.pitch.t[2000] == pytest.approx(2.3)

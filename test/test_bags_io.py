@@ -192,19 +192,127 @@ def test_cli_error_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str
     (tmp_path / "empty").mkdir()
     assert main(["analyse", str(tmp_path / "empty")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "not a rosbag2 folder" in err[0]
+    assert len(err) == 1 and str(tmp_path / "empty") in err[0]  # the path is named
 
 
-def test_flushed_bag_of_a_killed_recorder_is_salvaged(tmp_path: Path) -> None:
-    """A writer that flushed and then died (no close: no summary, no metadata.yaml)."""
-    s = _session(n=3000)
+KILLED_WRITER = """
+import os, signal, sys
+import numpy as np
+from aeroelastic_twin.bags import bagio
+t = 5.0 + np.arange(3000) / 1000.0
+w = bagio.BagWriter(sys.argv[1], storage=sys.argv[2]).open()
+w.write_series("encoder/pitch", bagio.stamps_ns(t), bagio.jointstate_cdr(t, "pitch", np.sin(t), np.cos(t)))
+w.flush()
+t2 = 8.0 + np.arange(500) / 1000.0  # written after the last flush: lost with the process
+w.write_series("encoder/pitch", bagio.stamps_ns(t2), bagio.jointstate_cdr(t2, "pitch", np.sin(t2), np.cos(t2)))
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_bag_of_a_writer_killed_by_sigkill_is_salvaged(tmp_path: Path, storage: str) -> None:
+    """A writer that flushed, wrote on, and was killed (SIGKILL: no metadata.yaml, no MCAP
+    summary, an uncommitted SQLite3 transaction): exactly the flushed messages are read,
+    and the warning names the file, the count, the last time and what was lost."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
     bag = tmp_path / "killed"
-    w = bagio.BagWriter(bag).open()
-    w.write_series("encoder/pitch", np.round(s.pitch.t * 1e9),
-                   bagio.jointstate_cdr(s.pitch.t, "pitch", s.pitch["alpha"], s.pitch["alpha_dot"]))
-    w.flush()
-    w.write_raw("encoder/pitch", 10**12, bagio.jointstate_cdr(np.array([1e3]), "pitch", [0.0], [0.0])[0])
-    # no close(): the process is gone; the last message is still in memory
-    with pytest.warns(bagio.BagWarning, match="truncated"):
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.run([sys.executable, "-c", KILLED_WRITER, str(bag), storage], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert not (bag / "metadata.yaml").exists()
+    suffix = ".mcap" if storage == "mcap" else ".db3"
+    with pytest.warns(bagio.BagWarning, match=rf"killed{suffix} .*read 3000 messages up to "
+                                              r"7\.999000 s \(log time\); lost: "):
         r = bagio.read_session(bag)
-    np.testing.assert_array_equal(r.pitch["alpha"], s.pitch["alpha"])
+    t = 5.0 + np.arange(3000) / 1000.0
+    np.testing.assert_allclose(r.pitch.t, t, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(r.pitch["alpha"], np.sin(t))
+
+
+def test_metadata_has_qos_per_topic_in_rosbag2_form(tmp_path: Path) -> None:
+    """offered_qos_profiles: non-empty on every topic, in rosbag2's v9 form (a list of
+    policies by name), the interface's depth, and parsed back by rosbags' Reader."""
+    import yaml
+    from rosbags.rosbag2 import Reader
+
+    from aeroelastic_twin.interface import ALL_TOPICS
+
+    bag = tmp_path / "qos"
+    bagio.write_session(bag, _session(), clock=True)
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9
+    topics = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in info["topics_with_message_count"]}
+    assert set(topics) == {"/encoder/pitch", "/plunge", "/accelerometer/plunge", "/tunnel/airspeed", "/clock"}
+    for name, meta in topics.items():
+        (qos,) = meta["offered_qos_profiles"]
+        assert qos["depth"] == ALL_TOPICS[name.lstrip("/") if name != "/clock" else name].qos.depth
+        assert qos["history"] == "keep_last" and qos["reliability"] == "reliable"
+        assert qos["durability"] == "volatile" and qos["liveliness"] == "automatic"
+        assert meta["type_description_hash"].startswith("RIHS01_")
+    with Reader(bag) as reader:
+        assert all(len(c.ext.offered_qos_profiles) == 1 for c in reader.connections)
+        assert reader.message_count == info["message_count"]
+
+
+def test_mcap_file_is_read_by_the_mcap_library(tmp_path: Path) -> None:
+    """Our MCAP writer (bags/storage.py, written to the MCAP spec) against Foxglove's reader:
+    CRCs valid, statistics equal to what was written, the channel QoS equals metadata.yaml's,
+    messages equal the CDR we wrote, and the rosbag2 metadata record is indexed."""
+    import yaml
+    from mcap.reader import make_reader
+    from mcap.stream_reader import StreamReader
+
+    s = _session(n=20000)  # 20 s: several chunks
+    bag = tmp_path / "spec"
+    count = bagio.write_session(bag, s)
+    path = next(bag.glob("*.mcap"))
+    with open(path, "rb") as fh:
+        assert sum(1 for _ in StreamReader(fh, validate_crcs=True).records) > count
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+           for t in info["topics_with_message_count"]}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == count and len(summary.chunk_indexes) > 1
+        for channel in summary.channels.values():
+            assert yaml.safe_load(channel.metadata["offered_qos_profiles"]) == qos[channel.topic]
+            assert summary.schemas[channel.schema_id].encoding == "ros2msg"
+        pitch = [m.data for _s, ch, m in reader.iter_messages() if ch.topic == "/encoder/pitch"]
+        assert [m.name for m in reader.iter_metadata()] == ["rosbag2"]
+    t0 = s.start_time_ns
+    assert pitch == bagio.jointstate_cdr(s.pitch.t, "pitch", s.pitch["alpha"], s.pitch["alpha_dot"],
+                                         bagio.FRAME_ID, t0)
+
+
+def test_chunks_overlapping_in_log_time_read_in_stamp_order(tmp_path: Path) -> None:
+    """A recorder writes in arrival order with log time = header stamp; a late message (an
+    estimate stamped with its sample time, published a second later) opens a chunk with an
+    earlier log time than the previous chunk's first sensor sample. MCAP allows this (readers
+    order by log time); seen in a live session bag: pitch stamps 46.6 s read before 36.6 s."""
+    n = 3000
+    t_ns = 10_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000
+    pitch = [bagio.jointstate_cdr(np.array([t * 1e-9]), "pitch", np.array([1e-3 * k]),
+                                  np.array([0.0]))[0] for k, t in enumerate(t_ns)]
+    out = tmp_path / "overlap"
+    with bagio.BagWriter(out) as bag:
+        bag.write_series("encoder/pitch", t_ns[:1500], pitch[:1500])
+        bag.flush()  # chunk 1: pitch 10.0-11.5 s
+        late = bagio.jointstate_cdr(np.array([9.0]), "plunge", np.array([0.0]), np.array([0.0]))[0]
+        bag.write_raw("plunge", 9_000_000_000, late)  # chunk 2 opens at 9.0 s
+        bag.write_series("encoder/pitch", t_ns[1500:], pitch[1500:])
+    from mcap.reader import make_reader
+
+    with open(next(out.glob("*.mcap")), "rb") as fh:
+        starts = [c.message_start_time for c in make_reader(fh).get_summary().chunk_indexes]
+    assert len(starts) == 2 and starts[1] < starts[0]  # the case: chunks out of log-time order
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", bagio.BagWarning)  # no "stamps out of order"
+        s = bagio.read_session(out, require=("pitch",), show_progress=False)
+    np.testing.assert_array_equal(np.round(s.pitch.t * 1e3).astype(int), 10_000 + np.arange(n))
+    np.testing.assert_allclose(s.pitch.values["alpha"], 1e-3 * np.arange(n))

@@ -1,7 +1,7 @@
 """Round trip: ``simulate`` a sweep through flutter into a bag, then ``analyse`` it.
 
-References: the model's linear flutter speed (flutter.flutter_speed; MODEL.md checked
-U_f = 10.9019 m/s for abdelkefi2013, unsteady) and MODEL.md's time-integration LCO at
+References: the model's linear flutter speed (flutter.flutter_speed; docs/model.md checked
+U_f = 10.9019 m/s for abdelkefi2013, unsteady) and docs/model.md's time-integration LCO at
 U/U_f = 1.25: pitch amplitude 0.0594 rad, plunge amplitude 13.4 mm.
 """
 from __future__ import annotations
@@ -68,7 +68,7 @@ def test_refuses_to_write_over(analysed: dict, capsys: pytest.CaptureFixture[str
                  "--out", str(base / "sweep")]) == 1
     assert "exists already" in capsys.readouterr().err
     assert main(["analyse", str(base / "sweep"), "--out", str(analysed["out"])]) == 1
-    assert "not writing over it" in capsys.readouterr().err
+    assert "add --force to write over it" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("text, message", [
@@ -79,3 +79,43 @@ def test_bad_schedule(tmp_path: Path, capsys: pytest.CaptureFixture[str], text: 
                  "--out", str(tmp_path / "b")]) == 1
     assert message in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
+
+
+def test_simulated_bag_time_base_seen_by_the_mcap_reader(tmp_path: Path) -> None:
+    """One time base (docs/bags.md), checked with Foxglove's ``mcap`` reader, which shares no
+    code with ours: every log time equals its message's header stamp, the session starts at
+    the given real time, frame_id is the live rig's, and the rates are 1000/500/20 Hz
+    (the sensor rates of docs/interfaces.md)."""
+    import struct
+    from collections import defaultdict
+    from datetime import datetime, timezone
+
+    from mcap.reader import make_reader
+
+    from aeroelastic_twin.bags import bagio
+    from aeroelastic_twin.interface import FRAME_ID
+
+    bag = tmp_path / "epoch"
+    start = "2026-12-15T04:00:00Z"
+    assert main(["simulate", "--config", "abdelkefi2013.yaml", "--schedule", "constant:9:4",
+                 "--out", str(bag), "--start-time", start, "--clock"]) == 0
+    t0 = int(datetime(2026, 12, 15, 4, tzinfo=timezone.utc).timestamp()) * 10**9
+    log: dict[str, list[int]] = defaultdict(list)
+    frames: set[str] = set()
+    with open(next(bag.glob("*.mcap")), "rb") as fh:
+        for _schema, channel, msg in make_reader(fh).iter_messages():
+            sec, nsec = struct.unpack_from("<iI", msg.data, 4)  # CDR header, then the stamp
+            assert msg.log_time == sec * 10**9 + nsec == msg.publish_time
+            log[channel.topic].append(msg.log_time)
+            if channel.topic != "/clock":
+                (n,) = struct.unpack_from("<I", msg.data, 12)
+                frames.add(msg.data[16:16 + n - 1].decode())
+    assert frames == {FRAME_ID}
+    assert min(min(v) for v in log.values()) == t0
+    rates = {topic: (len(v) - 1) / ((max(v) - min(v)) * 1e-9) for topic, v in log.items()}
+    assert rates == pytest.approx({"/encoder/pitch": 1000.0, "/clock": 1000.0, "/plunge": 500.0,
+                                   "/accelerometer/plunge": 500.0, "/tunnel/airspeed": 20.0},
+                                  rel=1e-9)
+    session = bagio.read_session(bag)
+    assert session.start_time_ns == t0 and session.pitch.t[0] == 0.0
+    assert session.pitch.t[-1] == pytest.approx(4.0 - 1e-3, abs=1e-12)

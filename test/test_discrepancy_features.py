@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from aeroelastic_twin.discrepancy.evaluation import DiagnoseSettings, overall_gap
 from aeroelastic_twin.discrepancy.features import (
     MeasuredExperiment,
     MeasuredSegment,
@@ -13,7 +14,6 @@ from aeroelastic_twin.discrepancy.features import (
     load_summary,
     segment_features,
 )
-from aeroelastic_twin.discrepancy.workflow import DiagnoseSettings, overall_gap
 from aeroelastic_twin.errors import DataError, ParameterError
 
 

@@ -11,13 +11,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from aeroelastic_twin.discrepancy.diagnose import diagnose
+from aeroelastic_twin.discrepancy.evaluation import DiagnoseSettings, evaluate, overall_gap, residuals
 from aeroelastic_twin.discrepancy.features import (
     HYSTERESIS_KINDS,
     MeasuredExperiment,
     MeasuredSegment,
     experiment_features,
 )
-from aeroelastic_twin.discrepancy.workflow import DiagnoseSettings, diagnose, evaluate, overall_gap, residuals
 from aeroelastic_twin.nonlinear.integrate import simulate
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters

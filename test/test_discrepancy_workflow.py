@@ -2,7 +2,7 @@
 
 Data: test/discrepancy_data.py flies a truth model (linear abdelkefi2013 plus one hidden
 effect) through plucked decays at 0.5-0.88 U_f with turbulence and the rig's sensor
-models; the workflow gets only the baseline. References: MODEL.md and the paper's
+models; the workflow gets only the baseline. References: docs/model.md and the paper's
 Table 2 (Abdelkefi et al. 2013) for the flutter point; the Bristol data README for the
 CBC sessions and the authors' k_alpha2 = 751.6, k_alpha3 = 5006.7.
 """
@@ -15,8 +15,8 @@ import sys
 import discrepancy_data as dd
 import pytest
 
+from aeroelastic_twin.discrepancy.diagnose import diagnose
 from aeroelastic_twin.discrepancy.features import load_summary
-from aeroelastic_twin.discrepancy.workflow import diagnose
 from aeroelastic_twin.physics.parameters import load_parameters
 
 CASES = [(eff, v) for eff, (_k, weak, strong) in dd.HIDDEN.items() for v in (weak, strong)]
@@ -99,4 +99,4 @@ def test_cli_diagnose_summary_writes_report(tmp_path, repo_root):
     assert (out / "report.md").is_file() and (out / "diagnosis.json").is_file()
     # Refuses to write over the report.
     res2 = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=repo_root)
-    assert res2.returncode == 1 and "refusing" in res2.stderr
+    assert res2.returncode == 1 and "not empty" in res2.stderr

@@ -1,7 +1,7 @@
 """LCO prediction: normal form of the current model, calibrated on a measured LCO.
 
 Reference: time integration of the nonlinear seed rig (abdelkefi2013, supercritical:
-MODEL.md, Ne_r < 0) above U_f, measured through the encoder and plunge sensor models;
+docs/model.md, Ne_r < 0) above U_f, measured through the encoder and plunge sensor models;
 amplitudes are half peak-to-peak (lco.characterize). Bristol model 1 is subcritical
 with its fold near 14.66 m/s (Bristol data README).
 """
@@ -97,3 +97,39 @@ def test_bristol_subcritical_warning_down_to_the_fold():
     est.add_speed(t, np.full(t.size, 0.5 * (pred.fold_speed_mps + pred.flutter_speed_mps)))
     e = est.update(2.0)
     assert e.level == "WARN" and "fold" in e.message
+
+
+def _feed(est, t, alpha, h, U, block=200):
+    last = None
+    for s in range(0, t.size, block):
+        est.add_pitch(t[s:s + block], alpha[s:s + block])
+        est.add_plunge(t[s:s + block], h[s:s + block])
+        est.add_speed(t[s:s + block:10], np.full(t[s:s + block:10].size, U))
+        last = est.update(float(t[s:s + block][-1])) or last
+    return last
+
+
+def test_a_cycle_still_growing_does_not_calibrate_but_a_steady_one_does(supercritical):
+    """The live session's regression: calibrated on an LCO still growing towards its limit
+    (1.2 %/s, as at 1.055 U_f in the first 20 s), the prediction came out 30 % low and
+    stayed so when onset later flickered. Only a steady cycle calibrates
+    (EstimatorConfig.lco_calibration_max_growth_per_s); meanwhile the prediction is the
+    model's normal form."""
+    params, pred, U, _, _ = supercritical
+    est = OnlineEstimator(params, EstimatorConfig(window_s=30.0, min_dwell_s=10.0, update_period_s=2.0))
+    rng = np.random.default_rng(7)
+    t = np.arange(0.0, 60.0, 1.0 / RATE)
+    amp = 0.012 * np.exp(0.012 * np.minimum(t, 30.0))  # grows for 30 s, then steady
+    f = 2.0
+    alpha = amp * np.sin(2 * np.pi * f * t) + 1e-4 * rng.standard_normal(t.size)
+    h = 0.2 * amp * np.sin(2 * np.pi * f * t + 1.0) + 1e-5 * rng.standard_normal(t.size)
+    pred.reset_calibration()
+    raw = pred.predict(float(U[0])).pitch_amplitude_rad
+    growing = _feed(est, t[t < 30.0], alpha[t < 30.0], h[t < 30.0], U[0])
+    assert growing.lco_onset  # a growing cycle is an LCO alarm ...
+    assert growing.lco_predicted_pitch_amplitude_rad == pytest.approx(raw, rel=1e-9)  # ... not a calibration
+    assert growing.lco_measured_pitch_amplitude_rad < 0.8 * raw
+    steady = _feed(est, t[t >= 30.0], alpha[t >= 30.0], h[t >= 30.0], U[0])
+    assert steady.lco_onset
+    assert steady.lco_predicted_pitch_amplitude_rad == pytest.approx(steady.lco_measured_pitch_amplitude_rad, rel=1e-6)
+    assert steady.lco_measured_pitch_amplitude_rad == pytest.approx(0.012 * np.exp(0.36), rel=0.03)

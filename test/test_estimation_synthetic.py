@@ -1,7 +1,7 @@
 """Identification and flutter prediction on synthetic data of the seed rig.
 
 Reference: the model's own eigenvalues (flutter.root_locus) at each speed, and its
-linear flutter speed U_f = 10.902 m/s (MODEL.md, paper Table 2: 10.89 < U_f < 10.92).
+linear flutter speed U_f = 10.902 m/s (docs/model.md, paper Table 2: 10.89 < U_f < 10.92).
 Data: abdelkefi2013 (nonlinear pitch spring, unsteady aerodynamics), 60 s dwells at
 0.5 .. 0.9 U_f, each started by a 2 mm plunge pluck, with Dryden turbulence
 (sigma_w = 1 mm/s, a low-turbulence tunnel) and the rig's sensor models. The pluck is

@@ -1,7 +1,7 @@
 """The node suite over real DDS: nodes in separate processes, localhost discovery, a random
 ROS_DOMAIN_ID per test (conftest.py).
 
-References: the fixed sensor interface of DESIGN.md (1000 / 500 / 500 / 20 Hz, stamps
+References: the fixed sensor interface of docs/interfaces.md (1000 / 500 / 500 / 20 Hz, stamps
 k * dt, Imu orientation_covariance[0] = -1) and issue 5's list of what must be shown.
 """
 from __future__ import annotations
@@ -54,6 +54,17 @@ def _wait(p: subprocess.Popen, timeout: float, log_dir: Path, name: str) -> int:
         pytest.fail(f"{name} did not finish in {timeout} s:\n{_log(log_dir, name)[-3000:]}")
 
 
+def _wait_for_idle(log_dir: Path, name: str, timeout: float = 30.0) -> None:
+    """Wait for the estimator's 'idle' line: its final estimate (OnlineEstimator.finish)
+    is published just before it."""
+    deadline = time.monotonic() + timeout
+    while "idle: inputs silent" not in _log(log_dir, name):
+        if time.monotonic() > deadline:
+            pytest.fail(f"{name} never went idle:\n{_log(log_dir, name)[-3000:]}")
+        time.sleep(0.1)
+    time.sleep(0.5)  # DDS delivery of that estimate to the recorder
+
+
 def _stop(p: subprocess.Popen, log_dir: Path, name: str, sig: int = signal.SIGINT) -> int:
     if p.poll() is None:
         p.send_signal(sig)
@@ -95,13 +106,15 @@ def _bag_counts(path: Path) -> collections.Counter:
     return collections.Counter(topic for topic, _, _, _ in iter_raw(path))
 
 
-def _estimates(path: Path) -> np.ndarray:
+def _estimates(path: Path) -> dict[str, np.ndarray]:
+    """The recorded estimates as numeric columns by field (interface.estimate_columns)."""
     from aeroelastic_twin.bags.bagio import iter_raw, typestore
+    from aeroelastic_twin.interface import estimate_columns, estimate_from_message
 
     ts = typestore()
-    rows = [list(ts.deserialize_cdr(raw, mt).data) for topic, mt, _, raw in iter_raw(path)
-            if topic == "/estimator/state"]
-    return np.array(rows, dtype=float)
+    est = [estimate_from_message(ts.deserialize_cdr(raw, mt)) for topic, mt, _, raw in iter_raw(path)
+           if topic == "/estimator/estimate"]
+    return {k: c for k, c in estimate_columns(est).items() if c.dtype == float} if est else {}
 
 
 SENSOR_COUNTS_PER_S = {"/encoder/pitch": 1000, "/plunge": 500, "/accelerometer/plunge": 500,
@@ -126,11 +139,14 @@ def test_sensor_topics_arrive_at_their_rates_with_exact_stamps(ros_env, repo_roo
         def keep(topic, value):
             return lambda m: got[topic].append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
                                                 value(m), time.monotonic()))
-        node.create_subscription(JointState, "encoder/pitch", keep("pitch", lambda m: (list(m.name), m.position[0])), DATA_SUB_QOS)
+        node.create_subscription(JointState, "encoder/pitch",
+                                 keep("pitch", lambda m: (list(m.name), m.position[0])), DATA_SUB_QOS)
         node.create_subscription(JointState, "plunge", keep("plunge", lambda m: m.position[0]), DATA_SUB_QOS)
-        node.create_subscription(Imu, "accelerometer/plunge",
-                                 keep("accel", lambda m: m.orientation_covariance[0]), DATA_SUB_QOS)
-        node.create_subscription(TwistStamped, "tunnel/airspeed", keep("speed", lambda m: m.twist.linear.x), DATA_SUB_QOS)
+        # REP 145: -1 in element 0 of the covariances of what is not measured
+        node.create_subscription(Imu, "accelerometer/plunge", keep("accel", lambda m: (
+            m.orientation_covariance[0], m.angular_velocity_covariance[0], m.header.frame_id)), DATA_SUB_QOS)
+        node.create_subscription(TwistStamped, "tunnel/airspeed",
+                                 keep("speed", lambda m: m.twist.linear.x), DATA_SUB_QOS)
         ex = EventsExecutor()
         ex.add_node(node)
         sim = _start("simulator", _env(ros_env, repo_root), tmp_path, "stop_after_s:=10.0",
@@ -157,7 +173,7 @@ def test_sensor_topics_arrive_at_their_rates_with_exact_stamps(ros_env, repo_roo
     wall = np.array([w for _, _, w in got["pitch"]])
     assert 9.0 < wall[-1] - wall[0] < 11.5  # paced at real time
     assert all(v[0] == ["pitch"] for _, v, _ in got["pitch"][:10])
-    assert all(v == -1.0 for _, v, _ in got["accel"])
+    assert all(v == (-1.0, -1.0, "aeroelastic_rig") for _, v, _ in got["accel"])
     t_speed = np.array([s for s, _, _ in got["speed"]]) * 1e-9
     u = np.array([v for _, v, _ in got["speed"]])
     np.testing.assert_allclose(u, SpeedSchedule(tuple(times), tuple(speeds))(t_speed), atol=0.005 + 1e-9)
@@ -200,7 +216,7 @@ def test_recorder_keeps_every_sample_and_replay_reproduces_the_estimator(ros_env
         rclpy.try_shutdown()
 
     assert _wait(sim, 40, tmp_path, "simulator") == 0
-    time.sleep(1.5)
+    _wait_for_idle(tmp_path, "estimator")
     assert _stop(est, tmp_path, "estimator") == 0
     assert _stop(rec, tmp_path, "recorder") == 0
     counts = _bag_counts(bag1)  # opens with rosbags after SIGINT
@@ -208,23 +224,27 @@ def test_recorder_keeps_every_sample_and_replay_reproduces_the_estimator(ros_env
         assert counts[topic] == 6 * rate, (topic, counts)
     assert "12120 messages published" in _log(tmp_path, "simulator")
     live = _estimates(bag1)
-    assert live.shape[0] >= 4 and np.isfinite(live[:, 2]).any()  # identified frequencies
+    assert live["stamp_s"].size >= 4 and np.isfinite(live["frequencies_hz[0]"]).any()  # identified
+    # the last estimate is the final one (OnlineEstimator.finish): at the last encoder
+    # sample (6 s at 1 kHz from t = 0: 5.999 s), not at an update boundary
+    assert live["stamp_s"][-1] == pytest.approx(5.999, abs=1e-9) and live["stamp_s"][-2] == 5.0
 
     # replay the sensor topics at twice real time into a fresh estimator
-    rec2 = _start("recorder", env, tmp_path, f"output:={bag2}", "topics:=['estimator/state']", tag="recorder2")
+    rec2 = _start("recorder", env, tmp_path, f"output:={bag2}", "topics:=['estimator/estimate']", tag="recorder2")
     est2 = _start("estimator", env, tmp_path, *est_params, tag="estimator2")
     # Estimates are volatile: recorder2 must have matched estimator2's output before the
     # replay starts, or it misses the first ones (the player only waits for estimator2).
-    _wait_for_endpoints("/estimator/state", publishers=1, subscribers=1, timeout=20)
+    _wait_for_endpoints("/estimator/estimate", publishers=1, subscribers=1, timeout=20)
     play = _start("player", env, tmp_path, f"bag:={bag1}", "rate:=2.0", "wait_for_subscribers:=1",
                   "topics:=['/encoder/pitch','/plunge','/accelerometer/plunge','/tunnel/airspeed']")
     assert _wait(play, 40, tmp_path, "player") == 0, _log(tmp_path, "player")
-    time.sleep(1.5)
+    _wait_for_idle(tmp_path, "estimator2")
     assert _stop(est2, tmp_path, "estimator2") == 0
     assert _stop(rec2, tmp_path, "recorder2") == 0
     replay = _estimates(bag2)
-    assert replay.shape == live.shape
-    np.testing.assert_allclose(replay, live, rtol=1e-9, atol=1e-12, equal_nan=True)
+    assert replay.keys() == live.keys()
+    for key in live:
+        np.testing.assert_allclose(replay[key], live[key], rtol=1e-9, atol=1e-12, equal_nan=True, err_msg=key)
 
 
 # -- SIGKILL: the bag is readable up to about the last second ------------------------------
@@ -303,14 +323,14 @@ def two_hosts():
 
 PROBE = """
 import sys, time, rclpy
-from std_msgs.msg import Float64MultiArray
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from aeroelastic_twin.nodes.ros_common import DATA_QOS
 rclpy.init()
 n = rclpy.create_node('probe_b')
 c = {'pitch': 0, 'state': 0}
 n.create_subscription(JointState, 'encoder/pitch', lambda m: c.__setitem__('pitch', c['pitch'] + 1), DATA_QOS)
-n.create_subscription(Float64MultiArray, 'estimator/state', lambda m: c.__setitem__('state', c['state'] + 1), DATA_QOS)
+n.create_subscription(DiagnosticArray, 'estimator/estimate', lambda m: c.__setitem__('state', c['state'] + 1), DATA_QOS)
 from sensor_msgs.msg import Imu
 from geometry_msgs.msg import TwistStamped
 # subscribe to every sensor topic, so that the simulator waits for this probe too

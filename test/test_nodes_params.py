@@ -18,12 +18,21 @@ def _defaults(module) -> dict:
     return {s.name: s.default for s in module.SPECS}
 
 
+#: Parameters rclpy declares on every node itself.
+RCLPY_PARAMETERS = {"use_sim_time": False}
+
+
 def test_session_params_file_names_declared_parameters(repo_root):
     doc = yaml.safe_load((repo_root / "config" / "session.yaml").read_text())
     for section, body in doc.items():
         values = body["ros__parameters"]
-        targets = NODES.values() if section == "/**" else [NODES[section]]
+        # '/**' is every node; node sections are '/**/<node>' so that any namespace matches
+        assert section == "/**" or section.startswith("/**/"), section
+        targets = NODES.values() if section == "/**" else [NODES[section.removeprefix("/**/")]]
         for key, value in values.items():
+            if key in RCLPY_PARAMETERS:
+                assert isinstance(value, type(RCLPY_PARAMETERS[key])), (section, key)
+                continue
             declared = [m for m in targets if key in _defaults(m)]
             assert declared, f"{section}: {key} is declared by no node"
             for m in declared:  # same type as the declared default (rclpy refuses others)
@@ -63,3 +72,49 @@ def test_sample_clock_is_exact():
 
     assert [SampleClock(1000.0).ns(k) for k in (0, 1, 123456789)] == [0, 10**6, 123456789 * 10**6]
     assert SampleClock(300.0).ns(1) == 3333333 and SampleClock(300.0).ns(3) == 10**7
+
+
+def test_every_parameter_has_a_description_a_unit_and_a_range():
+    """Issue 17: every declared parameter says what it is, in which unit and which range;
+    numbers carry a unit (or '1' for dimensionless) and limits, strings choices or free text."""
+    for name in ("simulator", "recorder", "player", "estimator", "rerun_logger"):
+        module = NODES[name]
+        for spec in module.SPECS:
+            where = f"{name}.{spec.name}"
+            assert len(spec.description) >= 15 and "see " not in spec.description, where
+            numeric = isinstance(spec.default, (int, float)) and not isinstance(spec.default, bool)
+            numeric = numeric or (isinstance(spec.default, list) and not any(isinstance(x, str) for x in spec.default))
+            if numeric:
+                assert spec.unit, f"{where}: a number needs a unit ('1' if dimensionless)"
+                assert spec.limits is not None, f"{where}: a number needs a range"
+            d = spec.descriptor()
+            assert spec.unit in d.description and d.additional_constraints, where
+
+
+def test_out_of_range_and_mistyped_parameters_give_one_line(ros_env):
+    """A bad ROS parameter stops the node with one line naming the parameter, the value,
+    the allowed range and the unit: no rclpy traceback (issue 15)."""
+    import subprocess
+    import sys
+
+    cases = [  # (node, parameter, expected pieces of the line)
+        ("simulator", "time_factor:=-1.0", ["time_factor", "-1.0", "[0.05, 20]"]),
+        ("simulator", "sensors.encoder_rate_hz:=0.0", ["sensors.encoder_rate_hz", "0.0", "[20, 20000]", "Hz"]),
+        ("simulator", "time_factor:=1", ["time_factor", "floating-point", "[0.05, 20]"]),
+        ("simulator", "schedule.speeds_mps:=[8.0,1000000.0]", ["schedule.speeds_mps", "1000000.0", "m/s"]),
+        ("recorder", "storage:=tape", ["storage", "'tape'", "'mcap'", "'sqlite3'"]),
+        ("recorder", "flush_period_s:=0.0", ["flush_period_s", "0.0", "[0.05, 60]", "s"]),
+        ("player", "rate:=1000.0", ["rate", "1000.0", "[0.01, 100]"]),
+        ("estimator", "stale_min_s:=-1.0", ["stale_min_s", "-1.0", "[0, 10]", "s"]),
+        ("estimator", "flutter_predictor:=magic", ["flutter_predictor", "'magic'", "'auto'"]),
+        ("rerun_logger", "serve_port:=0", ["serve_port", "0", "[1, 65535]"]),
+    ]
+    for node, param, pieces in cases:
+        r = subprocess.run([sys.executable, "-m", f"aeroelastic_twin.nodes.{node}", "--ros-args", "-p", param],
+                           capture_output=True, text=True, env=ros_env, timeout=60)
+        err = r.stderr.strip().splitlines()
+        assert r.returncode == 1, (node, param, r.stderr)
+        assert "Traceback" not in r.stderr + r.stdout, (node, param, r.stderr)
+        assert len(err) == 1 and err[0].startswith("error: parameter "), (node, param, r.stderr)
+        for piece in pieces:
+            assert piece in err[0], (node, param, piece, err[0])

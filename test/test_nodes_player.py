@@ -29,9 +29,9 @@ def test_player_publishes_sensor_topics_and_its_own_clock(ros_env, repo_root, tm
         node = rclpy.create_node("player_probe")
         clocks, stamps = [], []
         node.create_subscription(Clock, "/clock", lambda m: clocks.append(
-            m.clock.sec + 1e-9 * m.clock.nanosec), CONTROL_QOS)
+            m.clock.sec * 10**9 + m.clock.nanosec), CONTROL_QOS)
         node.create_subscription(JointState, "encoder/pitch", lambda m: stamps.append(
-            m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), DATA_SUB_QOS)
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), DATA_SUB_QOS)
         play = _start("player", env, tmp_path, f"bag:={bag}", "rate:=1.0", "wait_for_subscribers:=1",
                       "topics:=['/encoder/pitch']")
         deadline = time.monotonic() + 60
@@ -42,15 +42,17 @@ def test_player_publishes_sensor_topics_and_its_own_clock(ros_env, repo_root, tm
         assert _wait(play, 5, tmp_path, "player") == 0
     finally:
         rclpy.try_shutdown()
-    # every encoder sample of the 2 s bag (k = 0..1999), in order, stamped k / 1000 s
+    # every encoder sample of the 2 s bag (k = 0..1999), in order, stamped start + k / 1000 s
     from aeroelastic_twin.bags.bagio import read_session
 
-    recorded = read_session(bag, show_progress=False).pitch.t
+    data = read_session(bag, show_progress=False)
+    start = int(data.start_time_ns)  # simulated bags start at a real epoch (issue 17)
+    recorded = start + np.round(data.pitch.t * 1e9).astype(np.int64)
     assert recorded.size == 2000 and len(stamps) == recorded.size
-    np.testing.assert_allclose(stamps, recorded, atol=1e-9)
-    np.testing.assert_allclose(np.diff(stamps), 1e-3, atol=1e-9)
+    np.testing.assert_array_equal(np.array(stamps, dtype=np.int64), recorded)
+    np.testing.assert_array_equal(np.diff(stamps), 10**6)
     # the player's own /clock: bag time, never going back, inside the bag's span
-    c = np.array(clocks)
+    c = np.array(clocks, dtype=np.int64)
     assert c.size >= 10
     assert np.all(np.diff(c) >= 0)
-    assert c.min() >= 0.0 and c.max() <= 2.0 + 1e-9
+    assert c.min() >= start and c.max() <= start + 2 * 10**9

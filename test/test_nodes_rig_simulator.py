@@ -1,8 +1,8 @@
 """RigSimulator: the streaming rig behind the simulator node (pure core, no ROS).
 
-References: the state-space model of MODEL.md integrated by scipy's solve_ivp at tight
+References: the state-space model of docs/model.md integrated by scipy's solve_ivp at tight
 tolerance; the sensor definitions of sensors.py (quantisation 2 pi / counts); the
-interface of DESIGN.md (encoder 1000 Hz, accelerometer and plunge 500 Hz, airspeed 20 Hz,
+interface of docs/interfaces.md (encoder 1000 Hz, accelerometer and plunge 500 Hz, airspeed 20 Hz,
 stamps k * dt).
 """
 from __future__ import annotations

@@ -3,6 +3,7 @@ separate processes over real DDS, flies a short schedule through flutter and wri
 bag, a .rrd, a report with its plot and a JSON summary."""
 from __future__ import annotations
 
+import collections
 import json
 import subprocess
 import sys
@@ -21,16 +22,25 @@ def test_short_session_writes_bag_rrd_report_and_summary(ros_env, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads(proc.stdout)
     assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]
-    # truth from the model: MODEL.md's checked unsteady flutter speed
+    # truth from the model: docs/model.md's checked unsteady flutter speed
     assert s["actual_flutter_speed_mps"] == pytest.approx(10.9019, abs=1e-3)
     # every sample of 45 s of tunnel time (two 22 s dwells and a 1 s ramp) was recorded
     assert s["samples"] == {"pitch": 45000, "plunge": 22500, "accel": 22500, "airspeed": 900}
     assert s["estimates"] >= 40
     # above U_f the rig oscillates towards its LCO: at 1.055 U_f its amplitude lies between
-    # MODEL.md's checked 0.0189 rad (1.02 U_f) and 0.0594 rad (1.25 U_f); after 22 s it may
+    # docs/model.md's checked 0.0189 rad (1.02 U_f) and 0.0594 rad (1.25 U_f); after 22 s it may
     # still be growing, so only the upper bound is firm
     assert 0.01 < s["measured_lco_pitch_amplitude_rad"] < 0.0594
     for key in ("bag", "rrd", "report", "summary", "plot"):
         assert (out / s["files"][key].split("/")[-1]).exists(), key
     assert "![session overview](session.png)" in (out / "report.md").read_text()
     assert (out / "session.png").stat().st_size > 20_000
+    assert s["last_level"] in ("OK", "WARN", "ERROR")  # read back from estimator/estimate
+    # large chunks (issue 17: 2,375 chunks before): one per scalar entity for a file
+    # written in less than its 30 s flush latency, plus the one at close at most
+    from rerun.chunk import RrdReader
+
+    chunks = collections.Counter(c.entity_path for c in RrdReader(str(out / "session.rrd")).stream()
+                                 if not c.is_static and c.entity_path.startswith(("/sensors/pitch/alpha",
+                                                                                  "/sensors/plunge/h")))
+    assert chunks and max(chunks.values()) <= 2, chunks

@@ -1,4 +1,4 @@
-"""Normal form and continuation against time integration, MODEL.md and the Bristol data README."""
+"""Normal form and continuation against time integration, docs/model.md and the Bristol data README."""
 from __future__ import annotations
 
 import json
@@ -13,6 +13,7 @@ from aeroelastic_twin.nonlinear.continuation import continue_lco, periodic_orbit
 from aeroelastic_twin.nonlinear.integrate import simulate
 from aeroelastic_twin.nonlinear.lco import characterize
 from aeroelastic_twin.nonlinear.normal_form import hopf_normal_form
+from aeroelastic_twin.nonlinear.sweep import sweep
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters
 
@@ -48,12 +49,12 @@ def settled_lco(model, U, Z0, T):
 
 
 def test_seed_supercritical_and_flutter(seed_nf):
-    # MODEL.md: U_f = 10.9019 m/s (checked), 2.586 Hz; paper: supercritical (Ne_r < 0)
+    # docs/model.md: U_f = 10.9019 m/s (checked), 2.586 Hz; paper: supercritical (Ne_r < 0)
     assert seed_nf.criticality == "supercritical"
     assert seed_nf.first_lyapunov_coefficient < 0
     assert seed_nf.flutter_speed_mps == pytest.approx(10.90195, abs=1e-4)
     assert seed_nf.flutter_frequency_hz == pytest.approx(2.5856, abs=1e-3)
-    # MODEL.md: Re(dlambda/dU) U_f at flutter is about 0.59
+    # docs/model.md: Re(dlambda/dU) U_f at flutter is about 0.59
     assert seed_nf.mu_slope * seed_nf.flutter_speed_mps == pytest.approx(0.59, abs=0.01)
 
 
@@ -69,6 +70,35 @@ def test_normal_form_within_3pct_of_time_integration_at_101(seed, seed_nf):
     assert pred.frequency_hz == pytest.approx(ca.frequency_hz, rel=0.002)
     # below U_f, supercritical: no LCO, amplitude 0
     assert seed_nf.predict([0.99 * seed_nf.flutter_speed_mps])[0].pitch_amplitude_rad == 0.0
+
+
+def test_no_lco_below_a_supercritical_hopf(seed, seed_nf):
+    # Reference: linear stability. Below U_f both structural modes have Re < 0, so the rest
+    # state is stable, and a supercritical Hopf (paper: Ne_r < 0) has its small LCOs above
+    # U_f only. (At U = 0 the aerodynamic lag states sit at 0: they carry no motion.)
+    below = [0.0, 0.5, 2.0, 5.0, 10.0, 10.8]
+    for U in below:
+        lam = np.linalg.eigvals(seed.state_matrix(U))
+        assert np.max(lam.real[np.abs(lam.imag) > 1]) < 0
+    for p in seed_nf.predict(below):
+        assert (p.pitch_amplitude_rad, p.plunge_amplitude_m, p.stable) == (0.0, 0.0, None), p
+    assert all(seed_nf.waveform(U) is None for U in below)
+    assert seed_nf.predict([11.0])[0].pitch_amplitude_rad > 0.01
+
+
+def test_subcritical_lcos_only_below_the_hopf(bristol):
+    # data README: the Bristol model's Hopf (~17.96 m/s) is subcritical: the small LCOs are
+    # the unstable ones below U_f; above it the normal form has none (NaN, rest unstable)
+    nf = hopf_normal_form(bristol)
+    below, above = nf.predict([0.995 * nf.flutter_speed_mps, 1.005 * nf.flutter_speed_mps])
+    assert below.stable is False and below.plunge_amplitude_m > 0
+    assert np.isnan(above.plunge_amplitude_m) and above.stable is None
+
+
+@pytest.mark.parametrize("U", [-5.0, -1e-9, float("nan"), float("inf")])
+def test_normal_form_refuses_non_physical_speeds(seed_nf, U):
+    with pytest.raises(ParameterError, match=r"speed .* m/s: .* finite and >= 0"):
+        seed_nf.predict([11.0, U])
 
 
 @pytest.mark.parametrize("ratio", [1.05, 1.25, 1.4])
@@ -147,7 +177,8 @@ def run_cli(repo_root, *args):
 
 
 def test_cli_normal_form_json(repo_root):
-    proc = run_cli(repo_root, "normal-form", "--config", "config/abdelkefi2013.yaml", "--speeds", "11.0", "12.0", "--json")
+    proc = run_cli(repo_root, "normal-form", "--config", "config/abdelkefi2013.yaml", "--speeds", "11.0", "12.0",
+                   "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["criticality"] == "supercritical"
@@ -170,14 +201,61 @@ def test_cli_bifurcation_continuation(repo_root, tmp_path):
     assert len(out["measured_comparison"]) == 8
 
 
-def test_cli_bifurcation_sweep_and_errors(repo_root):
+def test_cli_bifurcation_sweep_and_errors(repo_root, seed, seed_branch):
     proc = run_cli(repo_root, "bifurcation", "--config", "config/abdelkefi2013.yaml", "--method", "sweep",
-                   "--speed-range", "10", "13", "--points", "3", "--dwell", "20", "--json")
+                   "--speed-range", "10", "13", "--points", "3", "--dwell", "60", "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["fold_speed_mps"] is None and len(out["branch"]) == 5
     top = [p for p in out["branch"] if p["speed_mps"] == 13.0][0]
-    assert top["pitch_amplitude_rad"] > 0.03
+    # the settled cycle at 13 m/s is the continued periodic orbit
+    assert top["response"] == "lco" and top["stable"]
+    assert top["pitch_amplitude_rad"] == pytest.approx(periodic_orbit(seed, 13.0, seed_branch).pitch_amplitude_rad,
+                                                       rel=0.02)
+    # 10 m/s is below U_f = 10.90 m/s: the plucked response decays, it is no LCO
+    for p in out["branch"]:
+        if p["speed_mps"] == 10.0:
+            assert p["response"] in ("decaying", "rest") and not p["stable"], p
     bad = run_cli(repo_root, "bifurcation", "--config", "config/abdelkefi2013.yaml",
                   "--speed-range", "12", "16")
     assert bad.returncode == 1 and "outside the speed range" in bad.stderr
+
+
+def test_cli_normal_form_refuses_non_positive_speeds(repo_root):
+    proc = run_cli(repo_root, "normal-form", "--config", "config/abdelkefi2013.yaml", "--speeds", "-5", "0", "2")
+    assert proc.returncode != 0 and proc.stdout == ""
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert "-5 m/s" in proc.stderr and "> 0" in proc.stderr, proc.stderr
+
+
+def test_sweep_below_flutter_labels_no_lco(seed):
+    # Reference: below U_f = 10.90 m/s (paper Table 2; all eigenvalues Re < 0) the seed rig
+    # has no LCO. A 20 s dwell is too short for the plucked transient near U_f to die out:
+    # it must be reported as decaying, not as a stable cycle.
+    res = sweep(seed, [8.0, 10.0, 10.5, 10.8], dwell=20.0, window=10.0)
+    for p in res.points:
+        assert p.response in ("decaying", "rest") and not p.stable, p
+        assert p.pitch_amplitude_rad == 0.0 or np.isnan(p.pitch_amplitude_rad)
+
+
+def test_sweep_shows_the_bristol_hysteresis(bristol, bristol_branch):
+    # SUSTAIN_TOLERANCE was chosen on the seed rig; here it is checked on the Bristol model,
+    # whose subcritical branch folds at 14.66 m/s (data README): the down sweep keeps the
+    # stable LCO to 15 m/s, the up sweep has none below the Hopf (17.96 m/s).
+    res = sweep(bristol, [13.0, 15.0, 17.0, 19.0], dwell=60.0, window=10.0)
+    assert [p.response for p in res.up[:3]] == ["rest"] * 3
+    assert res.up[3].response == "lco"
+    down = {p.speed_mps: p for p in res.down}
+    for U in (15.0, 17.0):
+        ref = stable_orbit(bristol, bristol_branch, U)
+        assert down[U].response == "lco" and down[U].stable
+        assert down[U].plunge_amplitude_m == pytest.approx(ref.plunge_amplitude_m, rel=0.02)
+    assert down[13.0].response == "rest"
+
+
+def stable_orbit(model, branch, U):
+    """The continued stable periodic orbit at U (m/s), started from the nearest stable point."""
+    sp = np.array([p.speed_mps for p in branch.points[1:]])
+    cand = [i for i, p in enumerate(branch.points[1:]) if p.stable]
+    i = cand[int(np.argmin(np.abs(sp[cand] - U)))]
+    return periodic_orbit(model, U, branch.coefficients[i], frequency_rad_s=branch.frequencies_rad_s[i])

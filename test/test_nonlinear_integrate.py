@@ -1,4 +1,4 @@
-"""Fast exponential integrator: accuracy against scipy DOP853 and MODEL.md's checked LCOs."""
+"""Fast exponential integrator: accuracy against scipy DOP853 and docs/model.md's checked LCOs."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,11 +8,12 @@ from scipy.integrate import solve_ivp
 from aeroelastic_twin.errors import SolverError
 from aeroelastic_twin.nonlinear.integrate import simulate, step_block
 from aeroelastic_twin.nonlinear.lco import characterize
+from aeroelastic_twin.physics.effects import FORCE_EFFECTS
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters
 from aeroelastic_twin.rig.schedule import SpeedSchedule
 
-U_F = 10.90195  # abdelkefi2013 unsteady flutter speed, MODEL.md (checked)
+U_F = 10.90195  # abdelkefi2013 unsteady flutter speed, docs/model.md (checked)
 
 
 @pytest.fixture(scope="module")
@@ -63,11 +64,22 @@ def test_batch_gust_schedule_and_quasi_steady(model, params):
     assert rel_err(simulate(mq, 3.0, Zq, 15.0).Z, reference(mq, 15.0, 3.0, Zq)) < 1e-6
 
 
-@pytest.mark.parametrize("effect, values, tol", [
+# Every force effect of the registry, alone, against DOP853 (quadratic and cubic pitch
+# stiffness are the seed rig's own effects, tested above and in the LCO runs below).
+OTHER_EFFECTS = [
     ("pitch_freeplay", {"delta": 0.01}, 2e-3),          # clip: kink inside steps
     ("pitch_coulomb_friction", {"M_f": 2e-4}, 2e-3),    # steep tanh
     ("plunge_cubic_stiffness", {"k_h3": 1e5}, 1e-6),    # smooth
-])
+    ("plunge_freeplay", {"gap": 2e-3}, 2e-3),           # clip in plunge
+]
+
+
+def test_every_force_effect_is_tested_against_dop853():
+    tested = {e for e, _, _ in OTHER_EFFECTS} | {"pitch_quadratic_stiffness", "pitch_cubic_stiffness"}
+    assert set(FORCE_EFFECTS) <= tested
+
+
+@pytest.mark.parametrize("effect, values, tol", OTHER_EFFECTS)
 def test_other_effects(params, effect, values, tol):
     m = AeroelasticModel(params.with_effect(effect, **values))
     Z0 = m.initial_state(h=0.01)
@@ -106,12 +118,12 @@ def test_bad_arguments(model, kw):
 
 @pytest.fixture(scope="module")
 def lco_runs(model):
-    """200 s from h = 0.01 m at U/U_f = 1.02 and 1.25 (MODEL.md's checked runs)."""
+    """200 s from h = 0.01 m at U/U_f = 1.02 and 1.25 (docs/model.md's checked runs)."""
     return {r: simulate(model, 200.0, model.initial_state(h=0.01), r * U_F, dt=2e-3,
                         output_rate=500.0) for r in (1.02, 1.25)}
 
 
-# MODEL.md, "Checked numbers": 150-200 s window after release from h = 0.01 m
+# docs/model.md, "Checked numbers": 150-200 s window after release from h = 0.01 m
 CHECKED = {
     1.02: dict(pitch_amp=0.0189, pitch_rms=0.0133, plunge_amp=3.58e-3, plunge_rms=2.52e-3, pitch_mean=-0.0007),
     1.25: dict(pitch_amp=0.0594, pitch_rms=0.0422, plunge_amp=13.4e-3, plunge_rms=9.5e-3, pitch_mean=-0.0040),
@@ -128,9 +140,28 @@ def test_lco_matches_model_md(lco_runs, ratio):
     assert ca.rms == pytest.approx(ref["pitch_rms"], rel=0.02)
     assert ch.amplitude == pytest.approx(ref["plunge_amp"], rel=0.02)
     assert ch.rms == pytest.approx(ref["plunge_rms"], rel=0.02)
-    # MODEL.md's mean is the plain mean of the 150-200 s window, quoted to 1-2 digits:
+    # docs/model.md's mean is the plain mean of the 150-200 s window, quoted to 1-2 digits:
     # compare that, within 2 % or half a unit of the last quoted digit.
     window = tr.t >= 150.0
     plain = float(np.mean(tr.alpha[window]))
     assert abs(plain - ref["pitch_mean"]) <= max(0.02 * abs(ref["pitch_mean"]), 0.5e-4)
     assert ca.state == "steady" and ca.frequency_hz == pytest.approx(2.6, rel=0.03)
+
+
+def test_simulate_many_equals_one_model_at_a_time(params):
+    """The batch over models (sessions) runs the same loop: equal to separate runs (which
+    are checked against DOP853 above) far below their 1e-6 accuracy."""
+    from aeroelastic_twin.nonlinear.integrate import simulate_many
+    models = [AeroelasticModel(params),
+              AeroelasticModel(params.with_effect("plunge_freeplay", gap=2e-3)),
+              AeroelasticModel(params.replace(effects={}).with_effect("plunge_cubic_stiffness", k_h3=1e5))]
+    speeds = np.array([1.02, 1.1, 0.95]) * U_F
+    Z0 = models[0].initial_state(h=0.01)
+    many = simulate_many(models, 3.0, Z0, speeds, output_rate=500.0)
+    assert many.Z.shape == (1501, 3, models[0].n_states)
+    for b, (m, u) in enumerate(zip(models, speeds)):
+        one = simulate(m, 3.0, Z0, u, output_rate=500.0)
+        # same scheme; only the matrix exponentials differ (batched Taylor vs scipy expm)
+        assert rel_err(many.Z[:, b], one.Z) < 1e-8
+    with pytest.raises(ValueError, match="one per model"):
+        simulate_many(models, 1.0, Z0, [10.0, 11.0])

@@ -4,7 +4,7 @@ Wind off (U = 0) and without structural damping, the aerodynamic terms vanish ex
 apparent mass (in M1), so the section is conservative: the energy
     E = 1/2 p'^T M p' + 1/2 k_h h^2 + 1/2 k_a0 alpha^2 + k_a1 alpha^3 / 3 + k_a2 alpha^4 / 4
       + k_h3 h^4 / 4
-(p = [h, alpha], M the top-left block of M1, MODEL.md) stays constant along any trajectory.
+(p = [h, alpha], M the top-left block of M1, docs/model.md) stays constant along any trajectory.
 With damping it can only fall.
 """
 from __future__ import annotations

@@ -116,3 +116,26 @@ def test_importing_resources_loads_no_ros_module() -> None:
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_vendored_bristol_data_resolves_to_the_source_tree(repo_root: Path) -> None:
+    # data/bristol-flutter-rig ships its licence and README beside the recordings
+    root = resources.data_path("bristol-flutter-rig")
+    assert root == repo_root / "data" / "bristol-flutter-rig"
+    assert (root / "LICENSE").is_file() and (root / "README.md").is_file()
+    assert resources.data_path("bristol-flutter-rig/model1").is_dir()
+
+
+def test_data_not_found_names_every_place_looked(isolated: Path) -> None:
+    with pytest.raises(FileNotFoundError) as info:
+        resources.data_path("nowhere/x.mat")
+    for place in (isolated / "src" / "data" / "nowhere" / "x.mat",
+                  isolated / "prefix" / "share" / "aeroelastic_twin" / "data" / "nowhere" / "x.mat"):
+        assert str(place) in str(info.value)
+    with pytest.raises(FileNotFoundError, match="must not be empty"):
+        resources.data_path("")
+
+
+def test_data_in_sys_prefix_share(isolated: Path) -> None:
+    f = _write(isolated / "prefix" / "share" / "aeroelastic_twin" / "data" / "set" / "a.csv", "t,x\n")
+    assert resources.data_path("set/a.csv") == f

@@ -1,16 +1,19 @@
-"""Rosbag2 input and output (edge module: the only core-side module importing rosbags).
+"""Rosbag2 input and output (edge module, with bags/storage.py the only core-side code
+importing rosbags and mcap).
 
-- ``TOPICS``: the fixed sensor topics (DESIGN.md) and their message types.
-- ``BagWriter``: write a rosbag2 folder (MCAP or SQLite3), raw CDR or rosbags messages,
-  plus bulk serialisation of our fixed-layout messages without rclpy (``jointstate_cdr``,
-  ``imu_cdr``, ``twist_stamped_cdr``, ``clock_cdr``, ``diagnostic_array_cdr``).
-- ``iter_raw``: every message in time order (for the player).
+- ``TOPICS``: the fixed sensor topics (docs/interfaces.md) and their message types.
+- ``BagWriter``: write a rosbag2 folder (MCAP or SQLite3, bags/storage.py) with each topic's
+  offered QoS, raw CDR or rosbags messages, plus bulk serialisation of our fixed-layout
+  messages without rclpy (``jointstate_cdr``, ``imu_cdr``, ``twist_stamped_cdr``,
+  ``clock_cdr``, ``diagnostic_array_cdr``); ``header_stamp_ns`` for log time = stamp.
+- ``iter_raw``: every message in log-time order (for the player).
 - ``read_session``: decode the sensor topics in bulk into a ``SessionData``.
 
-Bags are read with rosbags' Reader; a folder whose MCAP file was cut short (a recorder that
-died, a copy that stopped) is salvaged by scanning its records up to the cut, with a warning
-that names the time of the last message read. Problems are raised as ``BagError`` (or
-warned with ``BagWarning``) naming the folder, topic and time.
+Complete bags are read with rosbags' Reader, MCAP payloads in bulk through the ``mcap``
+library (summary, chunks). A folder without metadata.yaml or whose MCAP file was cut short
+(a recorder killed by SIGKILL, a copy that stopped) is salvaged from its .mcap or .db3
+files, with a warning naming what was read, up to which time, and what was lost. Problems
+are raised as ``BagError`` (or warned with ``BagWarning``) naming the folder, topic and time.
 """
 from __future__ import annotations
 
@@ -25,21 +28,34 @@ from typing import Any
 import numpy as np
 
 from aeroelastic_twin.bags import cdr
+from aeroelastic_twin.bags.storage import (
+    McapStorage,
+    Sqlite3Storage,
+    metadata_yaml,
+    qos_profiles,
+    scan_mcap,
+    scan_sqlite3,
+    sqlite3_topics,
+)
 from aeroelastic_twin.errors import BagError, DataError
+from aeroelastic_twin.interface import (
+    ACCEL,
+    ALL_TOPICS,
+    CLOCK_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    FRAME_ID,
+    JOINT_NAMES,
+    PITCH,
+    PLUNGE,
+    SENSOR_TOPICS,
+    SPEED,
+    QosSpec,
+)
 from aeroelastic_twin.session.data import SIGNALS, SessionData, Signal
 
 #: Fixed sensor topics (relative names, pushed into a namespace) -> message type.
-TOPICS: dict[str, str] = {
-    "encoder/pitch": "sensor_msgs/msg/JointState",
-    "accelerometer/plunge": "sensor_msgs/msg/Imu",
-    "plunge": "sensor_msgs/msg/JointState",
-    "tunnel/airspeed": "geometry_msgs/msg/TwistStamped",
-    "/clock": "rosgraph_msgs/msg/Clock",
-    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-}
-
-#: Joint names used on the JointState topics.
-JOINT_NAMES = {"encoder/pitch": "pitch", "plunge": "plunge"}
+TOPICS: dict[str, str] = {**SENSOR_TOPICS, CLOCK_TOPIC[0]: CLOCK_TOPIC[1],
+                           DIAGNOSTICS_TOPIC[0]: DIAGNOSTICS_TOPIC[1]}
 
 STORAGES = ("mcap", "sqlite3")
 
@@ -68,21 +84,51 @@ def resolve_topic(topic: str, namespace: str = "") -> str:
 
 
 # --------------------------------------------------------------------------- writing
+def topic_qos(name: str) -> QosSpec:
+    """The offered QoS of a topic: the interface's (by relative name, any namespace), else
+    rclpy's default profile (keep last 10, reliable, volatile)."""
+    for rel, topic in ALL_TOPICS.items():
+        if name == rel or (not rel.startswith("/") and name.endswith("/" + rel)):
+            return topic.qos
+    return QosSpec(depth=10)
+
+
+def header_stamp_ns(data: bytes | memoryview) -> int:
+    """The header stamp (ns) of a serialised stamped message (Header first, or a Clock):
+    the log time that makes a bag's time base equal to its messages' stamps."""
+    if len(data) < 12:
+        raise BagError(f"message of {len(data)} bytes has no header stamp")
+    order = "<" if data[1] == 1 else ">"  # CDR encapsulation: 0x0001 little, 0x0000 big endian
+    sec, nsec = struct.unpack_from(order + "iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+@lru_cache(maxsize=64)
+def _msgdef(msgtype: str) -> tuple[str, str]:
+    """(ros2msg definition text, RIHS01 type hash) of a message type, as rosbag2 stores them."""
+    store = typestore()
+    return store.generate_msgdef(msgtype, ros_version=2)[0], store.hash_rihs01(msgtype)
+
+
 class BagWriter:
-    """Write a new rosbag2 folder (rosbag2 format version 9).
+    """Write a new rosbag2 folder (format version 9), readable by ros2 bag, rosbags and the
+    ``mcap`` tools.
 
     Parameters
     ----------
     path : folder to create; an existing path is refused (nothing is written over).
-    storage : 'mcap' (default) or 'sqlite3'.
+    storage : 'mcap' (default; Foxglove's ``mcap`` writer) or 'sqlite3' (stdlib sqlite3).
     namespace : pushed in front of relative topic names given to ``add_topic``/``write``.
 
-    Use as a context manager; on an exception the bag is closed with what was written.
+    Log times are whatever the caller gives (ns since the epoch of its clock): the receive
+    time for a recorder, or the header stamp (``header_stamp_ns``) for one time base.
+    Each topic's offered QoS goes into metadata.yaml (and the storage file) in rosbag2's
+    form. ``flush`` puts everything written so far on disk; a process killed later leaves
+    a bag that ``read_session`` salvages up to the last flush. Use as a context manager; on
+    an exception the bag is closed with what was written.
     """
 
     def __init__(self, path: str | Path, *, storage: str = "mcap", namespace: str = "") -> None:
-        from rosbags.rosbag2 import StoragePlugin
-
         self.path = Path(path)
         if storage not in STORAGES:
             raise BagError(f"storage = {storage!r}: must be one of {', '.join(STORAGES)}")
@@ -90,22 +136,18 @@ class BagWriter:
             raise FileExistsError(f"bag folder {self.path} exists already; not writing over it")
         self.storage = storage
         self.namespace = namespace
-        self._plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-        self._writer: Any = None
-        self._connections: dict[str, Any] = {}
-        self._types: dict[str, str] = {}
+        self._store: McapStorage | Sqlite3Storage | None = None
+        self._topics: dict[str, Any] = {}
         self.message_count = 0
 
     def open(self) -> BagWriter:
-        from rosbags.rosbag2 import Writer, WriterError
-
         if not self.path.parent.is_dir():
             raise FileNotFoundError(f"cannot create bag {self.path}: folder {self.path.parent} does not exist")
         try:
-            self._writer = Writer(self.path, version=9, storage_plugin=self._plugin)
-            self._writer.open()
-        except WriterError as exc:
-            raise FileExistsError(f"bag folder {self.path}: {exc}") from exc
+            self.path.mkdir()
+        except FileExistsError as exc:
+            raise FileExistsError(f"bag folder {self.path} exists already; not writing over it") from exc
+        self._store = McapStorage(self.path) if self.storage == "mcap" else Sqlite3Storage(self.path)
         return self
 
     def __enter__(self) -> BagWriter:
@@ -116,85 +158,84 @@ class BagWriter:
         self.close()
 
     def close(self) -> None:
-        if self._writer is not None:
-            writer, self._writer = self._writer, None
-            writer.close()
+        """Finish the storage file and write metadata.yaml."""
+        if self._store is not None:
+            store, self._store = self._store, None
+            text = metadata_yaml(store, self.storage)
+            store.close(text)
+            (self.path / "metadata.yaml").write_text(text)
 
     def flush(self) -> None:
-        """Push buffered messages to disk (closes the open MCAP chunk / commits SQLite3), so
-        a process killed later leaves a bag that ``read_session`` salvages up to here."""
-        storage = getattr(self._writer, "storage", None)
-        if storage is None:
-            return
-        chunk = getattr(storage, "chunk", None)
-        if chunk is not None and hasattr(storage, "close_chunk"):
-            if chunk.bio.tell():
-                storage.close_chunk()
-            storage.bio.flush()
-        elif hasattr(storage, "conn"):
-            storage.conn.commit()
+        """Push buffered messages to disk (MCAP: the open chunk; SQLite3: a commit)."""
+        if self._store is not None:
+            self._store.flush()
 
-    def add_topic(self, topic: str, msgtype: str | None = None) -> str:
-        """Register a topic (type defaults to the fixed one of ``TOPICS``); returns its full name."""
-        if self._writer is None:
+    def add_topic(self, topic: str, msgtype: str | None = None,
+                  qos: QosSpec | list[dict[str, Any]] | None = None) -> str:
+        """Register a topic (type defaults to the fixed one of ``TOPICS``; QoS to the
+        interface's, see ``topic_qos``); returns its full name."""
+        if self._store is None:
             raise BagError(f"bag {self.path} is not open")
         if msgtype is None:
             if topic not in TOPICS:
                 raise BagError(f"topic {topic}: give its message type (not one of the fixed topics)")
             msgtype = TOPICS[topic]
         name = resolve_topic(topic, self.namespace)
-        if name in self._connections:
-            if self._types[name] != msgtype:
-                raise BagError(f"topic {name} already added with type {self._types[name]}, not {msgtype}")
+        if name in self._topics:
+            if self._topics[name].msgtype != msgtype:
+                raise BagError(f"topic {name} already added with type "
+                               f"{self._topics[name].msgtype}, not {msgtype}")
             return name
         if msgtype not in typestore().types:
             raise BagError(f"topic {name}: unknown message type {msgtype}")
-        self._connections[name] = self._writer.add_connection(name, msgtype, typestore=typestore())
-        self._types[name] = msgtype
+        if qos is None:
+            qos = topic_qos(name)
+        profiles = qos_profiles(qos) if isinstance(qos, QosSpec) else list(qos)
+        if not profiles:
+            raise BagError(f"topic {name}: offered_qos_profiles must not be empty")
+        self._topics[name] = self._store.add_topic(name, msgtype, *_msgdef(msgtype), profiles)
         return name
 
-    def _connection(self, topic: str) -> Any:
+    def _topic(self, topic: str, msgtype: str | None = None) -> Any:
         name = resolve_topic(topic, self.namespace)
-        if name not in self._connections:
-            self.add_topic(topic)
-        return self._connections[name]
+        if name not in self._topics:
+            self.add_topic(topic, msgtype)
+        return self._topics[name]
 
     def write_raw(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
-        """Write one serialised (CDR) message with receive time ``timestamp_ns`` (ns)."""
-        if self._writer is None:
+        """Write one serialised (CDR) message with log time ``timestamp_ns`` (ns)."""
+        if self._store is None:
             raise BagError(f"bag {self.path} is not open")
-        self._writer.write(self._connection(topic), int(timestamp_ns), data)
+        self._store.write(self._topic(topic), int(timestamp_ns), data)
         self.message_count += 1
 
     def write(self, topic: str, timestamp_ns: int, msg: object) -> None:
         """Serialise a rosbags message object and write it."""
-        conn = self._connection(topic)
-        self.write_raw(topic, timestamp_ns, typestore().serialize_cdr(msg, conn.msgtype))
+        t = self._topic(topic)
+        self.write_raw(topic, timestamp_ns, typestore().serialize_cdr(msg, t.msgtype))
 
     def write_series(self, topic: str, timestamps_ns: np.ndarray, datas: Sequence[bytes],
                      msgtype: str | None = None) -> None:
         """Write many serialised messages of one topic."""
-        self.add_topic(topic, msgtype)
-        conn = self._connection(topic)
-        write = self._writer.write
-        for ts, data in zip(np.asarray(timestamps_ns, dtype=np.int64).tolist(), datas):
-            write(conn, ts, data)
+        if self._store is None:
+            raise BagError(f"bag {self.path} is not open")
+        self._store.write_many(self._topic(topic, msgtype),
+                               np.asarray(timestamps_ns, dtype=np.int64).tolist(), datas)
         self.message_count += len(datas)
 
     def write_interleaved(self, series: dict[str, tuple[np.ndarray, Sequence[bytes]]]) -> None:
         """Write several topics' messages merged in time order (as a recorder would)."""
-        topics = list(series)
-        for topic in topics:
-            self.add_topic(topic)
-        conns = [self._connection(t) for t in topics]
-        stamps = np.concatenate([np.asarray(series[t][0], dtype=np.int64) for t in topics])
-        which = np.concatenate([np.full(len(series[t][1]), k) for k, t in enumerate(topics)])
-        local = np.concatenate([np.arange(len(series[t][1])) for t in topics])
+        if self._store is None:
+            raise BagError(f"bag {self.path} is not open")
+        topics = [self._topic(t) for t in series]
+        stamps = np.concatenate([np.asarray(s[0], dtype=np.int64) for s in series.values()])
+        which = np.concatenate([np.full(len(s[1]), k) for k, s in enumerate(series.values())])
+        local = np.concatenate([np.arange(len(s[1])) for s in series.values()])
         order = np.argsort(stamps, kind="stable")
-        datas = [series[t][1] for t in topics]
-        write = self._writer.write
-        for ts, k, i in zip(stamps[order].tolist(), which[order].tolist(), local[order].tolist()):
-            write(conns[k], ts, datas[k][i])
+        datas = [s[1] for s in series.values()]
+        ks = which[order].tolist()
+        self._store.write_sorted([topics[k] for k in ks], stamps[order].tolist(),
+                                 [datas[k][i] for k, i in zip(ks, local[order].tolist())])
         self.message_count += int(order.size)
 
 
@@ -217,11 +258,11 @@ def _template(msgtype: str, frame_id: str = "", name: str = "") -> bytes:
     elif msgtype == "sensor_msgs/msg/Imu":
         v3, q = t["geometry_msgs/msg/Vector3"], t["geometry_msgs/msg/Quaternion"]
         cov = np.zeros(9)
-        cov_o = cov.copy()
-        cov_o[0] = -1.0  # REP 145: no orientation estimate
+        unknown = cov.copy()
+        unknown[0] = -1.0  # REP 145: this quantity is not measured
         msg = t[msgtype](header=_header(0, frame_id), orientation=q(x=0.0, y=0.0, z=0.0, w=1.0),
-                         orientation_covariance=cov_o, angular_velocity=v3(x=0.0, y=0.0, z=0.0),
-                         angular_velocity_covariance=cov.copy(),
+                         orientation_covariance=unknown, angular_velocity=v3(x=0.0, y=0.0, z=0.0),
+                         angular_velocity_covariance=unknown.copy(),
                          linear_acceleration=v3(x=0.0, y=0.0, z=0.0),
                          linear_acceleration_covariance=cov.copy())
     elif msgtype == "geometry_msgs/msg/TwistStamped":
@@ -235,35 +276,39 @@ def _template(msgtype: str, frame_id: str = "", name: str = "") -> bytes:
     return bytes(typestore().serialize_cdr(msg, msgtype))
 
 
-def _stamps_ns(t_s: np.ndarray) -> np.ndarray:
-    return np.round(np.asarray(t_s, dtype=np.float64) * 1e9).astype(np.int64)
+def stamps_ns(t_s: np.ndarray, t0_ns: int = 0) -> np.ndarray:
+    """Integer stamps (ns): ``t0_ns`` plus times ``t_s`` (s) rounded to the nanosecond."""
+    return int(t0_ns) + np.round(np.asarray(t_s, dtype=np.float64) * 1e9).astype(np.int64)
 
 
 def jointstate_cdr(t_s: np.ndarray, name: str, position: np.ndarray, velocity: np.ndarray,
-                   frame_id: str = "") -> list[bytes]:
-    """JointState messages with one joint ``name``; stamps t_s (s), position, velocity (SI)."""
+                   frame_id: str = "", t0_ns: int = 0) -> list[bytes]:
+    """JointState messages with one joint ``name``; stamps t0_ns + t_s (s), position,
+    velocity (SI)."""
     return cdr.encode_batch(_template("sensor_msgs/msg/JointState", frame_id, name),
-                            "sensor_msgs/msg/JointState", _stamps_ns(t_s),
+                            "sensor_msgs/msg/JointState", stamps_ns(t_s, t0_ns),
                             {"position[0]": position, "velocity[0]": velocity})
 
 
-def imu_cdr(t_s: np.ndarray, accel_z: np.ndarray, frame_id: str = "") -> list[bytes]:
-    """Imu messages with linear_acceleration.z = accel_z (m/s^2), no orientation (cov[0] = -1)."""
+def imu_cdr(t_s: np.ndarray, accel_z: np.ndarray, frame_id: str = "", t0_ns: int = 0) -> list[bytes]:
+    """Imu messages with linear_acceleration.z = accel_z (m/s^2); orientation and angular
+    velocity are not measured (REP 145: their covariance[0] = -1)."""
     return cdr.encode_batch(_template("sensor_msgs/msg/Imu", frame_id), "sensor_msgs/msg/Imu",
-                            _stamps_ns(t_s), {"linear_acceleration.z": accel_z})
+                            stamps_ns(t_s, t0_ns), {"linear_acceleration.z": accel_z})
 
 
-def twist_stamped_cdr(t_s: np.ndarray, linear_x: np.ndarray, frame_id: str = "") -> list[bytes]:
+def twist_stamped_cdr(t_s: np.ndarray, linear_x: np.ndarray, frame_id: str = "",
+                      t0_ns: int = 0) -> list[bytes]:
     """TwistStamped messages with twist.linear.x = linear_x (m/s)."""
     return cdr.encode_batch(_template("geometry_msgs/msg/TwistStamped", frame_id),
-                            "geometry_msgs/msg/TwistStamped", _stamps_ns(t_s),
+                            "geometry_msgs/msg/TwistStamped", stamps_ns(t_s, t0_ns),
                             {"twist.linear.x": linear_x})
 
 
-def clock_cdr(t_s: np.ndarray) -> list[bytes]:
-    """Clock messages at times t_s (s)."""
+def clock_cdr(t_s: np.ndarray, t0_ns: int = 0) -> list[bytes]:
+    """Clock messages at times t0_ns + t_s (s)."""
     return cdr.encode_batch(_template("rosgraph_msgs/msg/Clock"), "rosgraph_msgs/msg/Clock",
-                            _stamps_ns(t_s), {})
+                            stamps_ns(t_s, t0_ns), {})
 
 
 def diagnostic_array_cdr(t_s: float, statuses: Sequence[dict[str, Any]]) -> bytes:
@@ -275,31 +320,35 @@ def diagnostic_array_cdr(t_s: float, statuses: Sequence[dict[str, Any]]) -> byte
                     message=str(s.get("message", "")), hardware_id=str(s.get("hardware_id", "")),
                     values=[kv(key=str(k), value=str(v)) for k, v in dict(s.get("values", {})).items()])
              for s in statuses]
-    msg = t["diagnostic_msgs/msg/DiagnosticArray"](header=_header(int(_stamps_ns(t_s))), status=items)
+    msg = t["diagnostic_msgs/msg/DiagnosticArray"](header=_header(int(stamps_ns(t_s))), status=items)
     return bytes(typestore().serialize_cdr(msg, "diagnostic_msgs/msg/DiagnosticArray"))
 
 
 def write_session(path: str | Path, session: SessionData, *, storage: str = "mcap",
-                  namespace: str = "", clock: bool = False) -> int:
+                  namespace: str = "", clock: bool = False, frame_id: str = FRAME_ID) -> int:
     """Write the sensor signals of ``session`` to a new bag; returns the message count.
 
-    Receive timestamps equal the header stamps. Empty signals give no topic.
+    Header stamps are ``session.start_time_ns`` + t; log times equal them. Empty signals
+    give no topic.
     """
+    t0 = int(session.start_time_ns)
     series: dict[str, tuple[np.ndarray, list[bytes]]] = {}
     if len(session.pitch):
         s = session.pitch
-        series["encoder/pitch"] = (_stamps_ns(s.t), jointstate_cdr(s.t, "pitch", s["alpha"], s["alpha_dot"]))
+        series[PITCH] = (stamps_ns(s.t, t0), jointstate_cdr(
+            s.t, JOINT_NAMES[PITCH], s["alpha"], s["alpha_dot"], frame_id, t0))
     if len(session.accel):
         s = session.accel
-        series["accelerometer/plunge"] = (_stamps_ns(s.t), imu_cdr(s.t, s["h_ddot"]))
+        series[ACCEL] = (stamps_ns(s.t, t0), imu_cdr(s.t, s["h_ddot"], frame_id, t0))
     if len(session.plunge):
         s = session.plunge
-        series["plunge"] = (_stamps_ns(s.t), jointstate_cdr(s.t, "plunge", s["h"], s["h_dot"]))
+        series[PLUNGE] = (stamps_ns(s.t, t0), jointstate_cdr(s.t, JOINT_NAMES[PLUNGE], s["h"], s["h_dot"],
+                                                             frame_id, t0))
     if len(session.airspeed):
         s = session.airspeed
-        series["tunnel/airspeed"] = (_stamps_ns(s.t), twist_stamped_cdr(s.t, s["U"]))
+        series[SPEED] = (stamps_ns(s.t, t0), twist_stamped_cdr(s.t, s["U"], frame_id, t0))
     if clock and len(session.pitch):
-        series["/clock"] = (_stamps_ns(session.pitch.t), clock_cdr(session.pitch.t))
+        series["/clock"] = (stamps_ns(session.pitch.t, t0), clock_cdr(session.pitch.t, t0))
     if not series:
         raise DataError("session has no samples to write")
     with BagWriter(path, storage=storage, namespace=namespace) as bag:
@@ -336,28 +385,42 @@ class _Bag:
             reader = Reader(p)
             reader.open()
         except (ReaderError, FileNotFoundError, KeyError, ValueError, OSError) as exc:
-            mcaps = sorted(p.glob("*.mcap")) if p.is_dir() else ([p] if p.suffix == ".mcap" else [])
-            if not mcaps:
-                raise BagError(f"bag {p} cannot be read: {exc}") from exc
-            self._salvage(mcaps, str(exc))
+            self._salvage(p, str(exc), exc)
             return
         self._reader = reader
         self.connections = [(c.topic, c.msgtype) for c in reader.connections]
         self.message_count = reader.message_count
 
-    def _salvage(self, files: list[Path], reason: str) -> None:
+    def _salvage(self, p: Path, reason: str, exc: Exception) -> None:
+        """Read the storage files directly (no metadata.yaml, or a file cut short): a
+        recorder killed by SIGKILL leaves such a bag. A warning states what was lost."""
+        def files(suffix: str) -> list[Path]:
+            return sorted(p.glob(f"*{suffix}")) if p.is_dir() else ([p] if p.suffix == suffix else [])
+
+        mcaps, dbs = files(".mcap"), files(".db3")
+        if not mcaps and not dbs:
+            raise BagError(f"bag {p} cannot be read: {exc}") from exc
         records: list[tuple[int, str, str, bytes]] = []
         conns: dict[tuple[str, str], None] = {}
-        for f in files:
-            got, complete = _scan_mcap(f)
-            for rec in got:
-                conns[(rec[1], rec[2])] = None
+        for f in mcaps:
+            got, complete = scan_mcap(f)
+            conns.update(dict.fromkeys((r[1], r[2]) for r in got))
             records.extend(got)
-            if not complete:
-                last = max((r[0] for r in got), default=None)
-                when = f"{last * 1e-9:.6f} s (receive time)" if last is not None else "the start"
+            if complete:
+                warnings.warn(f"bag {self.path}: {f.name} read without metadata.yaml ({reason}); "
+                              f"read {_span(got)}; the file is complete, nothing lost",
+                              BagWarning, stacklevel=3)
+            else:
                 warnings.warn(f"bag {self.path}: {f.name} is truncated ({reason}); read "
-                              f"{len(got)} messages up to {when}", BagWarning, stacklevel=3)
+                              f"{_span(got)}; lost: what followed the cut (the data since the "
+                              "writer's last flush)", BagWarning, stacklevel=3)
+        for f in dbs:
+            got = scan_sqlite3(f)
+            conns.update(dict.fromkeys(sqlite3_topics(f)))
+            records.extend(got)
+            warnings.warn(f"bag {self.path}: {f.name} read without metadata.yaml ({reason}); "
+                          f"read {_span(got)}; lost: any messages after the writer's last "
+                          "commit (its last flush)", BagWarning, stacklevel=3)
         if not records and not conns:
             raise BagError(f"bag {self.path} cannot be read ({reason}) and holds no readable message")
         records.sort(key=lambda r: r[0])
@@ -389,7 +452,7 @@ class _Bag:
                 last = ts
                 yield conn.topic, conn.msgtype, ts, data
         except (ReaderError, OSError, ValueError, KeyError, struct.error) as exc:
-            when = f"{last * 1e-9:.6f} s (receive time)" if last is not None else "the start"
+            when = f"{last * 1e-9:.6f} s (log time)" if last is not None else "the start"
             warnings.warn(f"bag {self.path}: reading stopped after {when}: {exc}", BagWarning,
                           stacklevel=3)
 
@@ -399,62 +462,12 @@ class _Bag:
             self._reader = None
 
 
-def _scan_mcap(path: Path) -> tuple[list[tuple[int, str, str, bytes]], bool]:
-    """Read the messages of an MCAP file record by record, up to where it is cut off.
-
-    Returns (records (log_time ns, topic, msgtype, data), complete?).
-    """
-    from rosbags.rosbag2.storage_mcap import decompress
-
-    blob = path.read_bytes()
-    if blob[:8] != b"\x89MCAP0\r\n":
-        return [], False
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
-    out: list[tuple[int, str, str, bytes]] = []
-
-    def string(buf: bytes, pos: int) -> tuple[str, int]:
-        (n,) = struct.unpack_from("<I", buf, pos)
-        return buf[pos + 4:pos + 4 + n].decode("utf-8", "replace"), pos + 4 + n
-
-    def scan(buf: bytes, pos: int, end: int, top: bool) -> bool:
-        while pos < end:
-            if pos + 9 > end:
-                return False
-            op = buf[pos]
-            (size,) = struct.unpack_from("<Q", buf, pos + 1)
-            body = pos + 9
-            if body + size > end:
-                return False
-            if op == 0x03:
-                (sid,) = struct.unpack_from("<H", buf, body)
-                schemas[sid], _ = string(buf, body + 2)
-            elif op == 0x04:
-                cid, sid = struct.unpack_from("<HH", buf, body)
-                topic, _ = string(buf, body + 4)
-                channels[cid] = (topic, schemas.get(sid, ""))
-            elif op == 0x05:
-                cid, _seq, log_time = struct.unpack_from("<HIQ", buf, body)
-                if cid in channels:
-                    topic, msgtype = channels[cid]
-                    out.append((log_time, topic, msgtype, buf[body + 22:body + size]))
-            elif op == 0x06 and top:
-                _s, _e, usize, crc = struct.unpack_from("<QQQI", buf, body)
-                comp, p = string(buf, body + 28)
-                (csize,) = struct.unpack_from("<Q", buf, p)
-                try:
-                    inner = decompress(buf[p + 8:p + 8 + csize], comp, usize, crc) if comp else \
-                        buf[p + 8:p + 8 + csize]
-                except Exception:  # noqa: BLE001 - a damaged chunk ends the salvage
-                    return False
-                scan(bytes(inner), 0, len(inner), False)
-            elif op == 0x02 and top:
-                return True  # footer: the file is complete
-            pos = body + size
-        return not top
-
-    complete = scan(blob, 8, len(blob), True)
-    return out, complete
+def _span(records: list[tuple[int, str, str, bytes]]) -> str:
+    """'N messages up to T s (log time)' of salvaged records."""
+    if not records:
+        return "no message"
+    last = max(r[0] for r in records)
+    return f"{len(records)} messages up to {last * 1e-9:.6f} s (log time)"
 
 
 def _mcap_files(bag: _Bag) -> list[Path]:
@@ -474,54 +487,67 @@ def _gather(data: np.ndarray, offsets: np.ndarray, size: int) -> np.ndarray:
     return np.lib.stride_tricks.sliding_window_view(data, size)[offsets + 31]
 
 
+def _chunk_bytes(fh: Any, index: Any) -> np.ndarray:
+    """The uncompressed records of the chunk that ``index`` (an MCAP ChunkIndex) points at."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+    from mcap.stream_reader import get_chunk_data_stream
+
+    fh.seek(index.chunk_start_offset + 9)  # past the record's opcode (1) and length (8)
+    chunk = Chunk.read(ReadDataStream(fh))
+    stream, size = get_chunk_data_stream(chunk, validate_crc=False)
+    return np.frombuffer(stream.read(size), dtype=np.uint8)
+
+
+def _message_index(fh: Any, offset: int, f: Path) -> tuple[np.ndarray, int]:
+    """Offsets in its chunk of one channel's messages, in log-time order, and the first log
+    time (ns), from the Message Index record at ``offset`` (MCAP spec: opcode 0x07, channel
+    id, then (time, offset) u64 pairs), read with numpy in one go."""
+    fh.seek(offset)
+    head = fh.read(15)
+    if len(head) < 15 or head[0] != 0x07:
+        raise BagError(f"{f}: bad message index at byte {offset}")
+    (nbytes,) = struct.unpack_from("<I", head, 11)
+    index = np.frombuffer(fh.read(nbytes), dtype=[("t", "<u8"), ("off", "<u8")])
+    order = np.lexsort((index["off"], index["t"]))
+    first = int(index["t"][order[0]]) if order.size else 0
+    return index["off"][order].astype(np.int64), first
+
+
 def _mcap_rows(files: list[Path], topics: set[str]
-               ) -> Iterator[tuple[str, list[tuple[np.ndarray, np.ndarray]]]]:
-    """Yield (topic, groups) per chunk and channel, in receive-time order: each group is
+               ) -> Iterator[tuple[str, list[tuple[np.ndarray, np.ndarray]], int]]:
+    """Yield (topic, groups, first log time ns) per chunk and channel: each group is
     (positions in the chunk's message sequence, (n, length) uint8 payload rows), gathered
-    with numpy through the MCAP message indexes (no per-message Python work)."""
-    from rosbags.rosbag2.storage_mcap import McapReader, decompress
+    with numpy through the MCAP message indexes (no per-message Python work). The summary
+    (channels, chunk indexes) and the chunks are read with the ``mcap`` library."""
+    from mcap.reader import make_reader
 
     for f in files:
-        reader = McapReader(f)
-        reader.open()
-        try:
-            wanted = {cid: ch.topic for cid, ch in reader.channels.items() if ch.topic in topics}
-            if not reader.chunks:
-                raise BagError(f"{f}: MCAP file without chunks")
-            bio = reader.bio
-            for chunk in reader.chunks:
+        with open(f, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+            if summary is None or not summary.chunk_indexes:
+                raise BagError(f"{f}: MCAP file without a summary or chunks")
+            wanted = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in topics}
+            for chunk in sorted(summary.chunk_indexes, key=lambda c: c.message_start_time):
                 cids = [c for c in chunk.message_index_offsets if c in wanted]
                 if not cids:
                     continue
-                bio.seek(chunk.chunk_start_offset + 9 + 24)
-                (crc,) = struct.unpack("<I", bio.read(4))
-                bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
-                raw = bio.read(chunk.compressed_size)
-                if chunk.compression:
-                    raw = decompress(raw, chunk.compression, chunk.uncompressed_size, crc)
-                data = np.frombuffer(raw, dtype=np.uint8)
+                data = _chunk_bytes(fh, chunk)
                 for cid in cids:
-                    bio.seek(chunk.message_index_offsets[cid])
-                    head = bio.read(15)
-                    if len(head) < 15 or head[0] != 0x07:
-                        raise BagError(f"{f}: bad message index at byte {chunk.message_index_offsets[cid]}")
-                    (nbytes,) = struct.unpack_from("<I", head, 11)
-                    index = np.frombuffer(bio.read(nbytes), dtype=[("t", "<u8"), ("off", "<u8")])
-                    order = np.lexsort((index["off"], index["t"]))
-                    off = index["off"][order].astype(np.int64)
+                    off, first = _message_index(fh, chunk.message_index_offsets[cid], f)
                     if off.size == 0:
                         continue
                     if off.max() + 31 > data.size:
                         raise BagError(f"{f}: message index points outside its chunk")
-                    length = data[(off + 1)[:, None] + np.arange(8)].copy().view("<u8").ravel().astype(np.int64) - 22
+                    # Message record: opcode, u64 length, then 22 bytes of ids and times.
+                    length = data[(off + 1)[:, None] + np.arange(8)].copy().view("<u8").ravel() \
+                        .astype(np.int64) - 22
                     if np.all(length == length[0]):
-                        yield wanted[cid], [(np.arange(off.size), _gather(data, off, int(length[0])))]
+                        yield wanted[cid], [(np.arange(off.size), _gather(data, off, int(length[0])))], first
                     else:  # strings of varying length: one group per length, order kept
                         yield wanted[cid], [(pos, _gather(data, off[pos], int(length[pos[0]])))
                                             for pos in (np.flatnonzero(length == n)
-                                                        for n in np.unique(length))]
-        finally:
-            reader.close()
+                                                        for n in np.unique(length))], first
 
 
 def bag_topics(path: str | Path) -> dict[str, str]:
@@ -544,9 +570,9 @@ def iter_raw(path: str | Path) -> Iterator[tuple[str, str, int, bytes]]:
 
 def _find_namespace(topics: dict[str, str], namespace: str) -> str:
     """The namespace to read: the one given, else the one holding encoder/pitch if unique."""
-    if namespace or resolve_topic("encoder/pitch") in topics:
+    if namespace or resolve_topic(PITCH) in topics:
         return namespace
-    found = sorted({t[: -len("/encoder/pitch")] for t in topics if t.endswith("/encoder/pitch")})
+    found = sorted({t[: -len("/" + PITCH)] for t in topics if t.endswith("/" + PITCH)})
     if len(found) == 1:
         return found[0]
     return namespace
@@ -597,9 +623,9 @@ def read_session(path: str | Path, *, namespace: str = "", require: Sequence[str
                     if full in topics}
         files = _mcap_files(bag)
         if files:
-            for topic, groups in progress(_mcap_rows(files, set(decoders)), "reading bag (chunks)",
-                                        enabled=show_progress):
-                decoders[topic].add_groups(groups)
+            for topic, groups, first in progress(_mcap_rows(files, set(decoders)), "reading bag (chunks)",
+                                                 enabled=show_progress):
+                decoders[topic].add_groups(groups, first)
         else:
             it = bag.messages(set(decoders))
             total = None
@@ -612,21 +638,38 @@ def read_session(path: str | Path, *, namespace: str = "", require: Sequence[str
                 if len(dec.pending) >= BATCH:
                     dec.flush()
         signals: dict[str, Signal] = {}
-        for full, dec in decoders.items():
+        for dec in decoders.values():
             dec.flush()
-            signals[dec.signal] = dec.result()
+        origin = time_origin_ns([dec.first_ns() for dec in decoders.values()])
+        for dec in decoders.values():
+            signals[dec.signal] = dec.result(origin)
     finally:
         bag.close()
     for name, (rel, fields) in SIGNALS.items():
         signals.setdefault(name, Signal.empty(resolve_topic(rel, ns), list(fields)))
-    session = SessionData(source=str(path), **signals)
+    session = SessionData(source=str(path), start_time_ns=origin, **signals)
     problems = session.problems()
     for p in problems:
         warnings.warn(f"bag {path}: {p}", BagWarning, stacklevel=2)
     empty = [resolve_topic(SIGNALS[n][0], ns) for n in require if len(signals[n]) == 0]
     if empty:
         raise BagError(f"bag {path}: no readable message on topic(s) {', '.join(empty)}")
-    return SessionData(source=str(path), notes=tuple(problems), **signals)
+    return SessionData(source=str(path), notes=tuple(problems), start_time_ns=origin, **signals)
+
+
+#: Stamps from this on (ns; 1973-03-03) are taken as wall-clock (epoch) time, not
+#: simulation time from 0, which no session of the rig lasts as long as.
+EPOCH_STAMPS_NS = 100_000_000 * 1_000_000_000
+
+
+def time_origin_ns(firsts: Sequence[int | None]) -> int:
+    """t = 0 of a session read from a bag (ns): the whole second at or before its first
+    stamp when the stamps are wall-clock time (``EPOCH_STAMPS_NS`` on), else 0, so that
+    simulation-time stamps read unchanged."""
+    known = [f for f in firsts if f is not None]
+    if not known or min(known) < EPOCH_STAMPS_NS:
+        return 0
+    return min(known) // 1_000_000_000 * 1_000_000_000
 
 
 class _Decoder:
@@ -644,12 +687,17 @@ class _Decoder:
         self.msgtype, self.fields = self.FIELDS[signal]
         self.joint = JOINT_NAMES.get(rel)
         self.pending: list[bytes] = []
-        self.t: list[np.ndarray] = []
+        self.t_ns: list[np.ndarray] = []
         self.cols: dict[str, list[np.ndarray]] = {k: [] for k in self.fields}
+        # Log time of each stored piece's first message: chunks of an MCAP file may overlap in
+        # log time (a late message, e.g. an estimate stamped with its sample time, opens a
+        # chunk early), so pieces are put in log-time order at the end.
+        self.piece_ns: list[int] = []
         self.bad = 0
 
-    def add_groups(self, groups: list[tuple[np.ndarray, np.ndarray]]) -> None:
-        """Decode messages given as groups of (positions, equal-length uint8 rows)."""
+    def add_groups(self, groups: list[tuple[np.ndarray, np.ndarray]], first_ns: int) -> None:
+        """Decode messages given as groups of (positions, equal-length uint8 rows), the first
+        of them logged at ``first_ns``."""
         src = list(self.fields.values())
         parts = []
         for pos, rows in groups:
@@ -659,19 +707,20 @@ class _Decoder:
         where = {int(p): (rows, k) for pos, rows in groups for k, p in enumerate(pos)} \
             if batch.misfits else {}
         n = sum(len(pos) for pos, _ in groups)
-        self._store(batch, n, lambda i: where[i][0][where[i][1]].tobytes())
+        self._store(batch, n, lambda i: where[i][0][where[i][1]].tobytes(), first_ns)
 
     def flush(self) -> None:
         if not self.pending:
             return
         datas, self.pending = self.pending, []
         batch = cdr.decode_batch(datas, self.msgtype, list(self.fields.values()), joint=self.joint)
-        self._store(batch, len(datas), datas.__getitem__)
+        # the reader yields in log-time order: pieces keep their arrival order
+        self._store(batch, len(datas), datas.__getitem__, self.piece_ns[-1] if self.piece_ns else 0)
 
-    def _store(self, batch: cdr.DecodedBatch, n: int, raw: Any) -> None:
-        t = np.empty(n)
+    def _store(self, batch: cdr.DecodedBatch, n: int, raw: Any, first_ns: int) -> None:
+        t = np.empty(n, dtype=np.int64)
         cols = {k: np.empty(n) for k in self.fields}
-        t[batch.index] = batch.columns["stamp"]
+        t[batch.index] = batch.columns["stamp_ns"]
         for k, s in self.fields.items():
             cols[k][batch.index] = batch.columns[s]
         keep = np.ones(n, dtype=bool)
@@ -686,13 +735,14 @@ class _Decoder:
                 if self.bad <= 3:
                     warnings.warn(f"topic {self.topic}: message {i} of a batch cannot be decoded as "
                                   f"{self.msgtype} ({exc}); skipped", BagWarning, stacklevel=4)
-        self.t.append(t[keep])
+        self.t_ns.append(t[keep])
+        self.piece_ns.append(first_ns)
         for k in self.fields:
             self.cols[k].append(cols[k][keep])
 
-    def _slow(self, data: bytes) -> tuple[float, dict[str, float]]:
+    def _slow(self, data: bytes) -> tuple[int, dict[str, float]]:
         msg = typestore().deserialize_cdr(data, self.msgtype)
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         if self.msgtype == "sensor_msgs/msg/JointState":
             names = list(msg.name)
             j = names.index(self.joint) if self.joint in names else 0
@@ -706,7 +756,14 @@ class _Decoder:
             vals = {"U": msg.twist.linear.x}
         return stamp, vals
 
-    def result(self) -> Signal:
-        t = np.concatenate(self.t) if self.t else np.zeros(0)
-        return Signal(self.topic, t, {k: (np.concatenate(v) if v else np.zeros(0))
+    def first_ns(self) -> int | None:
+        """The earliest stamp decoded (ns), None if none."""
+        firsts = [int(t.min()) for t in self.t_ns if t.size]
+        return min(firsts) if firsts else None
+
+    def result(self, origin_ns: int = 0) -> Signal:
+        """The decoded samples, times in s after ``origin_ns`` (exact integer subtraction)."""
+        order = np.argsort(np.asarray(self.piece_ns, dtype=np.int64), kind="stable")
+        t = (np.concatenate([self.t_ns[i] for i in order]) - origin_ns) * 1e-9 if self.t_ns else np.zeros(0)
+        return Signal(self.topic, t, {k: (np.concatenate([v[i] for i in order]) if v else np.zeros(0))
                                       for k, v in self.cols.items()})

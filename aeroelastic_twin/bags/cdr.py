@@ -180,7 +180,7 @@ class DecodedBatch:
     ----------
     index : positions (in the input batch) of the decoded messages.
     columns : field name -> values (float64) for those messages; ``stamp`` is the header
-        stamp in seconds (``clock`` for Clock).
+        stamp in seconds (``clock`` for Clock), ``stamp_ns`` the same in int64 ns.
     names : joint names of each template group, in order of ``index`` groups (JointState).
     misfits : positions of messages that fit no template (decode them one by one).
     """
@@ -239,7 +239,7 @@ def decode_rows(rows: np.ndarray, msgtype: str, wanted: Sequence[str],
         same = (rows[remaining][:, cols] == rows[first, cols]).all(axis=1)
         take = remaining[same]
         block = rows[take]
-        columns = {"stamp": _stamp(block, layout, msgtype)}
+        columns = {"stamp": _stamp(block, layout, msgtype), "stamp_ns": _stamp_ns(block, layout, msgtype)}
         for name, (off, dtype) in fields.items():
             columns[name] = _column(block, off, dtype).astype(np.float64)
         parts.append(DecodedBatch(take, columns, []))
@@ -251,7 +251,8 @@ def decode_rows(rows: np.ndarray, msgtype: str, wanted: Sequence[str],
 
 def _empty(wanted: Sequence[str]) -> DecodedBatch:
     return DecodedBatch(np.zeros(0, dtype=np.intp),
-                        {k: np.zeros(0) for k in ("stamp", *wanted)}, [])
+                        {"stamp_ns": np.zeros(0, dtype=np.int64),
+                         **{k: np.zeros(0) for k in ("stamp", *wanted)}}, [])
 
 
 def _merge(parts: list[DecodedBatch], wanted: Sequence[str]) -> DecodedBatch:
@@ -295,6 +296,14 @@ def _stamp(block: np.ndarray, layout: Layout, msgtype: str) -> np.ndarray:
     sec = _column(block, *layout.scalars[prefix + "sec"]).astype(np.float64)
     nsec = _column(block, *layout.scalars[prefix + "nanosec"]).astype(np.float64)
     return sec + nsec * 1e-9
+
+
+def _stamp_ns(block: np.ndarray, layout: Layout, msgtype: str) -> np.ndarray:
+    """Header stamps in integer ns (exact, also for stamps at a real epoch)."""
+    prefix = "clock." if msgtype == "rosgraph_msgs/msg/Clock" else "stamp."
+    sec = _column(block, *layout.scalars[prefix + "sec"]).astype(np.int64)
+    nsec = _column(block, *layout.scalars[prefix + "nanosec"]).astype(np.int64)
+    return sec * 1_000_000_000 + nsec
 
 
 def encode_batch(template: bytes | memoryview, msgtype: str, stamps_ns: np.ndarray,

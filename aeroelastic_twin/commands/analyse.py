@@ -22,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("analyse", aliases=["analyze"], help="analyse a recorded session (rosbag2)",
                        description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("bag", help="rosbag2 folder (ours, ros2 bag record, or import-mat)")
+    p.add_argument("bag", nargs="+", help="rosbag2 folder (ours, ros2 bag record, or import-mat); several "
+                   "bags, a folder of bags or summaries: the campaign's bifurcation diagram")
     p.add_argument("--config", help="rig YAML of the model to compare with (path or shipped name)")
     p.add_argument("--namespace", default="", help="namespace of the sensor topics")
     p.add_argument("--out", help="output folder (created; default <BAG>_analysis)")
@@ -32,6 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-segment", type=float, default=None, metavar="S",
                    help="shortest constant-speed segment analysed (s, default 6)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--no-rule", action="append", default=[], metavar="RULE",
+                   help="turn a data-quality rule off: nan, wrap, stuck, rail, spike (docs/bags.md)")
     p.add_argument("--json", action="store_true", help="print the JSON result")
     p.set_defaults(func=run)
 
@@ -40,10 +43,15 @@ def run(args: argparse.Namespace) -> int:
     import warnings
 
     from aeroelastic_twin.bags import bagio
+    from aeroelastic_twin.bags.campaign import is_bag
     from aeroelastic_twin.cli import print_json
     from aeroelastic_twin.jsonable import jsonable
     from aeroelastic_twin.session.analysis import AnalysisSettings, analyse_session
 
+    if len(args.bag) > 1 or not is_bag(Path(args.bag[0])):
+        from aeroelastic_twin.commands._campaign import run_campaign
+
+        return run_campaign(args)
     settings = AnalysisSettings(**{k: v for k, v in (("settle_s", args.settle),
                                                        ("min_segment_s", args.min_segment))
                                    if v is not None})
@@ -52,18 +60,26 @@ def run(args: argparse.Namespace) -> int:
         from aeroelastic_twin.physics.parameters import load_parameters
 
         params = load_parameters(args.config)
-    bag = Path(args.bag)
+    bag = Path(args.bag[0])
     out = Path(args.out) if args.out else bag.with_name(bag.name + "_analysis")
-    if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"--out {out} exists and is not empty; not writing over it")
-    if args.rrd and Path(args.rrd).exists():
-        raise FileExistsError(f"--rrd {args.rrd} exists already; not writing over it")
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--out {out} is a file, not a folder")
+    if out.exists() and any(out.iterdir()) and not args.force:
+        raise FileExistsError(f"--out {out} exists and is not empty; add --force to write over it")
+    if args.rrd and Path(args.rrd).exists() and not args.force:
+        raise FileExistsError(f"--rrd {args.rrd} exists already; add --force to write over it")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", bagio.BagWarning)
         session = bagio.read_session(bag, namespace=args.namespace)
     for w in caught:
         print(f"aeroelastic-twin analyse: warning: {w.message}", file=sys.stderr)
-    result = analyse_session(session, settings, params=params)
+    from aeroelastic_twin.session.quality import QualityRules
+
+    result = analyse_session(session, settings, params=params,
+                             quality_rules=QualityRules.without(args.no_rule))
+    for note in result.notes:  # masked samples, offsets, short records: on stderr too
+        if note.startswith("data quality: "):
+            print(f"aeroelastic-twin analyse: warning: {note}", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     payload = result.to_dict()
     payload["warnings"] = [str(w.message) for w in caught]
@@ -102,7 +118,31 @@ def summary_text(result: Any, out: Path) -> str:
         lines.append(f"  {s.speed_mps:7.3f} m/s {s.direction:>4} [{s.start_s:.1f}, {s.end_s:.1f}] s: {what}")
     lines.append(f"predicted flutter speed: {result.predicted_flutter_speed_mps:.4g} m/s; "
                  f"LCO onset: {result.lco_onset_speed_mps:.4g} m/s")
+    lines += prediction_lines(result)
     return "\n".join(lines)
+
+
+def prediction_lines(result: Any) -> list[str]:
+    """The fused prediction, each method with its band and why it was (not) used, and
+    the bifurcation forecast, one line each."""
+    f = getattr(result, "fused", None)
+    out = []
+    if f is not None:
+        if math.isfinite(f.flutter_speed_mps):
+            out.append(f"  fused: {f.flutter_speed_mps:.3f} m/s (95 % {f.low_mps:.3f}-{f.high_mps:.3f}), "
+                       f"above the highest speed flown stable, {f.highest_stable_speed_mps:.3f} m/s")
+        else:
+            out.append(f"  no prediction: {f.reason}")
+        for m in f.methods:
+            band = (f" (95 % {m.low_mps:.3f}-{m.high_mps:.3f})" if math.isfinite(m.low_mps)
+                    and math.isfinite(m.high_mps) else "")
+            value = f"{m.flutter_speed_mps:.3f} m/s{band}" if math.isfinite(m.flutter_speed_mps) else "-"
+            out.append(f"  {m.method}: {value}, {'used' if m.used else 'not used'}: {m.reason}")
+        out += [f"  warning: {w}" for w in f.warnings]
+    fc = getattr(result, "forecast", None)
+    if fc is not None:
+        out.append(f"bifurcation forecast: {fc.criticality} (confidence {fc.confidence:.2f}): {fc.reason}")
+    return out
 
 
 def write_csv(result: Any, path: Path) -> None:

@@ -8,11 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from aeroelastic_twin.cli import print_json
+from aeroelastic_twin.cli import number, output_file, print_json, speed, speed_range
 from aeroelastic_twin.errors import ConfigFileError, ParameterError
 from aeroelastic_twin.physics.flutter import flutter_speed
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters
+
+#: Largest harmonic count the continuation accepts (nonlinear.continuation checks the same).
+MAX_HARMONICS = 64
 
 
 def register(subparsers) -> None:
@@ -20,12 +23,13 @@ def register(subparsers) -> None:
                               description=__doc__)
     p.add_argument("--config", required=True, help="rig parameter YAML (path or shipped name)")
     p.add_argument("--method", choices=("continuation", "sweep"), default="continuation")
-    p.add_argument("--speed-range", type=float, nargs=2, metavar=("LO", "HI"), required=True,
-                   help="speed range (m/s)")
-    p.add_argument("--points", type=int, default=100,
-                   help="branch points (continuation) or speeds per direction (sweep)")
-    p.add_argument("--harmonics", type=int, default=10, help="Fourier harmonics (continuation)")
-    p.add_argument("--dwell", type=float, default=60.0, help="seconds per speed (sweep)")
+    p.add_argument("--speed-range", type=speed, nargs=2, metavar=("LO", "HI"), required=True,
+                   help="speed range (m/s, 0 < LO < HI)")
+    p.add_argument("--points", type=number(ge=3, integer=True), default=100,
+                   help="branch points (continuation) or speeds per direction (sweep), >= 3")
+    p.add_argument("--harmonics", type=number(ge=1, le=MAX_HARMONICS, integer=True), default=10,
+                   help=f"Fourier harmonics (continuation), 1 to {MAX_HARMONICS}")
+    p.add_argument("--dwell", type=number("s", gt=0), default=60.0, help="seconds per speed (sweep), > 0")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--csv", metavar="F", help="write the branch as CSV")
     p.add_argument("--plot", metavar="F", help="write a PNG plot")
@@ -40,19 +44,23 @@ def load_measured(path: str | Path) -> list[dict]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"measured summary {str(path)!r} not found")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigFileError(f"--measured {path}: not a text file (byte {exc.object[exc.start]:#04x} "
+                              f"at offset {exc.start} is not UTF-8)") from exc
     if path.suffix.lower() == ".csv":
-        with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        rows = list(csv.DictReader(text.splitlines()))
     else:
         import yaml
 
         try:
-            data = yaml.safe_load(path.read_text())
+            data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise ConfigFileError(f"{path}: not valid YAML ({exc})") from exc
-        rows = data.get("points") if isinstance(data, dict) else data
+        rows = (data.get("lco") or data.get("points")) if isinstance(data, dict) else data
     if not isinstance(rows, list) or not rows:
-        raise ConfigFileError(f"{path}: expected a non-empty list of points (key 'points').")
+        raise ConfigFileError(f"{path}: expected a non-empty list of points (key 'lco' or 'points').")
     out = []
     for i, r in enumerate(rows):
         try:
@@ -69,11 +77,9 @@ def load_measured(path: str | Path) -> list[dict]:
 
 
 def run(args: argparse.Namespace) -> int:
-    lo, hi = args.speed_range
-    if not (0 <= lo < hi):
-        raise ParameterError(f"--speed-range {lo} {hi} m/s: need 0 <= LO < HI.")
-    if args.points < 3:
-        raise ParameterError(f"--points = {args.points}: need at least 3.")
+    lo, hi = speed_range("--speed-range", *args.speed_range)
+    csv_path = output_file(args.csv, "--csv", args.force) if args.csv else None
+    plot_path = output_file(args.plot, "--plot", args.force) if args.plot else None
     model = AeroelasticModel(load_parameters(args.config))
     measured = load_measured(args.measured) if args.measured else None
     if args.method == "continuation":
@@ -100,17 +106,17 @@ def run(args: argparse.Namespace) -> int:
     if measured is not None:
         out["measured"] = measured
         out["measured_comparison"] = _compare(points, measured)
-    if args.csv:
+    if csv_path is not None:
         keys = ["speed_mps", "plunge_amplitude_m", "pitch_amplitude_rad", "frequency_hz", "stable"]
-        with open(args.csv, "w", newline="") as fh:
+        with open(csv_path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(keys)
             for p in out["branch"]:
                 w.writerow([p[k] for k in keys])
-    if args.plot:
+    if plot_path is not None:
         from aeroelastic_twin.viz.plotting import plot_branch
 
-        plot_branch(points, args.plot, measured=measured,
+        plot_branch(points, plot_path, measured=measured,
                     title=f"{model.params.name}: {args.method}")
     if args.json:
         print_json(out)
@@ -132,7 +138,7 @@ def _compare(points, measured: list[dict]) -> list[dict]:
         want = m["branch"] == "stable"
         cand = []
         for a, b in zip(points[:-1], points[1:]):
-            if a.stable == want and b.stable == want and \
+            if a.stable == want and b.stable == want and np.isfinite(a.plunge_amplitude_m + b.plunge_amplitude_m) and \
                     min(a.speed_mps, b.speed_mps) <= m["speed_mps"] <= max(a.speed_mps, b.speed_mps) and \
                     a.speed_mps != b.speed_mps:
                 f = (m["speed_mps"] - a.speed_mps) / (b.speed_mps - a.speed_mps)

@@ -4,7 +4,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from aeroelastic_twin.errors import NoFlutterError
+import numpy as np
+
+from aeroelastic_twin.cli import output_dir, speed, speed_range
+from aeroelastic_twin.errors import NoFlutterError, SolverError
 from aeroelastic_twin.physics.flutter import flutter_speed, root_locus
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters
@@ -17,18 +20,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", required=True, help="rig YAML (path or a shipped name, e.g. abdelkefi2013.yaml)")
     p.add_argument("--aero", choices=["quasi-steady", "unsteady", "both"], default=None,
                    help="aerodynamic model (default: the config's)")
-    p.add_argument("--speed-range", nargs=2, type=float, metavar=("LO", "HI"), default=(0.05, 100.0),
-                   help="speeds searched, m/s (default 0.05 100)")
+    p.add_argument("--speed-range", nargs=2, type=speed, metavar=("LO", "HI"), default=(0.05, 100.0),
+                   help="speeds searched, m/s, 0 < LO < HI (default 0.05 100)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--plot", metavar="DIR", help="write root_locus.png and damping.png (both models) into DIR")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    lo, hi = speed_range("--speed-range", *args.speed_range)
+    plot_dir = output_dir(args.plot, "--plot", PLOTS, args.force) if args.plot else None
+    params = load_parameters(args.config)
+    try:
+        return _run(args, params, lo, hi, plot_dir)
+    except np.linalg.LinAlgError as exc:  # e.g. k_h = 1e308: B(U) overflows to inf
+        raise SolverError(f"--config {args.config}: the eigenvalue solve failed ({exc}) for "
+                          f"--speed-range {lo:g} {hi:g} m/s; check that the config's stiffness, "
+                          "mass and damping and the speeds are finite and physical") from exc
+
+
+#: Files written into --plot DIR.
+PLOTS = ("root_locus.png", "damping.png")
+
+
+def _run(args: argparse.Namespace, params, lo: float, hi: float, plot_dir: Path | None) -> int:
     from aeroelastic_twin.cli import print_json
 
-    params = load_parameters(args.config)
-    lo, hi = args.speed_range
     aeros = ["quasi-steady", "unsteady"] if args.aero == "both" else [args.aero or params.aero]
     results = {}
     for aero in aeros:
@@ -38,11 +55,10 @@ def run(args: argparse.Namespace) -> int:
         except NoFlutterError as exc:
             results[aero] = exc
     plots = {}
-    if args.plot:
+    if plot_dir is not None:
         from aeroelastic_twin.viz.plotting import plot_damping, plot_root_locus, speeds_for_plot
 
-        out = Path(args.plot)
-        out.mkdir(parents=True, exist_ok=True)
+        out = plot_dir
         found = {a: r for a, r in results.items() if not isinstance(r, Exception)}
         speeds = speeds_for_plot(list(found.values()))
         loci = []

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from aeroelastic_twin.cli import print_json
+from aeroelastic_twin.cli import print_json, speed
 from aeroelastic_twin.nonlinear.normal_form import hopf_normal_form
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import load_parameters
@@ -14,8 +14,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("normal-form", help="Hopf normal form: criticality and LCO amplitudes near flutter",
                               description=__doc__)
     p.add_argument("--config", required=True, help="rig parameter YAML (path or shipped name)")
-    p.add_argument("--speeds", type=float, nargs="+", metavar="U",
-                   help="speeds (m/s) for LCO predictions (default: a few around U_f on the LCO side)")
+    p.add_argument("--speeds", type=speed, nargs="+", metavar="U",
+                   help="speeds (m/s, > 0) for LCO predictions (default: a few around U_f on the LCO side)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=run)
 

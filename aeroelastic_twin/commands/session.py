@@ -67,7 +67,8 @@ def _schedule(args) -> tuple[list[float], list[float]]:
     if len(dwells) == 1:
         dwells = dwells * len(speeds)
     if not speeds or len(dwells) != len(speeds):
-        raise ParameterError(f"--dwells has {len(dwells)} values for {len(speeds)} speeds: give one or one per speed (s).")
+        raise ParameterError(f"--dwells has {len(dwells)} values for {len(speeds)} speeds: "
+                             "give one or one per speed (s).")
     if any(u < 0 for u in speeds) or any(d <= 0 for d in dwells) or args.ramp < 0:
         raise ParameterError("speeds (m/s) must be >= 0, dwells (s) > 0 and --ramp (s) >= 0.")
     if not (0.05 <= args.time_factor <= 20):
@@ -93,36 +94,48 @@ def _write_params(path: Path, node: str, values: dict) -> Path:
     return path
 
 
-def run(args: argparse.Namespace) -> int:
-    from aeroelastic_twin.physics.parameters import load_parameters
+def _rig_config_file(config: str) -> str:
+    """Absolute path of the rig YAML the nodes load: a file given, else the shipped one."""
     from aeroelastic_twin.resources import config_path
 
-    speeds, dwells = _schedule(args)
-    params = load_parameters(args.config)
-    cfg_file = str(config_path(args.config)) if not Path(args.config).is_file() else str(Path(args.config).resolve())
-    out = Path(args.output or f"twin_session_{datetime.now():%Y%m%d_%H%M%S}")
+    return str(config_path(config)) if not Path(config).is_file() else str(Path(config).resolve())
+
+
+def _new_output(output: str | None) -> Path:
+    """Create the output folder (with params/ and logs/); refuse to write over one."""
+    out = Path(output or f"twin_session_{datetime.now():%Y%m%d_%H%M%S}")
     if out.exists():
         raise FileExistsError(f"output folder {out} exists already; not writing over it")
     out.mkdir(parents=True)
     (out / "params").mkdir()
     (out / "logs").mkdir()
-    times = _times(speeds, dwells, args.ramp)
-    duration = times[-1]
+    return out
+
+
+def _write_node_params(out: Path, args, cfg_file: str, speeds: list[float],
+                       times: list[float]) -> dict[str, Path]:
+    """Write each node's ROS parameter file under out/params; their paths by node."""
     bp_speeds = [u for u in speeds for _ in (0, 1)]
-    files = {
-        "simulator": _write_params(out / "params" / "simulator.yaml", "simulator", {
+    params_dir = out / "params"
+    return {
+        "simulator": _write_params(params_dir / "simulator.yaml", "simulator", {
             "rig_config": cfg_file, "time_factor": float(args.time_factor),
-            "stop_after_s": float(duration), "wait_for_subscribers": len(NODES),
+            "stop_after_s": float(times[-1]), "wait_for_subscribers": len(NODES),
             "schedule.times_s": times, "schedule.speeds_mps": bp_speeds,
             "plucks.each_dwell_m": float(args.pluck), "turbulence.intensity_mps": float(args.turbulence),
             "seed": int(args.seed)}),
-        "estimator": _write_params(out / "params" / "estimator.yaml", "estimator", {
-            "rig_config": cfg_file, "min_dwell_s": float(args.min_dwell)}),
-        "rerun_logger": _write_params(out / "params" / "rerun_logger.yaml", "rerun_logger", {
+        "estimator": _write_params(params_dir / "estimator.yaml", "estimator", {
+            "rig_config": cfg_file, "min_dwell_s": float(args.min_dwell),
+            "time_factor": float(args.time_factor)}),  # scales its freshness deadlines
+        "rerun_logger": _write_params(params_dir / "rerun_logger.yaml", "rerun_logger", {
             "output": str((out / "session.rrd").resolve()), "rig_config": cfg_file}),
-        "recorder": _write_params(out / "params" / "recorder.yaml", "recorder", {
+        "recorder": _write_params(params_dir / "recorder.yaml", "recorder", {
             "output": str((out / "bag").resolve())}),
     }
+
+
+def _node_environment(args) -> dict[str, str]:
+    """The nodes' environment: their DDS domain and discovery range, this package importable."""
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(args.domain_id if args.domain_id is not None else random.randint(1, 101))
     if not args.network:
@@ -132,80 +145,153 @@ def run(args: argparse.Namespace) -> int:
     root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
 
+
+def _start_node(name: str, out: Path, params_file: Path, env: dict[str, str]):
+    """Start one node in its own process session, output to out/logs/<name>.log.
+
+    Returns (process, open log file).
+    """
+    log = open(out / "logs" / f"{name}.log", "w")
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", f"aeroelastic_twin.nodes.{name}", "--ros-args",
+             "--params-file", str(params_file)],
+            env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    except BaseException:
+        log.close()  # the caller only closes the logs of nodes that started
+        raise
+    return proc, log
+
+
+def _watch_until_simulator_ends(procs: dict[str, subprocess.Popen], out: Path,
+                                wall_expected: float, deadline: float) -> None:
+    """Tick a progress bar each wall second until the simulator exits; RuntimeError when
+    another node exits early or the monotonic ``deadline`` (s) passes."""
+    from aeroelastic_twin.progress import progress
+    bar = progress(range(int(math.ceil(wall_expected)) + 1), desc="session (wall s)")
+    it = iter(bar)
+    while procs["simulator"].poll() is None:
+        for name in NODES:
+            if procs[name].poll() is not None:
+                raise RuntimeError(f"{name} exited early (code {procs[name].returncode}); "
+                                   f"see {out / 'logs' / (name + '.log')}")
+        if time.monotonic() > deadline:
+            raise RuntimeError("the simulator did not finish in time; see logs/simulator.log")
+        time.sleep(1.0)
+        next(it, None)
+    bar.close()
+
+
+def _run_nodes(out: Path, files: dict[str, Path], env: dict[str, str], duration: float,
+               time_factor: float, wall0: float) -> tuple[dict[str, int | None], bool]:
+    """Run the session: the listening nodes first, then the simulator; stop them all.
+
+    Returns the exit codes by node and whether Ctrl-C interrupted the session.
+    """
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
-
-    def start(name: str) -> None:
-        logs[name] = open(out / "logs" / f"{name}.log", "w")
-        procs[name] = subprocess.Popen(
-            [sys.executable, "-m", f"aeroelastic_twin.nodes.{name}", "--ros-args",
-             "--params-file", str(files[name])],
-            env=env, stdout=logs[name], stderr=subprocess.STDOUT, start_new_session=True)
-
-    wall0 = time.monotonic()
-    wall_expected = duration / args.time_factor
+    wall_expected = duration / time_factor
     interrupted = False
     try:
-        for name in NODES:
-            start(name)
-        start("simulator")
+        for name in (*NODES, "simulator"):
+            procs[name], logs[name] = _start_node(name, out, files[name], env)
         print(f"session: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {duration:g} s of tunnel time at "
-              f"{args.time_factor:g}x (about {wall_expected:.0f} s), output {out}/", file=sys.stderr)
-        from aeroelastic_twin.progress import progress
-        bar = progress(range(int(math.ceil(wall_expected)) + 1), desc="session (wall s)")
-        it = iter(bar)
-        deadline = wall0 + wall_expected + 120.0
-        while procs["simulator"].poll() is None:
-            for name in NODES:
-                if procs[name].poll() is not None:
-                    raise RuntimeError(f"{name} exited early (code {procs[name].returncode}); "
-                                       f"see {out / 'logs' / (name + '.log')}")
-            if time.monotonic() > deadline:
-                raise RuntimeError("the simulator did not finish in time; see logs/simulator.log")
-            time.sleep(1.0)
-            next(it, None)
-        bar.close()
-        time.sleep(2.0 / max(args.time_factor, 1.0) + 1.0)  # let the last estimate through
+              f"{time_factor:g}x (about {wall_expected:.0f} s), output {out}/", file=sys.stderr)
+        _watch_until_simulator_ends(procs, out, wall_expected, wall0 + wall_expected + 120.0)
+        _wait_for_estimator(out / "logs" / "estimator.log", procs["estimator"], timeout_s=60.0)
     except KeyboardInterrupt:
         interrupted = True
     finally:
         codes = _stop(procs)
         for f in logs.values():
             f.close()
-    sim_code = codes.get("simulator")
-    from aeroelastic_twin.jsonable import jsonable
-    from aeroelastic_twin.viz.session_report import report_markdown, summarise, text_summary
+    return codes, interrupted
 
-    summary = summarise(out, params, speeds, dwells, times, args, codes)
-    summary["wall_time_s"] = round(time.monotonic() - wall0, 1)
-    summary["interrupted"] = interrupted
+
+def _write_summary(summary: dict, out: Path, as_json: bool) -> None:
+    """summary.json and report.md in ``out``; the summary printed as JSON or text."""
+    from aeroelastic_twin.jsonable import jsonable
+    from aeroelastic_twin.viz.session_report import report_markdown, text_summary
+
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2))
     (out / "report.md").write_text(report_markdown(summary))
-    if args.json:
+    if as_json:
         from aeroelastic_twin.cli import print_json
         print_json(summary)
     else:
         print(text_summary(summary))
+
+
+def run(args: argparse.Namespace) -> int:
+    from aeroelastic_twin.physics.parameters import load_parameters
+    from aeroelastic_twin.viz.session_report import summarise
+
+    speeds, dwells = _schedule(args)
+    params = load_parameters(args.config)
+    cfg_file = _rig_config_file(args.config)
+    out = _new_output(args.output)
+    times = _times(speeds, dwells, args.ramp)
+    files = _write_node_params(out, args, cfg_file, speeds, times)
+    env = _node_environment(args)
+    wall0 = time.monotonic()
+    codes, interrupted = _run_nodes(out, files, env, times[-1], args.time_factor, wall0)
+    summary = summarise(out, params, speeds, dwells, times, args, codes)
+    summary["wall_time_s"] = round(time.monotonic() - wall0, 1)
+    summary["interrupted"] = interrupted
+    _write_summary(summary, out, args.json)
     if interrupted:
         return 130
-    return 0 if sim_code == 0 and all(codes.get(n) == 0 for n in NODES) else 1
+    return 0 if codes.get("simulator") == 0 and all(codes.get(n) == 0 for n in NODES) else 1
 
 
-def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
-    """SIGINT every node still running, wait, SIGKILL stragglers; return exit codes."""
-    for p in procs.values():
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
+def _wait_for_estimator(log: Path, proc: subprocess.Popen, timeout_s: float, seen: int = 0) -> bool:
+    """Wait until the estimator logs that it is idle (its inputs went silent and its final
+    estimate is out): under load its core can be seconds behind the data. True if seen.
+    ``seen``: idle lines to ignore (none by default: the estimator logs one only after all
+    its inputs stopped, which can come before the simulator's exit is noticed here)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.25)
+        if log.read_text().count("idle: inputs silent") > seen:
+            return True
+    print(f"session: the estimator did not finish its backlog in {timeout_s:g} s; stopping it",
+          file=sys.stderr)
+    return False
+
+
+def _stop(procs: dict[str, subprocess.Popen], timeout_s: float = 20.0) -> dict[str, int | None]:
+    """End every node: the simulator first (no new data), then SIGINT to the others, wait
+    up to ``timeout_s``, SIGKILL the process group of a straggler (its children too: each
+    node runs in its own session). Returns the exit codes by node name."""
+    order = sorted(procs, key=lambda n: n != "simulator")
+    for name in order:
+        if procs[name].poll() is None:
+            procs[name].send_signal(signal.SIGINT)
+        if name == "simulator":
+            _wait(procs[name], 5.0)
     codes = {}
-    deadline = time.monotonic() + 20.0
-    for name, p in procs.items():
-        try:
-            p.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
+    deadline = time.monotonic() + timeout_s
+    for name in order:
+        p = procs[name]
+        if _wait(p, max(0.1, deadline - time.monotonic())) is None:
+            print(f"session: {name} did not stop in {timeout_s:g} s after SIGINT; killing it",
+                  file=sys.stderr)
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
             p.wait()
         codes[name] = p.returncode
-    return codes
+    return {n: codes[n] for n in procs}
+
+
+def _wait(p: subprocess.Popen, timeout_s: float) -> int | None:
+    """Exit code of ``p`` once it ended within timeout_s, else None."""
+    try:
+        return p.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return None
 
 

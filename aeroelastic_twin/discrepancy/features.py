@@ -537,7 +537,7 @@ def load_summary(path: str | Path) -> MeasuredExperiment:
         flutter_speed_mps: 10.905          # or give the bracket below
         flutter_speed_range_mps: [10.89, 10.92]
         flutter_frequency_hz: 2.63
-        lco:                               # optional
+        lco:                               # optional (also read as lco_points or points)
           - {speed_mps: 14.9, plunge_amplitude_m: 0.0196, branch: stable}
 
     CSV: columns speed_mps, plunge_amplitude_m, pitch_amplitude_rad, frequency_hz, branch
@@ -569,7 +569,12 @@ def load_summary(path: str | Path) -> MeasuredExperiment:
         rng = (float(rng[0]), float(rng[1]))
         if U is None:
             U = 0.5 * (rng[0] + rng[1])
-    lco = data.get("lco") or data.get("lco_points") or []
+    keys = [k for k in ("lco", "lco_points", "points") if data.get(k)]
+    if len(keys) > 1:
+        raise DataError(f"{p}: LCO points given under both {keys[0]!r} and {keys[1]!r}; use one key, 'lco'.")
+    lco = data[keys[0]] if keys else []
+    if not isinstance(lco, list):
+        raise DataError(f"{p}: {keys[0]} = {lco!r}: expected a list of mappings with speed_mps (m/s).")
     pts = []
     for i, item in enumerate(lco):
         if not isinstance(item, dict) or "speed_mps" not in item:
@@ -597,7 +602,9 @@ def experiment_from_session(session: Any, *, controlled: bool | None = None, bra
     control-based continuation; None guesses it from the source name ('cbc' in it),
     and ``branch`` None takes 'unstable' or 'stable' from the name likewise.
     """
-    s = session.cleaned()
+    from aeroelastic_twin.session.quality import session_quality
+
+    s = session_quality(session)[0].cleaned()  # invalid samples masked (session.quality)
     src = str(getattr(s, "source", "") or "")
     low = Path(src).name.lower() if src else ""
     if controlled is None:

@@ -125,7 +125,8 @@ def _first_root_ahead(coeffs: np.ndarray, q_min: float, q_max: float) -> np.ndar
     roots = np.stack([np.where(lin, r_lin, r1), np.where(lin, np.nan, r2)], axis=1)
     roots = np.where((roots > q_min) & (roots < q_max), roots, np.nan)
     with np.errstate(invalid="ignore"):
-        return np.where(np.all(np.isnan(roots), axis=1), np.nan, np.nanmin(np.where(np.isnan(roots), np.inf, roots), axis=1))
+        lowest = np.nanmin(np.where(np.isnan(roots), np.inf, roots), axis=1)
+        return np.where(np.all(np.isnan(roots), axis=1), np.nan, lowest)
 
 
 def _fit_rows(q: np.ndarray, values: np.ndarray, weights: np.ndarray, degree: int) -> np.ndarray:
@@ -134,6 +135,81 @@ def _fit_rows(q: np.ndarray, values: np.ndarray, weights: np.ndarray, degree: in
     Vw = V * weights[:, None]
     pinv = np.linalg.pinv(Vw)  # (deg+1, n)
     return (values * weights[None, :]) @ pinv.T
+
+
+def _check_prediction_inputs(U: np.ndarray, lam: np.ndarray, rho: float, method: str) -> None:
+    """Refuse an unknown method, mis-shaped or non-finite modes and a bad density."""
+    if method not in ("zimmerman-weissenburger", "damping-extrapolation"):
+        raise ParameterError(f"method = {method!r}: use 'zimmerman-weissenburger' or "
+                             "'damping-extrapolation'.")
+    if U.ndim != 1 or U.size < 2 or lam.shape != (U.size, 2):
+        raise DataError(f"need eigenvalues (n, 2) at n >= 2 speeds; got speeds {U.shape}, "
+                        f"eigenvalues {lam.shape}.")
+    if not (np.all(np.isfinite(U)) and np.all(np.isfinite(lam))):
+        raise DataError("speeds and eigenvalues must be finite.")
+    if not (np.isfinite(rho) and rho > 0):
+        raise ParameterError(f"rho = {rho!r} kg/m^3: must be positive.")
+
+
+def _margin_function(method: str, lam: np.ndarray):
+    """lams (..., 2) 1/s -> margin: ZW's F (1/s^4), or the decay rate (1/s) of the mode
+    least stable at the highest speed of ``lam``."""
+    if method == "zimmerman-weissenburger":
+        return zw_margin
+    k = int(np.argmin(-lam[-1].real))
+    return lambda lams: -lams[..., k].real
+
+
+def _margin_std(margins, lams: np.ndarray, s_sig: np.ndarray, f_sig: np.ndarray) -> np.ndarray:
+    """Per-speed standard deviation of the margin by first-order propagation of the
+    decay-rate (1/s) and frequency (Hz) standard deviations."""
+    eps = 1e-6
+    base = margins(lams)
+    var = np.zeros_like(base)
+    for k in range(2):
+        for part, sig in ((1.0, -s_sig[:, k]), (1j, 2 * np.pi * f_sig[:, k])):
+            d = np.zeros_like(lams)
+            d[:, k] = part * np.abs(lams[:, k]) * eps
+            deriv = (margins(lams + d) - base) / (np.abs(lams[:, k]) * eps)
+            var += (deriv * sig) ** 2
+    return np.sqrt(var)
+
+
+def _birge_ratio(coeffs: np.ndarray, x: np.ndarray, m0: np.ndarray, w: np.ndarray, dof: int) -> float:
+    """sqrt(chi^2 / dof) of the weighted fit, at least 1 (1 without spare points)."""
+    if dof <= 0:
+        return 1.0
+    chi2 = float(np.sum(((np.polyval(coeffs, x) - m0) * w) ** 2))
+    return max(1.0, float(np.sqrt(chi2 / dof)))
+
+
+def _speed_band(speeds: np.ndarray, failed: np.ndarray) -> tuple[float, float]:
+    """2.5 and 97.5 percentiles (m/s) of the draws' speeds, failed draws at infinity."""
+    # a failed draw means "no flutter ahead": it sits above every root
+    U_draws = np.sort(np.concatenate([speeds, np.full(int(failed.sum()), np.inf)]))
+    lo = U_draws[int(np.floor(0.025 * (U_draws.size - 1)))]
+    hi = U_draws[int(np.ceil(0.975 * (U_draws.size - 1)))]
+    return float(lo), float(hi)
+
+
+def _fit_along(x: np.ndarray, x_max: float, to_speed, m0: np.ndarray, w: np.ndarray, degree: int,
+               margins, lam: np.ndarray, noise: np.ndarray) -> tuple[float, float, float, float, float, np.ndarray]:
+    """Fit the margins against one abscissa (q Pa or U m/s) and propagate the draws.
+
+    Returns (estimate m/s, band low m/s, band high m/s, failed fraction, Birge ratio,
+    coefficients of the fit, highest power first).
+    """
+    coeffs = _fit_rows(x, m0[None, :], w, degree)[0]
+    x_f = _first_root_ahead(coeffs, x.min(), x_max)[0]  # roots below the data are spurious
+    # Birge ratio: when the points scatter about the fit more than their standard
+    # deviations say, widen the draws by sqrt(chi^2 / dof).
+    birge = _birge_ratio(coeffs, x, m0, w, x.size - (degree + 1))
+    M = margins(lam[None] + birge * noise)
+    x_draws = _first_root_ahead(_fit_rows(x, M, w, degree), x.min(), x_max)
+    failed = ~np.isfinite(x_draws)
+    lo, hi = _speed_band(to_speed(x_draws[~failed]), failed)
+    centre = float(to_speed(x_f)) if np.isfinite(x_f) else float("nan")
+    return centre, lo, hi, float(failed.mean()), birge, coeffs
 
 
 def predict_flutter(speeds_mps: np.ndarray, eigenvalues: np.ndarray, decay_rate_std: np.ndarray,
@@ -160,91 +236,30 @@ def predict_flutter(speeds_mps: np.ndarray, eigenvalues: np.ndarray, decay_rate_
     lam = np.asarray(eigenvalues, dtype=complex)
     s_sig = np.asarray(decay_rate_std, dtype=float)
     f_sig = np.asarray(frequency_std_hz, dtype=float)
-    if method not in ("zimmerman-weissenburger", "damping-extrapolation"):
-        raise ParameterError(f"method = {method!r}: use 'zimmerman-weissenburger' or "
-                             "'damping-extrapolation'.")
-    if U.ndim != 1 or U.size < 2 or lam.shape != (U.size, 2):
-        raise DataError(f"need eigenvalues (n, 2) at n >= 2 speeds; got speeds {U.shape}, "
-                        f"eigenvalues {lam.shape}.")
-    if not (np.all(np.isfinite(U)) and np.all(np.isfinite(lam))):
-        raise DataError("speeds and eigenvalues must be finite.")
-    if not (np.isfinite(rho) and rho > 0):
-        raise ParameterError(f"rho = {rho!r} kg/m^3: must be positive.")
+    _check_prediction_inputs(U, lam, rho, method)
     # Unknown uncertainty: assume 10 % of the decay rate and 1 % of the frequency.
     s_sig = np.where(np.isfinite(s_sig) & (s_sig > 0), s_sig, 0.1 * np.abs(lam.real) + 1e-6)
     f_sig = np.where(np.isfinite(f_sig) & (f_sig > 0), f_sig, 0.01 * np.abs(lam.imag) / (2 * np.pi))
-    q = dynamic_pressure(U, rho)
-    q_max = dynamic_pressure(max_speed_factor * U.max(), rho)
     degree = 2 if U.size >= 3 else 1
-
-    def margins(lams: np.ndarray) -> np.ndarray:
-        if method == "zimmerman-weissenburger":
-            return zw_margin(lams)
-        # least-stable mode: the one with the smallest decay rate at the highest speed
-        k = int(np.argmin(-lam[-1].real))
-        return -lams[..., k].real
-
-    def sd_of(lams: np.ndarray) -> np.ndarray:
-        """Per-speed standard deviation of the margin by first-order propagation."""
-        eps = 1e-6
-        base = margins(lams)
-        var = np.zeros_like(base)
-        for k in range(2):
-            for part, sig in ((1.0, -s_sig[:, k]), (1j, 2 * np.pi * f_sig[:, k])):
-                d = np.zeros_like(lams)
-                d[:, k] = part * np.abs(lams[:, k]) * eps
-                deriv = (margins(lams + d) - base) / (np.abs(lams[:, k]) * eps)
-                var += (deriv * sig) ** 2
-        return np.sqrt(var)
-
+    margins = _margin_function(method, lam)
     m0 = margins(lam)
-    w = 1.0 / np.maximum(sd_of(lam), 1e-12 * np.max(np.abs(m0)))
+    w = 1.0 / np.maximum(_margin_std(margins, lam, s_sig, f_sig), 1e-12 * np.max(np.abs(m0)))
     rng = np.random.default_rng(seed)
     noise = (-s_sig[None] * rng.standard_normal((n_draws,) + lam.shape)
              + 1j * 2 * np.pi * f_sig[None] * rng.standard_normal((n_draws,) + lam.shape))
     # The abscissa of the fit: ZW's theory says q. For damping extrapolation q and U are
     # both customary and neither is exact; the two fits bracket the model-form error, so
     # the estimate is their mean and the band the union of their bands.
-    abscissae = [("q", q, q_max)]
+    abscissae = [(dynamic_pressure(U, rho), dynamic_pressure(max_speed_factor * U.max(), rho),
+                  lambda r: np.sqrt(2 * r / rho))]
     if method == "damping-extrapolation":
-        abscissae.append(("U", U, max_speed_factor * U.max()))
-    centres, los, his, fracs, birges, all_coeffs = [], [], [], [], [], []
-    for name, x, x_max in abscissae:
-        to_speed = (lambda r: np.sqrt(2 * r / rho)) if name == "q" else (lambda r: r)
-        coeffs = _fit_rows(x, m0[None, :], w, degree)[0]
-        x_f = _first_root_ahead(coeffs, x.min(), x_max)[0]  # roots below the data are spurious
-        # Birge ratio: when the points scatter about the fit more than their standard
-        # deviations say, widen the draws by sqrt(chi^2 / dof).
-        dof = U.size - (degree + 1)
-        birge = 1.0
-        if dof > 0:
-            chi2 = float(np.sum(((np.polyval(coeffs, x) - m0) * w) ** 2))
-            birge = max(1.0, float(np.sqrt(chi2 / dof)))
-        M = margins(lam[None] + birge * noise)
-        x_draws = _first_root_ahead(_fit_rows(x, M, w, degree), x.min(), x_max)
-        failed = ~np.isfinite(x_draws)
-        frac = float(failed.mean())
-        # a failed draw means "no flutter ahead": it sits above every root
-        U_draws = np.sort(np.concatenate([to_speed(x_draws[~failed]), np.full(int(failed.sum()), np.inf)]))
-        lo = U_draws[int(np.floor(0.025 * (U_draws.size - 1)))]
-        hi = U_draws[int(np.ceil(0.975 * (U_draws.size - 1)))]
-        centres.append(float(to_speed(x_f)) if np.isfinite(x_f) else float("nan"))
-        los.append(float(lo))
-        his.append(float(hi))
-        fracs.append(frac)
-        birges.append(birge)
-        all_coeffs.append(coeffs)
-    coeffs = all_coeffs[0]
-    lo, hi, frac, birge = min(los), max(his), max(fracs), max(birges)
+        abscissae.append((U, max_speed_factor * U.max(), lambda r: r))
+    fits = [_fit_along(x, x_max, to_speed, m0, w, degree, margins, lam, noise)
+            for x, x_max, to_speed in abscissae]
+    centres, los, his, fracs, birges, all_coeffs = zip(*fits)
     centre = float(np.mean(centres)) if np.all(np.isfinite(centres)) else float("nan")
     return FlutterPrediction(
-        method=method,
-        flutter_speed_mps=centre,
-        low_mps=float(lo),
-        high_mps=float(hi),
-        coefficients=coeffs,
-        speeds_mps=U,
-        margins=m0,
-        failed_fraction=frac,
-        birge_ratio=birge,
+        method=method, flutter_speed_mps=centre, low_mps=float(min(los)), high_mps=float(max(his)),
+        coefficients=all_coeffs[0], speeds_mps=U, margins=m0, failed_fraction=max(fracs),
+        birge_ratio=max(birges),
     )

@@ -104,6 +104,10 @@ class ModalEstimate:
     duration_s: float
     method: str = "ssi-cov"
     jackknife_eigenvalues: np.ndarray = field(default_factory=lambda: np.empty((0, 0), complex))
+    #: free decays only: decay rate (1/s) and frequency (Hz) of the least-damped mode
+    #: fitted on the early (larger) and late (smaller amplitude) halves of the decay,
+    #: with that mode's pitch and plunge amplitudes at each half's middle (rad, m).
+    amplitude_dependence: tuple = ()
 
     @property
     def decay_rates(self) -> np.ndarray:
@@ -150,30 +154,40 @@ def covariance_sums(y: np.ndarray, max_lag: int, n_segments: int = 1) -> tuple[n
 
 def _toeplitz(R: np.ndarray, i: int) -> np.ndarray:
     """Block Toeplitz of R_1..R_(2i-1): block (r, c) = R_(i + r - c)."""
-    l = R.shape[1]
-    T = np.empty((i * l, i * l))
+    n_out = R.shape[1]  # outputs per block
+    T = np.empty((i * n_out, i * n_out))
     for r in range(i):
         for c in range(i):
-            T[r * l:(r + 1) * l, c * l:(c + 1) * l] = R[i + r - c]
+            T[r * n_out:(r + 1) * n_out, c * n_out:(c + 1) * n_out] = R[i + r - c]
     return T
 
 
 def _poles_all_orders(R: np.ndarray, i: int, orders: tuple[int, ...], dt: float):
     """Continuous poles and output mode shapes for every order, from one SVD."""
-    l = R.shape[1]
+    n_out = R.shape[1]  # outputs per block
     T = _toeplitz(R, i)
     # gesvd: much faster than numpy's gesdd on small matrices when BLAS threads compete
-    U, s, _ = scipy.linalg.svd(T, full_matrices=False, lapack_driver="gesvd", check_finite=False)
+    U, s, Vt = scipy.linalg.svd(T, full_matrices=False, lapack_driver="gesvd", check_finite=False)
     out = []
     for n in orders:
-        n = min(n, i * l - l)
-        O = U[:, :n] * np.sqrt(s[:n])
-        A = np.linalg.lstsq(O[:-l], O[l:], rcond=None)[0]
-        C = O[:l]
+        n = min(n, i * n_out - n_out)
+        obs = U[:, :n] * np.sqrt(s[:n])
+        A = np.linalg.lstsq(obs[:-n_out], obs[n_out:], rcond=None)[0]
+        C = obs[:n_out]
+        # the last block column of the controllability factor S^1/2 V^T is G (T = O Ctrl)
+        G = (np.sqrt(s[:n])[:, None] * Vt[:n])[:, -n_out:]
         mu, psi = np.linalg.eig(A)
         with np.errstate(divide="ignore", invalid="ignore"):
             lam = np.log(mu.astype(complex)) / dt
-        out.append((lam, C @ psi))
+        shapes = C @ psi
+        try:
+            gm = np.linalg.solve(psi, G)
+        except np.linalg.LinAlgError:
+            gm = np.linalg.lstsq(psi, G, rcond=None)[0]
+        # modal contribution to R_1 = sum_j (C psi_j)(psi^-1 G)_j: how much of the
+        # measured response a pole explains (noise and harmonic poles explain little)
+        contribution = np.linalg.norm(shapes, axis=0) * np.linalg.norm(gm, axis=1)
+        out.append((lam, shapes, contribution))
     return out
 
 
@@ -181,6 +195,13 @@ def _admissible(lam: np.ndarray, f_min: float, f_max: float, max_zeta: float) ->
     f = lam.imag / (2 * np.pi)
     zeta = -lam.real / np.abs(lam)
     return np.isfinite(lam) & (f > f_min) & (f < f_max) & (np.abs(zeta) < max_zeta)
+
+
+def _is_harmonic(lam: np.ndarray, base: np.ndarray, tol: float = 0.02) -> bool:
+    """True if pole ``lam`` sits at 2 or 3 times the frequency of ``base`` (within tol):
+    a harmonic of a nonlinear response (quadratic/cubic spring), not a mode."""
+    f, f0 = abs(lam.imag), abs(base.imag)
+    return bool(any(abs(f - k * f0) < tol * k * f0 for k in (2, 3)))
 
 
 def _log_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -194,17 +215,19 @@ def _select(pole_sets, settings: ModalIdSettings, f_max: float,
 
     Returns (eigenvalues, shapes, stability fraction), eigenvalues sorted by frequency.
     """
-    cand = []
-    for lam, shapes in pole_sets:
+    cand, contrib = [], []
+    for lam, shapes, c in pole_sets:
         ok = _admissible(lam, settings.f_min_hz, f_max, settings.max_damping)
         cand.append((lam[ok], shapes[:, ok]))
+        contrib.append(c[ok])
     n_orders = len(cand)
     if reference is not None:
         anchors = np.asarray(reference, dtype=complex)
     else:
         # Stabilisation: poles of the highest order that recur (within 2 % in pole
         # distance) at most other orders are physical; rank by recurrence, then by
-        # how lightly damped (noise poles are scattered and usually heavily damped).
+        # modal contribution (lightly damped tones of the sensors or harmonics of the
+        # nonlinear response recur too, but explain little of the response).
         top = cand[-1][0]
         if top.size == 0:
             raise DataError("no admissible oscillatory poles found: record too short or no response.")
@@ -212,11 +235,10 @@ def _select(pole_sets, settings: ModalIdSettings, f_max: float,
         for lam_o, _ in cand:
             if lam_o.size:
                 score += (_log_distance(lam_o[None, :], top[:, None]).min(axis=1) < 0.02)
-        zeta = -top.real / np.abs(top)
-        order = np.lexsort((np.abs(zeta), -score))
+        order = np.lexsort((-contrib[-1], -np.minimum(score, 0.6 * n_orders)))
         anchors = []
-        for k in order:  # skip near-duplicates of an anchor already taken
-            if all(_log_distance(top[k], a) > 0.05 for a in anchors):
+        for k in order:  # skip near-duplicates and harmonics of an anchor already taken
+            if all(_log_distance(top[k], a) > 0.05 and not _is_harmonic(top[k], a) for a in anchors):
                 anchors.append(top[k])
             if len(anchors) == settings.n_modes:
                 break
@@ -353,3 +375,244 @@ def resample_uniform(t: np.ndarray, x: np.ndarray, t0: float, rate_hz: float, n:
         inner = (~have) & (idx > first) & (idx < last)
         out[inner] = np.interp(idx[inner], idx[have], out[have])
     return out
+
+
+# -- free decays -------------------------------------------------------------------------
+def _decay_basis(t: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """Columns e^{Re lam t} cos(Im lam t), e^{Re lam t} sin(...) per pole, and a constant."""
+    cols = [np.ones_like(t)]
+    for l_ in lam:
+        e = np.exp(l_.real * t)
+        cols += [e * np.cos(l_.imag * t), e * np.sin(l_.imag * t)]
+    return np.column_stack(cols)
+
+
+def _effective_fraction(r: np.ndarray, max_lag: int = 400) -> float:
+    """n_eff / n of a correlated residual series: 1 / (1 + 2 sum rho_k), summed up to the
+    first negative autocorrelation (Bartlett); the Jacobian covariance of a fit to
+    coloured residuals is too small by this factor."""
+    r = r - r.mean()
+    v = float(np.dot(r, r))
+    if v <= 0:
+        return 1.0
+    s = 0.0
+    for k in range(1, min(max_lag, r.size // 4)):
+        rho = float(np.dot(r[:-k], r[k:])) / v
+        if rho <= 0:
+            break
+        s += rho
+    return 1.0 / (1.0 + 2.0 * s)
+
+
+def _free_decay_input(y: np.ndarray, initial: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The outputs as (N, l) floats and the starting poles (1/s); DataError when unusable."""
+    y = np.asarray(y, dtype=float)
+    if y.ndim == 1:
+        y = y[:, None]
+    lam0 = np.atleast_1d(np.asarray(initial, dtype=complex))
+    if y.shape[0] < 50 or not np.all(np.isfinite(y)):
+        raise DataError(f"free decay of shape {y.shape}: need >= 50 finite samples.")
+    if lam0.size == 0 or not np.all(np.isfinite(lam0)) or np.any(lam0.real >= 0) or np.any(lam0.imag <= 0):
+        raise DataError("free decay: starting poles must be finite, decaying, with Im > 0.")
+    return y, lam0
+
+
+def _poles_of(p: np.ndarray) -> np.ndarray:
+    """Poles (1/s) from the fit's unknowns (log decay rate, frequency rad/s) per pole."""
+    # decay rates kept within e^-12 .. e^8 1/s: the trial steps must not overflow
+    return -np.exp(np.clip(p[0::2], -12.0, 8.0)) + 1j * p[1::2]
+
+
+def _fit_decay_poles(t: np.ndarray, y: np.ndarray, lam0: np.ndarray):
+    """Variable-projection Levenberg-Marquardt fit of the poles to the scaled outputs."""
+    from scipy.optimize import least_squares
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        B = _decay_basis(t, _poles_of(p))
+        coef = np.linalg.lstsq(B, y, rcond=None)[0]
+        return (B @ coef - y).ravel(order="F")
+
+    p0 = np.column_stack([np.log(-lam0.real), lam0.imag]).ravel()
+    try:
+        return least_squares(residuals, p0, method="lm", x_scale=np.abs(p0) + 1e-3)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise DataError(f"free-decay fit failed: {exc}") from exc
+
+
+def _pole_std(sol, lam: np.ndarray, n_samples: int, n_channels: int):
+    """Standard deviations of the decay rates (1/s), frequencies (Hz) and damping
+    ratios (-) from the Gauss-Newton covariance, scaled by the residual variance and by
+    the residuals' correlation."""
+    r = sol.fun
+    dof = max(r.size - sol.x.size - n_channels * (1 + 2 * lam.size), 1)
+    s2 = float(r @ r) / dof
+    frac = min(_effective_fraction(r[:n_samples]), 1.0)
+    try:
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2 / frac
+    except np.linalg.LinAlgError as exc:
+        raise DataError(f"free-decay fit: singular Jacobian ({exc})") from exc
+    sd = np.sqrt(np.abs(np.diag(cov)))
+    sig_logsig, sig_w = sd[0::2], sd[1::2]
+    decay_std = np.abs(lam.real) * sig_logsig
+    f_std = sig_w / (2 * np.pi)
+    # zeta = sigma / |lambda|: first-order propagation, sigma and omega independent
+    mag = np.abs(lam)
+    z_std = np.hypot(decay_std * lam.imag**2 / mag**3, sig_w * lam.real * lam.imag / mag**3)
+    return decay_std, f_std, z_std
+
+
+def _decay_mode_shapes(t: np.ndarray, y: np.ndarray, lam: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """(l, k) complex mode shapes in the outputs' units: the amplitudes a - i b."""
+    B = _decay_basis(t, lam)
+    coef = np.linalg.lstsq(B, y, rcond=None)[0]
+    return np.array([[coef[1 + 2 * k, c] - 1j * coef[2 + 2 * k, c] for k in range(lam.size)]
+                     for c in range(y.shape[1])]) * scale[:, None]
+
+
+def identify_free_decay(y: np.ndarray, sample_rate_hz: float, initial: np.ndarray) -> ModalEstimate:
+    """Modes of a free decay (after a pluck or hammer hit) by a damped-sinusoid fit.
+
+    Every channel of ``y`` (N, l) is modelled as a constant plus, per pole lambda_k,
+    e^{Re lambda_k t} (a cos(Im lambda_k t) + b sin(Im lambda_k t)); the poles are
+    shared by the channels, the amplitudes are solved linearly inside the nonlinear fit
+    of the poles (variable projection, G. H. Golub and V. Pereyra, SIAM J. Numer. Anal.
+    10:413, 1973). Unlike output-only SSI on a whole dwell, this sees a heavily damped
+    mode during the fraction of a second it rings after the hit.
+
+    Parameters
+    ----------
+    y : (N, l) outputs from the release on (any units; each channel scaled to unit RMS).
+    sample_rate_hz : rate of ``y`` (Hz).
+    initial : (k,) starting poles (1/s, Im > 0), e.g. from SSI or the model.
+
+    Returns
+    -------
+    ModalEstimate (method 'free-decay'); standard deviations from the Gauss-Newton
+    covariance, scaled by the residual variance and by the residuals' correlation.
+    """
+    y, lam0 = _free_decay_input(y, initial)
+    scale = y.std(axis=0)
+    if np.any(scale == 0):
+        raise DataError("free decay: a channel is constant.")
+    y = y / scale
+    t = np.arange(y.shape[0]) / sample_rate_hz
+    sol = _fit_decay_poles(t, y, lam0)
+    lam = _poles_of(sol.x)
+    decay_std, f_std, z_std = _pole_std(sol, lam, y.shape[0], y.shape[1])
+    ok = np.isfinite(lam) & (lam.real < 0) & (lam.imag > 0)
+    if not np.all(ok) or not sol.success:
+        raise DataError("free-decay fit did not converge to decaying oscillatory poles.")
+    order = np.argsort(lam.imag)
+    shapes = _decay_mode_shapes(t, y, lam, scale)
+    return ModalEstimate(
+        eigenvalues=lam[order], frequencies_hz=lam.imag[order] / (2 * np.pi),
+        damping_ratios=(-lam.real / np.abs(lam))[order], frequency_std_hz=f_std[order],
+        damping_std=z_std[order], decay_rate_std=decay_std[order], mode_shapes=shapes[:, order],
+        stability=np.ones(lam.size), sample_rate_hz=float(sample_rate_hz),
+        duration_s=y.shape[0] / sample_rate_hz, method="free-decay")
+
+
+def combine_estimates(a: ModalEstimate, b: ModalEstimate, max_sigma: float = 3.0) -> ModalEstimate:
+    """Inverse-variance combination of two estimates of the same modes, mode by mode.
+
+    A mode of ``b`` is matched to the nearest of ``a`` (relative pole distance < 0.3);
+    where the two disagree by more than ``max_sigma`` combined standard deviations the
+    one with the smaller std is kept alone. Unmatched modes of ``a`` are kept as they are.
+    """
+    lam, dstd, fstd, zstd = (np.array(x, dtype=v) for x, v in
+                             ((a.eigenvalues, complex), (a.decay_rate_std, float),
+                              (a.frequency_std_hz, float), (a.damping_std, float)))
+    methods = [a.method] * lam.size
+    for k in range(b.eigenvalues.size):
+        lb = b.eigenvalues[k]
+        d = np.abs(lam - lb) / np.abs(lb)
+        j = int(np.argmin(d))
+        if d[j] > 0.3:
+            continue
+        sa, sb = dstd[j], b.decay_rate_std[k]
+        fa, fb = fstd[j], b.frequency_std_hz[k]
+        if not (np.isfinite(sa) and sa > 0 and np.isfinite(fa) and fa > 0):
+            sa, fa = np.inf, np.inf
+        if not (np.isfinite(sb) and sb > 0 and np.isfinite(fb) and fb > 0):
+            continue
+        wr = np.array([1 / sa**2, 1 / sb**2])
+        wi = np.array([1 / (2 * np.pi * fa) ** 2, 1 / (2 * np.pi * fb) ** 2])
+        agree = abs(lam[j].real - lb.real) <= max_sigma * np.hypot(sa if np.isfinite(sa) else 0, sb)
+        if not agree or not np.isfinite(sa):
+            keep_b = sb < sa
+            if keep_b:
+                lam[j], dstd[j], fstd[j], zstd[j] = lb, sb, fb, b.damping_std[k]
+                methods[j] = b.method
+            continue
+        re = (wr[0] * lam[j].real + wr[1] * lb.real) / wr.sum()
+        im = (wi[0] * lam[j].imag + wi[1] * lb.imag) / wi.sum()
+        lam[j] = re + 1j * im
+        dstd[j] = 1 / np.sqrt(wr.sum())
+        fstd[j] = 1 / np.sqrt(wi.sum()) / (2 * np.pi)
+        zstd[j] = dstd[j] / abs(lam[j])
+        methods[j] = f"{a.method}+{b.method}"
+    return ModalEstimate(
+        eigenvalues=lam, frequencies_hz=lam.imag / (2 * np.pi), damping_ratios=-lam.real / np.abs(lam),
+        frequency_std_hz=fstd, damping_std=zstd, decay_rate_std=dstd, mode_shapes=a.mode_shapes,
+        stability=a.stability, sample_rate_hz=a.sample_rate_hz, duration_s=a.duration_s,
+        method=",".join(methods), jackknife_eigenvalues=a.jackknife_eigenvalues)
+
+
+def identify_free_decay_checked(y: np.ndarray, sample_rate_hz: float, initial: np.ndarray,
+                                amplitude_scale: np.ndarray | None = None) -> ModalEstimate:
+    """:func:`identify_free_decay` with a model-form check: the decay is also fitted on its
+    early and late halves (least-damped pole only). A linear mode decays at one rate at
+    every amplitude; a nonlinear rig does not (the amplitude dependence that forecasts
+    the bifurcation), so the difference of the halves is added to the standard
+    deviations (half of it, in quadrature) and reported in ``amplitude_dependence``.
+
+    ``amplitude_scale`` (l,) converts each channel of ``y`` to its unit (e.g. ones for
+    rad and m); the half amplitudes are of the least-damped mode in those units.
+    """
+    from dataclasses import replace as _replace
+
+    full = identify_free_decay(y, sample_rate_hz, initial)
+    y = np.asarray(y, dtype=float)
+    y = y[:, None] if y.ndim == 1 else y
+    k = int(np.argmin(full.decay_rates))
+    lam_k = full.eigenvalues[k]
+    n = y.shape[0] // 2
+    halves = []
+    for part in (y[:n], y[n:]):
+        # all poles again: a single pole fitted to two beating modes would read the
+        # beating as an amplitude-dependent decay
+        try:
+            h = identify_free_decay(part, sample_rate_hz, full.eigenvalues)
+        except DataError:
+            return _replace(full, decay_rate_std=np.full(full.eigenvalues.size, np.inf),
+                            damping_std=np.full(full.eigenvalues.size, np.inf))
+        j = int(np.argmin(np.abs(h.eigenvalues - lam_k)))
+        amp = np.abs(h.mode_shapes[:, j]) * np.exp(h.eigenvalues[j].real * 0.25 * part.shape[0] / sample_rate_hz)
+        if amplitude_scale is not None:
+            amp = amp * np.asarray(amplitude_scale, dtype=float)
+        halves.append((float(h.decay_rates[j]), float(h.frequencies_hz[j]), amp.tolist(),
+                       float(h.decay_rate_std[j])))
+    d_f = abs(halves[0][1] - halves[1][1])
+    lam = full.eigenvalues.copy()
+    dstd = full.decay_rate_std.copy()
+    fstd = full.frequency_std_hz.copy()
+    # decay rate at zero amplitude, beta(a) = beta0 + c a^2 through the two halves (a: the
+    # largest channel's relative amplitude); the linear mode is the small-amplitude limit
+    a1 = max(halves[0][2]) if halves[0][2] else 0.0
+    a2 = max(halves[1][2]) if halves[1][2] else 0.0
+    (b1, _, _, s1), (b2, _, _, s2) = halves
+    if a1 > a2 > 0 and a1**2 - a2**2 > 0:
+        r = a2**2 / (a1**2 - a2**2)
+        beta0 = b2 - (b1 - b2) * r
+        s0 = float(np.hypot(s2 * (1 + r), s1 * r))
+        lam[k] = complex(-beta0, lam_k.imag) if beta0 > 0 else lam[k]
+        dstd[k] = np.hypot(s0, abs(beta0 - full.decay_rates[k]) * 0.5) if beta0 > 0 else \
+            np.hypot(dstd[k], 0.5 * abs(b1 - b2))
+    else:
+        dstd[k] = np.hypot(dstd[k], 0.5 * abs(b1 - b2))
+    fstd[k] = np.hypot(fstd[k], 0.5 * d_f)
+    zstd = full.damping_std.copy()
+    zstd[k] = dstd[k] / abs(lam[k])
+    return _replace(full, eigenvalues=lam, damping_ratios=-lam.real / np.abs(lam),
+                    decay_rate_std=dstd, frequency_std_hz=fstd, damping_std=zstd,
+                    amplitude_dependence=tuple(halves))

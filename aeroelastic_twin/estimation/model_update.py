@@ -15,8 +15,7 @@ identification's standard deviation when known. Model modes are matched to ident
 ones by nearest eigenvalue.
 
 :func:`fit_decay_authors_grey_box` is the authors' own procedure (their MATLAB grey-box
-output-error fit of structure + apparent mass to the decay, unknowns r_a, c_a, c_h);
-:func:`fit_free_decay` fits the full nonlinear model in the time domain instead.
+output-error fit of structure + apparent mass to the decay, unknowns r_a, c_a, c_h).
 """
 from __future__ import annotations
 
@@ -89,6 +88,76 @@ def _safe_flutter(params: RigParameters) -> float:
         return math.nan
 
 
+def _check_observations(names: tuple[str, ...], observations: Sequence[ModeObservation],
+                        tie_pitch_frequency: bool) -> None:
+    """Refuse unknown or conflicting fields and observations without two finite modes."""
+    bad = [n for n in names if n not in UPDATABLE]
+    if bad or not names:
+        raise ParameterError(f"parameters = {names!r}: choose from {UPDATABLE}.")
+    if tie_pitch_frequency and "I_a" in names and "k_a0" in names:
+        raise ParameterError("parameters: k_a0 is tied to I_a (tie_pitch_frequency); do not fit both.")
+    if not observations:
+        raise DataError("no identified modes to update the model from.")
+    for ob in observations:
+        lam = np.asarray(ob.eigenvalues)
+        if lam.shape != (2,) or not np.all(np.isfinite(lam)) or not np.isfinite(ob.speed_mps):
+            raise DataError(f"observation at {ob.speed_mps} m/s: need two finite eigenvalues (1/s).")
+
+
+def _as_arrays(observations: Sequence[ModeObservation]) -> list[tuple]:
+    """(speed m/s, eigenvalues 1/s, real std or None, imag std or None) per observation."""
+    return [(ob.speed_mps, np.asarray(ob.eigenvalues, dtype=complex),
+             None if ob.real_std is None else np.asarray(ob.real_std, dtype=float),
+             None if ob.imag_std is None else np.asarray(ob.imag_std, dtype=float)) for ob in observations]
+
+
+def _rig_builder(params: RigParameters, names: tuple[str, ...], tie_pitch_frequency: bool):
+    """A function x -> RigParameters with ``names`` set to x (SI units); with the tie,
+    k_a0 follows I_a so that k_a0 / I_a (rad^2/s^2) keeps its starting value."""
+    w_pitch2 = params.k_a0 / params.I_a
+
+    def build(x: np.ndarray) -> RigParameters:
+        kw = dict(zip(names, (float(v) for v in x)))
+        if tie_pitch_frequency and "I_a" in kw:
+            kw["k_a0"] = kw["I_a"] * w_pitch2
+        return params.replace(**kw)
+
+    return build
+
+
+def _mode_residuals(model: AeroelasticModel, obs: list[tuple]) -> list[float]:
+    """Weighted real and imaginary misfits (-) of the model's modes, nearest match per
+    identified mode; 10 per part when the model has no finite oscillatory pair."""
+    out = []
+    for U, lam_id, s_re, s_im in obs:
+        lam_m = _modes(model, U)
+        if not np.all(np.isfinite(lam_m)):
+            out.extend([10.0] * 4)
+            continue
+        for k in range(2):
+            j = int(np.argmin(np.abs(lam_m - lam_id[k])))
+            scale = abs(lam_id[k])
+            # weights: the identification std when known, else 1 % of |lambda|
+            wr = scale * 0.01 if s_re is None or not np.isfinite(s_re[k]) or s_re[k] <= 0 else s_re[k]
+            wi = scale * 0.01 if s_im is None or not np.isfinite(s_im[k]) or s_im[k] <= 0 else s_im[k]
+            out.append((lam_m[j].real - lam_id[k].real) / wr)
+            out.append((lam_m[j].imag - lam_id[k].imag) / wi)
+    return out
+
+
+def _solve_log_least_squares(residuals, x0: np.ndarray, bounds_factor: float):
+    """Trust-region fit of log-parameters within [x0 / f, x0 * f]; SolverError on failure."""
+    lo = np.log(x0 / bounds_factor)
+    hi = np.log(x0 * bounds_factor)
+    try:
+        sol = least_squares(residuals, np.log(x0), bounds=(lo, hi), x_scale=1.0, method="trf")
+    except ValueError as exc:
+        raise SolverError(f"model update failed: {exc}") from exc
+    if not sol.success:
+        raise SolverError(f"model update did not converge: {sol.message}")
+    return sol
+
+
 def update_model(params: RigParameters, observations: Sequence[ModeObservation],
                  parameters: Sequence[str] = ("c_a", "c_h", "I_a"), *,
                  tie_pitch_frequency: bool = True, bounds_factor: float = 20.0) -> ModelUpdate:
@@ -108,59 +177,16 @@ def update_model(params: RigParameters, observations: Sequence[ModeObservation],
     SolverError when the fit fails.
     """
     names = tuple(parameters)
-    bad = [n for n in names if n not in UPDATABLE]
-    if bad or not names:
-        raise ParameterError(f"parameters = {names!r}: choose from {UPDATABLE}.")
-    if tie_pitch_frequency and "I_a" in names and "k_a0" in names:
-        raise ParameterError("parameters: k_a0 is tied to I_a (tie_pitch_frequency); do not fit both.")
-    if not observations:
-        raise DataError("no identified modes to update the model from.")
-    for ob in observations:
-        lam = np.asarray(ob.eigenvalues)
-        if lam.shape != (2,) or not np.all(np.isfinite(lam)) or not np.isfinite(ob.speed_mps):
-            raise DataError(f"observation at {ob.speed_mps} m/s: need two finite eigenvalues (1/s).")
+    _check_observations(names, observations, tie_pitch_frequency)
     x0 = np.array([getattr(params, n) for n in names], dtype=float)
     if np.any(x0 <= 0):
         # a zero damping cannot be scaled in log space: start from a small positive value
         x0 = np.where(x0 > 0, x0, 1e-3)
-    w_pitch2 = params.k_a0 / params.I_a
-
-    def build(x: np.ndarray) -> RigParameters:
-        kw = dict(zip(names, (float(v) for v in x)))
-        if tie_pitch_frequency and "I_a" in kw:
-            kw["k_a0"] = kw["I_a"] * w_pitch2
-        return params.replace(**kw)
-
-    obs = [(ob.speed_mps, np.asarray(ob.eigenvalues, dtype=complex),
-            None if ob.real_std is None else np.asarray(ob.real_std, dtype=float),
-            None if ob.imag_std is None else np.asarray(ob.imag_std, dtype=float)) for ob in observations]
-
-    def residuals(logx: np.ndarray) -> np.ndarray:
-        model = AeroelasticModel(build(np.exp(logx)))
-        out = []
-        for U, lam_id, s_re, s_im in obs:
-            lam_m = _modes(model, U)
-            if not np.all(np.isfinite(lam_m)):
-                out.extend([10.0] * 4)
-                continue
-            for k in range(2):
-                j = int(np.argmin(np.abs(lam_m - lam_id[k])))
-                scale = abs(lam_id[k])
-                # weights: the identification std when known, else 1 % of |lambda|
-                wr = scale * 0.01 if s_re is None or not np.isfinite(s_re[k]) or s_re[k] <= 0 else s_re[k]
-                wi = scale * 0.01 if s_im is None or not np.isfinite(s_im[k]) or s_im[k] <= 0 else s_im[k]
-                out.append((lam_m[j].real - lam_id[k].real) / wr)
-                out.append((lam_m[j].imag - lam_id[k].imag) / wi)
-        return np.array(out)
-
-    lo = np.log(x0 / bounds_factor)
-    hi = np.log(x0 * bounds_factor)
-    try:
-        sol = least_squares(residuals, np.log(x0), bounds=(lo, hi), x_scale=1.0, method="trf")
-    except ValueError as exc:
-        raise SolverError(f"model update failed: {exc}") from exc
-    if not sol.success:
-        raise SolverError(f"model update did not converge: {sol.message}")
+    build = _rig_builder(params, names, tie_pitch_frequency)
+    obs = _as_arrays(observations)
+    sol = _solve_log_least_squares(
+        lambda logx: np.array(_mode_residuals(AeroelasticModel(build(np.exp(logx))), obs)),
+        x0, bounds_factor)
     new = build(np.exp(sol.x))
     model = AeroelasticModel(new)
     updated = {n: float(getattr(new, n)) for n in names}
@@ -171,162 +197,6 @@ def update_model(params: RigParameters, observations: Sequence[ModeObservation],
         residual_rms=float(np.sqrt(np.mean(sol.fun ** 2))),
         flutter_speed_mps=_safe_flutter(new), initial_flutter_speed_mps=_safe_flutter(params),
         model_eigenvalues=np.array([_modes(model, U) for U, *_ in obs]),
-    )
-
-
-@dataclass(frozen=True)
-class DecayFit:
-    """Result of a time-domain fit of the nonlinear model to a measured free decay.
-
-    Attributes
-    ----------
-    params : updated RigParameters. updated : {name: value} (SI units).
-    initial_state : fitted state at the window start. offsets : (plunge m, pitch rad)
-        sensor offsets removed from the measurements.
-    rms_error : (plunge m, pitch rad) RMS of the output error after the fit.
-    initial_rms_error : the same before the fit (initial state and offsets fitted).
-    flutter_speed_mps, initial_flutter_speed_mps : linear U_f after and before (m/s).
-    t, h_model, alpha_model : the fitted model response (s, m, rad; offsets included).
-    """
-
-    params: RigParameters
-    updated: dict[str, float]
-    initial_state: np.ndarray
-    offsets: tuple[float, float]
-    rms_error: tuple[float, float]
-    initial_rms_error: tuple[float, float]
-    flutter_speed_mps: float
-    initial_flutter_speed_mps: float
-    t: np.ndarray
-    h_model: np.ndarray
-    alpha_model: np.ndarray
-
-    def to_dict(self) -> dict:
-        return {
-            "updated": self.updated,
-            "offsets": list(self.offsets),
-            "rms_error": list(self.rms_error),
-            "initial_rms_error": list(self.initial_rms_error),
-            "flutter_speed_mps": self.flutter_speed_mps,
-            "initial_flutter_speed_mps": self.initial_flutter_speed_mps,
-        }
-
-
-def fit_free_decay(params: RigParameters, t: np.ndarray, h: np.ndarray, alpha: np.ndarray,
-                   speed_mps: float, parameters: Sequence[str] = ("c_a", "c_h", "I_a"), *,
-                   tie_pitch_frequency: bool = True, fit_rate_hz: float = 250.0,
-                   bounds_factor: float = 20.0) -> DecayFit:
-    """Fit damping and inertia of the nonlinear model to a measured free decay.
-
-    The output-error method the Bristol authors used on their decay: the full model
-    (effects included) is integrated from a fitted initial state over the record and
-    compared with the measured plunge and pitch; the unknowns are ``parameters`` (log
-    scale, within bounds_factor of their start), the initial state (h, h', alpha,
-    alpha'; lag states at rest) and constant sensor offsets of h and alpha. Residuals
-    are each channel's error divided by its measured RMS. Needed because a large-
-    amplitude decay of a rig with strong pitch-spring nonlinearity (Bristol model 1:
-    k_a1 alpha / k_a0 ~ 0.7 at 0.05 rad) does not have the linear model's eigenvalues.
-
-    Parameters
-    ----------
-    params : starting rig. t : (N,) uniform times (s). h : (N,) plunge (m). alpha : (N,)
-    pitch (rad), both with any constant offset. speed_mps : tunnel speed (m/s).
-    fit_rate_hz : the record is averaged down to this rate (Hz) for the fit.
-    """
-    from aeroelastic_twin.estimation.modal_id import resample_uniform
-    from aeroelastic_twin.nonlinear.integrate import simulate
-
-    names = tuple(parameters)
-    bad = [n for n in names if n not in UPDATABLE]
-    if bad or not names:
-        raise ParameterError(f"parameters = {names!r}: choose from {UPDATABLE}.")
-    t = np.asarray(t, dtype=float)
-    h = np.asarray(h, dtype=float)
-    alpha = np.asarray(alpha, dtype=float)
-    if not (t.shape == h.shape == alpha.shape and t.ndim == 1 and t.size >= 50):
-        raise DataError("t, h and alpha must be 1-D arrays of the same length (>= 50 samples).")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(h)) and np.all(np.isfinite(alpha))):
-        raise DataError("the decay record contains NaN or infinite samples.")
-    if not (np.isfinite(speed_mps) and speed_mps >= 0):
-        raise ParameterError(f"speed_mps = {speed_mps!r} m/s: must be finite and >= 0.")
-    n = int(np.floor((t[-1] - t[0]) * fit_rate_hz))
-    hs = resample_uniform(t, h, t[0], fit_rate_hz, n)
-    as_ = resample_uniform(t, alpha, t[0], fit_rate_hz, n)
-    ok = np.isfinite(hs) & np.isfinite(as_)
-    ts = (np.arange(n) + 0.5) / fit_rate_hz  # bin centres, relative to t[0]
-    duration = float(ts[-1])
-    sh, sa = float(np.std(hs[ok])), float(np.std(as_[ok]))
-    x0 = np.array([getattr(params, n_) for n_ in names], dtype=float)
-    x0 = np.where(x0 > 0, x0, 1e-3)
-    w_pitch2 = params.k_a0 / params.I_a
-    # initial state and offsets: means and finite differences of the first samples
-    off0 = np.array([np.mean(hs[ok]), np.mean(as_[ok])])
-    z0 = np.array([hs[0] - off0[0], (hs[1] - hs[0]) * fit_rate_hz,
-                   as_[0] - off0[1], (as_[1] - as_[0]) * fit_rate_hz])
-
-    def build(x: np.ndarray) -> RigParameters:
-        kw = dict(zip(names, (float(v) for v in x)))
-        if tie_pitch_frequency and "I_a" in kw:
-            kw["k_a0"] = kw["I_a"] * w_pitch2
-        return params.replace(**kw)
-
-    def response(p: RigParameters, state: np.ndarray):
-        model = AeroelasticModel(p)
-        Z0 = model.initial_state(h=state[0], h_dot=state[1], alpha=state[2], alpha_dot=state[3])
-        # outputs at the bin centres ts (the state is fitted at ts[0])
-        tr = simulate(model, duration, Z0, float(speed_mps), output_rate=fit_rate_hz,
-                      t0=float(ts[0]))
-        return tr.h[:n], tr.alpha[:n]
-
-    def unpack(v: np.ndarray):
-        m = len(names)
-        return np.exp(v[:m]), v[m:m + 4], v[m + 4:m + 6]
-
-    def residuals(v: np.ndarray) -> np.ndarray:
-        x, state, off = unpack(v)
-        try:
-            hm, am = response(build(x), state)
-        except SolverError:
-            return np.full(2 * int(ok.sum()), 1e3)
-        r = np.concatenate([((hm + off[0]) - hs)[ok] / sh, ((am + off[1]) - as_)[ok] / sa])
-        return np.where(np.isfinite(r), r, 1e3)
-
-    scale_state = np.array([sh, sh * 20, sa, sa * 20])
-    v0 = np.concatenate([np.log(x0), z0, off0])
-    lo = np.concatenate([np.log(x0 / bounds_factor), z0 - 20 * scale_state, off0 - 10 * np.array([sh, sa])])
-    hi = np.concatenate([np.log(x0 * bounds_factor), z0 + 20 * scale_state, off0 + 10 * np.array([sh, sa])])
-    xs = np.concatenate([np.ones(len(names)), scale_state, np.array([sh, sa])])
-    # first fit only the initial state and offsets (parameters fixed) for the "before" error
-    m = len(names)
-
-    def residuals_state(w: np.ndarray) -> np.ndarray:
-        return residuals(np.concatenate([np.log(x0), w]))
-
-    try:
-        pre = least_squares(residuals_state, v0[m:], bounds=(lo[m:], hi[m:]), x_scale=xs[m:])
-        v1 = np.concatenate([np.log(x0), pre.x])
-        sol = least_squares(residuals, v1, bounds=(lo, hi), x_scale=xs)
-    except ValueError as exc:
-        raise SolverError(f"free-decay fit failed: {exc}") from exc
-    if not sol.success:
-        raise SolverError(f"free-decay fit did not converge: {sol.message}")
-
-    def errors(v: np.ndarray) -> tuple[float, float]:
-        r = residuals(v)
-        k_ = int(ok.sum())
-        return float(np.sqrt(np.mean(r[:k_] ** 2)) * sh), float(np.sqrt(np.mean(r[k_:] ** 2)) * sa)
-
-    x, state, off = unpack(sol.x)
-    new = build(x)
-    hm, am = response(new, state)
-    updated = {n_: float(getattr(new, n_)) for n_ in names}
-    if tie_pitch_frequency and "I_a" in names:
-        updated["k_a0"] = float(new.k_a0)
-    return DecayFit(
-        params=new, updated=updated, initial_state=state, offsets=(float(off[0]), float(off[1])),
-        rms_error=errors(sol.x), initial_rms_error=errors(v1),
-        flutter_speed_mps=_safe_flutter(new), initial_flutter_speed_mps=_safe_flutter(params),
-        t=t[0] + ts, h_model=hm + off[0], alpha_model=am + off[1],
     )
 
 
@@ -392,6 +262,162 @@ def _free_response(A: np.ndarray, x0: np.ndarray, dt: float, n: int) -> np.ndarr
     return X[:, :n].T
 
 
+def _decay_record(t, h, alpha) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The record as float arrays and its sample step (s); DataError when unusable."""
+    t = np.asarray(t, dtype=float)
+    h = np.asarray(h, dtype=float)
+    alpha = np.asarray(alpha, dtype=float)
+    if not (t.shape == h.shape == alpha.shape and t.ndim == 1 and t.size >= 50):
+        raise DataError("t, h and alpha must be 1-D arrays of the same length (>= 50 samples).")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(h)) and np.all(np.isfinite(alpha))):
+        raise DataError("the decay record contains NaN or infinite samples.")
+    dts = np.diff(t)
+    dt = float(np.mean(dts))
+    if not (dt > 0 and np.max(np.abs(dts - dt)) < 1e-6 * dt + 1e-12):
+        raise DataError(f"t: samples must be uniform and increasing (mean step {dt} s).")
+    return t, h, alpha, dt
+
+
+def _wind_off_frequencies(params: RigParameters, pitch_rad_s: float | None,
+                          plunge_rad_s: float | None) -> tuple[float, float]:
+    """Measured wind-off (w_a, w_h) in rad/s, defaulting to those of ``params``."""
+    w_a = math.sqrt(params.k_a0 / params.I_a) if pitch_rad_s is None else float(pitch_rad_s)
+    w_h = math.sqrt(params.k_h / params.m_T) if plunge_rad_s is None else float(plunge_rad_s)
+    for name, v in (("pitch_frequency_rad_s", w_a), ("plunge_frequency_rad_s", w_h)):
+        if not (np.isfinite(v) and v > 0):
+            raise ParameterError(f"{name} = {v!r} rad/s: must be finite and > 0.")
+    return w_a, w_h
+
+
+def _start_values(params: RigParameters, start) -> tuple[float, float, float, float]:
+    """Starting (r_a -, c_a kg m^2/s, c_h kg/s) and the lower bound of r_a (-)."""
+    if start is None:
+        start = (math.sqrt(params.I_a / params.m_w) / params.b, params.c_a, params.c_h)
+    r0, ca0, ch0 = (float(v) for v in start)
+    # r_a must keep I_a above the static moment's bound m_w (x_a b)^2 (RigParameters)
+    r_min = abs(params.x_a) * 1.001
+    if not (np.isfinite(r0) and r0 > r_min and ca0 >= 0 and ch0 >= 0):
+        raise ParameterError(f"start = {start!r}: need r_a > |x_a| = {abs(params.x_a)} and "
+                             "damping >= 0 (kg m^2/s, kg/s).")
+    return r0, ca0, ch0, r_min
+
+
+def _removed_offsets(h: np.ndarray, alpha: np.ndarray, offsets) -> np.ndarray:
+    """(plunge m, pitch rad) to subtract: the given ones, else the last tenth's mean."""
+    if offsets is None:
+        tail = max(1, h.size // 10)
+        return np.array([np.mean(h[-tail:]), np.mean(alpha[-tail:])])
+    off0 = np.asarray(offsets, dtype=float)
+    if off0.shape != (2,) or not np.all(np.isfinite(off0)):
+        raise ParameterError(f"offsets = {offsets!r}: need (plunge m, pitch rad), finite.")
+    return off0
+
+
+@dataclass(frozen=True)
+class _GreyBox:
+    """The grey-box model of a decay: unknowns v = (r_a, c_a, c_h, initial state
+    (h m, alpha rad, h' m/s, alpha' rad/s), [plunge m, pitch rad offsets if fitted]).
+
+    ``speed_mps`` None is the authors' structure + apparent mass; a speed adds the rig's
+    circulatory aerodynamics at that speed.
+    """
+
+    params: RigParameters
+    w_a: float
+    w_h: float
+    speed_mps: float | None
+    r_min: float
+    fit_offsets: bool
+    dt: float
+    n: int
+
+    def rig(self, r_a: float, c_a: float, c_h: float) -> RigParameters:
+        """The rig with I_a = m_w (r_a b)^2, k_a0 = I_a w_a^2, k_h = m_T w_h^2 (SI)."""
+        p = self.params
+        I_a = p.m_w * (r_a * p.b) ** 2
+        return p.replace(I_a=I_a, k_a0=I_a * self.w_a ** 2, c_a=c_a, c_h=c_h, k_h=p.m_T * self.w_h ** 2)
+
+    def state_matrix(self, p: RigParameters) -> tuple[np.ndarray, list[int]]:
+        """State matrix A (1/s) and the indices of h, alpha in its state."""
+        model = AeroelasticModel(p)
+        if self.speed_mps is not None:
+            return model.state_matrix(float(self.speed_mps)), [0, 2]
+        # structure + apparent mass: the h, alpha block of the model at zero speed
+        M1, D1, K1 = (m[:2, :2] for m in model.matrices(0.0))
+        Mi = np.linalg.inv(M1)
+        A = np.block([[np.zeros((2, 2)), np.eye(2)], [-Mi @ K1, -Mi @ D1]])
+        return A, [0, 1]
+
+    def unpack(self, v: np.ndarray):
+        """((r_a, c_a, c_h), initial state, offsets) from the unknowns."""
+        # unconstrained for Levenberg-Marquardt: damping enters as |c| (as in the authors'
+        # model), r_a is kept above its static bound
+        r_a, c_a, c_h = v[:3]
+        return ((max(abs(r_a), self.r_min), abs(c_a), abs(c_h)), v[3:7],
+                (v[7:9] if self.fit_offsets else np.zeros(2)))
+
+    def response(self, v: np.ndarray) -> np.ndarray:
+        """(n, 2) modelled (h m, alpha rad) at the sample times, fitted offsets added."""
+        (r_a, c_a, c_h), x0, off = self.unpack(v)
+        A, out = self.state_matrix(self.rig(r_a, c_a, c_h))
+        z0 = np.zeros(A.shape[0])
+        if self.speed_mps is None:
+            z0[:] = x0[[0, 1, 2, 3]]  # [h, alpha, h', alpha']
+        else:
+            z0[[0, 2, 1, 3]] = x0  # Z = [h, h', alpha, alpha', lag...]: lag at rest
+        return _free_response(A, z0, self.dt, self.n)[:, out] + off
+
+
+def _fit_by_reweighting(gb: _GreyBox, y: np.ndarray, v0: np.ndarray, xs: np.ndarray,
+                        max_reweightings: int, rtol: float) -> tuple[np.ndarray, int]:
+    """Unknowns minimising det(residual covariance) by iterated whitening, and the
+    number of reweightings; SolverError when a fit fails."""
+    W = np.diag(1.0 / np.std(y, axis=0))
+    v = v0
+    k = 0
+    try:
+        for k in range(1, max_reweightings + 1):
+            Wk = W
+            # Levenberg-Marquardt (MINPACK QR): the SVD of trf's 2N x 9 Jacobian cost ~45 ms
+            sol = least_squares(lambda w: ((gb.response(w) - y) @ Wk).ravel(), v, x_scale=xs,
+                                method="lm")
+            if not np.all(np.isfinite(sol.x)):
+                raise SolverError("free-decay grey-box fit produced non-finite parameters.")
+            E = gb.response(sol.x) - y
+            cov = E.T @ E / gb.n
+            W = np.linalg.cholesky(np.linalg.inv(cov))
+            done = np.all(np.abs(sol.x[:3] - v[:3]) <= rtol * np.abs(sol.x[:3]) + 1e-12)
+            v = sol.x
+            if done and k > 1:
+                break
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise SolverError(f"free-decay grey-box fit failed: {exc}") from exc
+    return v, k
+
+
+def _grey_box_result(gb: _GreyBox, v: np.ndarray, k: int, y: np.ndarray, off0: np.ndarray,
+                     t: np.ndarray) -> GreyBoxDecayFit:
+    """The fit's rig, modes (Hz, -), output errors and flutter speeds (m/s)."""
+    (r_a, c_a, c_h), x0, off = gb.unpack(v)
+    new = gb.rig(r_a, c_a, c_h)
+    A, _ = gb.state_matrix(new)
+    lam = oscillatory_eigenvalues(np.linalg.eigvals(A))[0]
+    lam = lam[np.argsort(np.abs(lam.imag))]
+    fit = gb.response(v)
+    err = fit - y
+    return GreyBoxDecayFit(
+        params=new, initial=gb.params, radius_of_gyration=float(r_a),
+        updated={"r_a": float(r_a), "I_a": new.I_a, "k_a0": new.k_a0, "c_a": new.c_a,
+                 "c_h": new.c_h, "k_h": new.k_h},
+        frequencies_hz=np.abs(lam.imag) / (2 * np.pi), damping_ratios=-lam.real / np.abs(lam),
+        initial_state=np.asarray(x0, dtype=float),
+        offsets=(float(off0[0] + off[0]), float(off0[1] + off[1])),
+        rms_error=(float(np.sqrt(np.mean(err[:, 0] ** 2))), float(np.sqrt(np.mean(err[:, 1] ** 2)))),
+        flutter_speed_mps=_safe_flutter(new), initial_flutter_speed_mps=_safe_flutter(gb.params),
+        reweightings=k, t=t, h_model=fit[:, 0] + off0[0], alpha_model=fit[:, 1] + off0[1],
+    )
+
+
 def fit_decay_authors_grey_box(params: RigParameters, t: np.ndarray, h: np.ndarray,
                                alpha: np.ndarray, *, offsets: tuple[float, float] | None = None,
                                pitch_frequency_rad_s: float | None = None,
@@ -442,113 +468,20 @@ def fit_decay_authors_grey_box(params: RigParameters, t: np.ndarray, h: np.ndarr
     DataError for unusable records; ParameterError for bad settings; SolverError when
     the fit fails.
     """
-    t = np.asarray(t, dtype=float)
-    h = np.asarray(h, dtype=float)
-    alpha = np.asarray(alpha, dtype=float)
-    if not (t.shape == h.shape == alpha.shape and t.ndim == 1 and t.size >= 50):
-        raise DataError("t, h and alpha must be 1-D arrays of the same length (>= 50 samples).")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(h)) and np.all(np.isfinite(alpha))):
-        raise DataError("the decay record contains NaN or infinite samples.")
-    dts = np.diff(t)
-    dt = float(np.mean(dts))
-    if not (dt > 0 and np.max(np.abs(dts - dt)) < 1e-6 * dt + 1e-12):
-        raise DataError(f"t: samples must be uniform and increasing (mean step {dt} s).")
-    w_a = math.sqrt(params.k_a0 / params.I_a) if pitch_frequency_rad_s is None else float(pitch_frequency_rad_s)
-    w_h = math.sqrt(params.k_h / params.m_T) if plunge_frequency_rad_s is None else float(plunge_frequency_rad_s)
-    for name, v in (("pitch_frequency_rad_s", w_a), ("plunge_frequency_rad_s", w_h)):
-        if not (np.isfinite(v) and v > 0):
-            raise ParameterError(f"{name} = {v!r} rad/s: must be finite and > 0.")
+    t, h, alpha, dt = _decay_record(t, h, alpha)
+    w_a, w_h = _wind_off_frequencies(params, pitch_frequency_rad_s, plunge_frequency_rad_s)
     U = aerodynamics_speed_mps
     if U is not None and not (np.isfinite(U) and U >= 0):
         raise ParameterError(f"aerodynamics_speed_mps = {U!r} m/s: must be finite and >= 0.")
-    if start is None:
-        start = (math.sqrt(params.I_a / params.m_w) / params.b, params.c_a, params.c_h)
-    r0, ca0, ch0 = (float(v) for v in start)
-    # r_a must keep I_a above the static moment's bound m_w (x_a b)^2 (RigParameters)
-    r_min = abs(params.x_a) * 1.001
-    if not (np.isfinite(r0) and r0 > r_min and ca0 >= 0 and ch0 >= 0):
-        raise ParameterError(f"start = {start!r}: need r_a > |x_a| = {abs(params.x_a)} and "
-                             "damping >= 0 (kg m^2/s, kg/s).")
-
-    def build(r_a: float, c_a: float, c_h: float) -> RigParameters:
-        I_a = params.m_w * (r_a * params.b) ** 2
-        return params.replace(I_a=I_a, k_a0=I_a * w_a ** 2, c_a=c_a, c_h=c_h,
-                              k_h=params.m_T * w_h ** 2)
-
-    def state_matrix(p: RigParameters) -> tuple[np.ndarray, list[int]]:
-        model = AeroelasticModel(p)
-        if U is not None:
-            return model.state_matrix(float(U)), [0, 2]
-        # structure + apparent mass: the h, alpha block of the model at zero speed
-        M1, D1, K1 = (m[:2, :2] for m in model.matrices(0.0))
-        Mi = np.linalg.inv(M1)
-        A = np.block([[np.zeros((2, 2)), np.eye(2)], [-Mi @ K1, -Mi @ D1]])
-        return A, [0, 1]
-
+    r0, ca0, ch0, r_min = _start_values(params, start)
     fit_off = offsets is None
-    off0 = np.array([np.mean(h[-max(1, h.size // 10):]), np.mean(alpha[-max(1, h.size // 10):])]) \
-        if fit_off else np.asarray(offsets, dtype=float)
-    if off0.shape != (2,) or not np.all(np.isfinite(off0)):
-        raise ParameterError(f"offsets = {offsets!r}: need (plunge m, pitch rad), finite.")
+    off0 = _removed_offsets(h, alpha, offsets)
     y = np.column_stack([h - off0[0], alpha - off0[1]])
-    n = y.shape[0]
+    gb = _GreyBox(params, w_a, w_h, U, r_min, fit_off, dt, y.shape[0])
+    # initial state from the first two samples; the unknowns' scales from the record's spread
     x_init = np.array([y[0, 0], y[0, 1], (y[1, 0] - y[0, 0]) / dt, (y[1, 1] - y[0, 1]) / dt])
-
-    def unpack(v: np.ndarray):
-        # unconstrained for Levenberg-Marquardt: damping enters as |c| (as in the authors'
-        # model), r_a is kept above its static bound
-        r_a, c_a, c_h = v[:3]
-        return ((max(abs(r_a), r_min), abs(c_a), abs(c_h)), v[3:7],
-                (v[7:9] if fit_off else np.zeros(2)))
-
-    def response(v: np.ndarray) -> np.ndarray:
-        (r_a, c_a, c_h), x0, off = unpack(v)
-        A, out = state_matrix(build(r_a, c_a, c_h))
-        z0 = np.zeros(A.shape[0])
-        if U is None:
-            z0[:] = x0[[0, 1, 2, 3]]  # [h, alpha, h', alpha']
-        else:
-            z0[[0, 2, 1, 3]] = x0  # Z = [h, h', alpha, alpha', lag...]: lag at rest
-        return _free_response(A, z0, dt, n)[:, out] + off
-
     sy = np.std(y, axis=0)
     v0 = np.concatenate([[r0, ca0, ch0], x_init, np.zeros(2) if fit_off else []])
     xs = np.concatenate([[0.1, 0.01, 0.1], sy, sy * w_h, sy if fit_off else []])
-    W = np.diag(1.0 / sy)
-    v = v0
-    k = 0
-    try:
-        for k in range(1, max_reweightings + 1):
-            Wk = W
-            # Levenberg-Marquardt (MINPACK QR): the SVD of trf's 2N x 9 Jacobian cost ~45 ms
-            sol = least_squares(lambda w: ((response(w) - y) @ Wk).ravel(), v, x_scale=xs,
-                                method="lm")
-            if not np.all(np.isfinite(sol.x)):
-                raise SolverError("free-decay grey-box fit produced non-finite parameters.")
-            E = response(sol.x) - y
-            cov = E.T @ E / n
-            W = np.linalg.cholesky(np.linalg.inv(cov))
-            done = np.all(np.abs(sol.x[:3] - v[:3]) <= rtol * np.abs(sol.x[:3]) + 1e-12)
-            v = sol.x
-            if done and k > 1:
-                break
-    except (ValueError, np.linalg.LinAlgError) as exc:
-        raise SolverError(f"free-decay grey-box fit failed: {exc}") from exc
-    (r_a, c_a, c_h), x0, off = unpack(v)
-    new = build(r_a, c_a, c_h)
-    A, _ = state_matrix(new)
-    lam = oscillatory_eigenvalues(np.linalg.eigvals(A))[0]
-    lam = lam[np.argsort(np.abs(lam.imag))]
-    fit = response(v)
-    err = fit - y
-    return GreyBoxDecayFit(
-        params=new, initial=params, radius_of_gyration=float(r_a),
-        updated={"r_a": float(r_a), "I_a": new.I_a, "k_a0": new.k_a0, "c_a": new.c_a,
-                 "c_h": new.c_h, "k_h": new.k_h},
-        frequencies_hz=np.abs(lam.imag) / (2 * np.pi), damping_ratios=-lam.real / np.abs(lam),
-        initial_state=np.asarray(x0, dtype=float),
-        offsets=(float(off0[0] + off[0]), float(off0[1] + off[1])),
-        rms_error=(float(np.sqrt(np.mean(err[:, 0] ** 2))), float(np.sqrt(np.mean(err[:, 1] ** 2)))),
-        flutter_speed_mps=_safe_flutter(new), initial_flutter_speed_mps=_safe_flutter(params),
-        reweightings=k, t=t, h_model=fit[:, 0] + off0[0], alpha_model=fit[:, 1] + off0[1],
-    )
+    v, k = _fit_by_reweighting(gb, y, v0, xs, max_reweightings, rtol)
+    return _grey_box_result(gb, v, k, y, off0, t)

@@ -10,9 +10,12 @@ What it does, each ``update_period_s`` of sample time:
   stamp going back in time (new session, replay) resets the windows;
 - identifies the two aeroelastic modes from the window (modal_id: SSI-cov with a
   jackknife standard deviation) once the dwell is ``min_dwell_s`` long;
-- keeps the last identification of every finished dwell and predicts the flutter speed
-  from them and the current dwell (flutter_prediction: Zimmerman-Weissenburger margin
-  fitted against dynamic pressure, Monte Carlo 95 % band);
+- identifies every finished dwell again as ``analyse`` does (estimation.dwell_id: SSI
+  plus the free-decay fit after a pluck) and predicts the flutter speed from them and the
+  current dwell with estimation.fusion (checked methods, fused, above the highest stable
+  speed), the code path of ``analyse``; :meth:`OnlineEstimator.finish` closes the last
+  dwell, after which the answer is ``analyse``'s;
+- forecasts the Hopf's criticality from the pluck decays (bifurcation_forecast);
 - gives the model-based flutter speed of the current model (updated from the identified
   modes by model_update when ``model_update`` is on), and the LCO amplitude the normal
   form predicts (lco_prediction), calibrated on the measured amplitude after onset;
@@ -33,8 +36,10 @@ import numpy as np
 from scipy.signal import hilbert  # imported here, not on first use: it takes ~1 s
 
 from aeroelastic_twin.errors import DataError, NoFlutterError, ParameterError, SolverError
-from aeroelastic_twin.estimation.flutter_prediction import predict_flutter, zw_margin
+from aeroelastic_twin.estimation.dwell_id import clearly_damped
+from aeroelastic_twin.estimation.flutter_prediction import zw_margin
 from aeroelastic_twin.estimation.modal_id import ModalEstimate, ModalIdSettings, identify_modes, resample_uniform
+from aeroelastic_twin.interface import ACCEL, ERROR, OK, PITCH, PLUNGE, SPEED, WARN
 from aeroelastic_twin.nonlinear.lco import characterize
 from aeroelastic_twin.physics.flutter import flutter_speed, oscillatory_eigenvalues
 from aeroelastic_twin.physics.model import AeroelasticModel
@@ -43,9 +48,7 @@ from aeroelastic_twin.physics.parameters import RigParameters
 #: Rate (Hz) the recent pitch and plunge are resampled to for the LCO amplitude.
 LCO_ANALYSIS_RATE_HZ = 200.0
 
-PITCH, PLUNGE, ACCEL, SPEED = "encoder/pitch", "plunge", "accelerometer/plunge", "tunnel/airspeed"
 TOPICS = (PITCH, PLUNGE, ACCEL, SPEED)
-LEVELS = ("OK", "WARN", "ERROR")
 NAN = float("nan")
 
 
@@ -70,15 +73,26 @@ class EstimatorConfig:
     model_update : after each finished dwell, refit c_a and c_h of the model to the
         modes identified so far (model_update.update_model); the model-based flutter
         speed and the LCO prediction then use the updated model.
-    flutter_predictor : 'zimmerman-weissenburger', 'damping-extrapolation' or 'auto'
-        (both, the one with the narrower 95 % band is reported).
+    flutter_predictor : kept for compatibility (validated, otherwise unused): the
+        prediction is the fusion of every method that passes its checks
+        (estimation.fusion, the code path of ``analyse``).
     lco_window_s : recent span (s) used to measure the oscillation amplitude.
     lco_min_pitch_amplitude_rad : smallest pitch amplitude (rad) counted as an LCO.
     lco_max_envelope_cv : an oscillation whose envelope varies less than this
         (std/mean) is periodic (an LCO); random response has about 0.52 (Rayleigh).
+    lco_min_damping : ... and whose least-damped identified mode does not clearly decay
+        (damping ratio above this and above 1.5 std: the random response of a stable
+        mode, as in ``analyse``).
+    final_identification : identify each finished dwell with estimation.dwell_id (the
+        identification of ``analyse``); the live window's SSI is used meanwhile.
     lco_max_growth_rate_per_s : ... and whose RMS decays slower than this from the
         previous lco_window_s to the last (1/s) is self-sustained; one decaying faster is
         a disturbance dying out (a pluck near U_f decays at about 0.02 1/s).
+    lco_calibration_max_growth_per_s : the normal form is calibrated on the measured
+        amplitude only once the LCO is steady: its RMS changes by less than this (1/s)
+        from the previous lco_window_s to the last, and no input dropped out. A cycle
+        still growing towards its limit (about 0.01 1/s for the first 20 s at 1.055 U_f)
+        would calibrate it low, and that calibration would stay if onset then flickered.
     """
 
     window_s: float = 60.0
@@ -101,13 +115,16 @@ class EstimatorConfig:
     lco_min_pitch_amplitude_rad: float = 0.01
     lco_max_envelope_cv: float = 0.2
     lco_max_growth_rate_per_s: float = 0.01
+    lco_min_damping: float = 0.002
+    final_identification: bool = True
+    lco_calibration_max_growth_per_s: float = 0.005
 
     def __post_init__(self) -> None:
         positive = {"window_s": "s", "update_period_s": "s", "min_dwell_s": "s",
                     "dropout_timeout_s": "s", "speed_tolerance_mps": "m/s", "time_jump_s": "s",
                     "speed_window_s": "s", "analysis_rate_hz": "Hz", "lco_window_s": "s",
                     "lco_min_pitch_amplitude_rad": "rad", "lco_max_envelope_cv": "-",
-                    "lco_max_growth_rate_per_s": "1/s"}
+                    "lco_max_growth_rate_per_s": "1/s", "lco_calibration_max_growth_per_s": "1/s"}
         for key, unit in positive.items():
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -130,6 +147,12 @@ class EstimatorConfig:
                                  "'zimmerman-weissenburger' or 'damping-extrapolation'.")
         # the SSI settings are checked by ModalIdSettings itself
         self.modal_settings()
+
+    def fusion_settings(self):
+        """Settings of the shared fusion (estimation.fusion), seed 0 like ``analyse``."""
+        from aeroelastic_twin.estimation.fusion import FusionSettings
+
+        return FusionSettings(seed=0)
 
     def modal_settings(self) -> ModalIdSettings:
         return ModalIdSettings(block_rows=self.block_rows, orders=tuple(self.model_orders),
@@ -177,6 +200,21 @@ class Estimate:
     message: str
     events: tuple[str, ...]
     values: dict[str, float] = field(default_factory=dict)
+    #: the fusion (estimation.fusion, the code path of ``analyse`` too): every method as
+    #: a dict (method, flutter_speed_mps, flutter_speed_low_mps, flutter_speed_high_mps,
+    #: used, reason); the highest speed flown stable (m/s), which the prediction and its
+    #: band lie above; the headline's reason when it is NaN.
+    flutter_methods: tuple[dict, ...] = ()
+    highest_stable_speed_mps: float = NAN
+    prediction_reason: str = ""
+    #: bifurcation forecast (estimation.bifurcation_forecast): 'supercritical',
+    #: 'subcritical' or 'undetermined', its confidence (0-1), and the forecast LCO
+    #: branch as dicts (speed_mps, pitch_amplitude_rad, plunge_amplitude_m).
+    forecast_criticality: str = "undetermined"
+    forecast_confidence: float = 0.0
+    forecast_lco: tuple[dict, ...] = ()
+    #: operator warnings (methods that disagree, failed sub-steps, ...).
+    warnings: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -188,6 +226,14 @@ class DwellResult:
     end_s: float
     modes: ModalEstimate
     lco: bool = False  # a limit cycle was measured in this dwell
+
+
+def _has_gap(t: np.ndarray) -> bool:
+    """Stamps (s) with a hole wider than 10 sample periods (the median spacing)."""
+    if t.size < 3:
+        return False
+    dt = np.diff(t)
+    return bool(dt.max() > 10.0 * np.median(dt))
 
 
 class _Channel:
@@ -263,12 +309,14 @@ class OnlineEstimator:
             except (NoFlutterError, SolverError):
                 self.model_flutter_speed_mps = NAN
         self._lco = None
+        self.lco_unavailable = ""
         if params is not None:
             try:
                 from aeroelastic_twin.estimation.lco_prediction import LcoPredictor
                 self._lco = LcoPredictor(params)
-            except Exception:  # noqa: BLE001 - the normal form is optional here
+            except Exception as exc:  # noqa: BLE001 - optional, but say why it is off
                 self._lco = None
+                self.lco_unavailable = f"LCO prediction disabled: {type(exc).__name__}: {exc}"
 
     def _reset_session(self) -> None:
         """Forget everything measured (a new session or a replay)."""
@@ -286,6 +334,7 @@ class OnlineEstimator:
         self._newest = -np.inf
         self._current: ModalEstimate | None = None
         self._predictions: dict = {}
+        self._model_cache = None
         self._in_lco = False
         if self._lco is not None and hasattr(self._lco, "reset_calibration"):
             self._lco.reset_calibration()
@@ -370,9 +419,12 @@ class OnlineEstimator:
 
     def _finish_dwell(self, stamp: float) -> None:
         """Store the finished dwell's identification and start a new dwell at ``stamp``."""
-        if self._current is not None and np.isfinite(self._dwell_start):
+        final = self._identify_finished(stamp) if np.isfinite(self._dwell_start) else None
+        if final is None:
+            final = self._current
+        if final is not None and np.isfinite(self._dwell_start):
             self.dwells.append(DwellResult(self._dwell_speed_sum / self._dwell_speed_n,
-                                           self._dwell_start, stamp, self._current,
+                                           self._dwell_start, stamp, final,
                                            lco=self._in_lco))
             if self.config.model_update and self._initial_params is not None:
                 self._update_model()
@@ -381,6 +433,40 @@ class OnlineEstimator:
         self._dwell_speed_sum = 0.0
         self._dwell_speed_n = 0
         self._reset_windows(stamp)
+
+    def _identify_finished(self, end: float) -> ModalEstimate | None:
+        """The finished dwell's modes by estimation.dwell_id, the identification of
+        ``analyse`` (same rate, settle, SSI settings and free-decay fit)."""
+        from aeroelastic_twin.estimation.dwell_id import DwellIdSettings, dwell_input, identify_dwell
+
+        cfg = self.config
+        pitch, plunge = self._channels[PITCH], self._channels[PLUNGE]
+        for ch in (pitch, plunge):
+            ch.consolidate(self._dwell_start)
+        if pitch.t.size < 2 or plunge.t.size < 2 or not cfg.final_identification:
+            return None
+        s = DwellIdSettings(rate_hz=cfg.analysis_rate_hz)
+        t0 = max(self._dwell_start, float(pitch.t[0]), float(plunge.t[0]))
+        y_id = dwell_input(plunge.t, plunge.v, pitch.t, pitch.v, t0 + s.settle_s, end, s.rate_hz)
+        y_dec = dwell_input(plunge.t, plunge.v, pitch.t, pitch.v, t0, end, s.decay_rate_hz)
+        if y_id.shape[1] < 2:
+            return None
+        speed = self._dwell_speed_sum / self._dwell_speed_n if self._dwell_speed_n else NAN
+        ref = self._reference(speed)
+        modes, note = identify_dwell(y_id, y_dec if y_dec.shape[1] == 2 else None, s, ref)
+        if modes is None and note:
+            self._event("dwell_identification_failed")
+        return modes
+
+    def finish(self, now_s: float) -> Estimate:
+        """Close the current dwell (end of the session) and return the final estimate,
+        from every dwell identified as ``analyse`` does."""
+        if np.isfinite(self._dwell_start) and self._dwell_speed_n:
+            self._finish_dwell(float(now_s))
+        self._current = None
+        self._last_update = NAN
+        return self._estimate(float(now_s), self.dwells[-1].speed_mps if self.dwells else NAN,
+                              None, [], [])
 
     def _update_model(self) -> None:
         from aeroelastic_twin.estimation.model_update import ModeObservation, update_model
@@ -516,42 +602,42 @@ class OnlineEstimator:
             if key is not None and abs(key - u) <= self.config.speed_tolerance_mps:
                 del by_speed[key]
             by_speed[u] = m
-        if len(by_speed) < 2 or self.params is None:
+        if self._initial_params is None:
             return None, by_speed
-        speeds = np.array(sorted(by_speed))
-        ms = [by_speed[u] for u in speeds]
-        lam = np.array([m.eigenvalues for m in ms])
-        s_sig = np.array([m.decay_rate_std for m in ms])
-        f_sig = np.array([m.frequency_std_hz for m in ms])
-        methods = (("zimmerman-weissenburger", "damping-extrapolation")
-                   if self.config.flutter_predictor == "auto" else (self.config.flutter_predictor,))
-        best = None
-        for method in methods:
-            try:
-                pred = predict_flutter(speeds, lam, s_sig, f_sig, self.params.rho, method=method)
-            except (DataError, ParameterError):
-                continue
-            self._predictions[method] = pred
-            width = pred.high_mps - pred.low_mps if np.isfinite(pred.flutter_speed_mps) else np.inf
-            if best is None or width < best[0]:
-                best = (width, pred)
-        if (best is None or not np.isfinite(best[1].flutter_speed_mps)) and speeds.size >= 3:
-            # A quadratic through noisy decay rates can bend away and lose its root; the
-            # damping trend of the last two speeds, a straight line, still has one (it
-            # errs high when the decay rate falls ever faster towards flutter).
-            try:
-                pred = predict_flutter(speeds[-2:], lam[-2:], s_sig[-2:], f_sig[-2:], self.params.rho,
-                                       method="damping-extrapolation")
-                self._predictions["damping-trend-last-two"] = pred
-                if np.isfinite(pred.flutter_speed_mps):
-                    best = (pred.high_mps - pred.low_mps, pred)
-            except (DataError, ParameterError):
-                pass
-        return (best[1] if best is not None else None), by_speed
+        from aeroelastic_twin.estimation.fusion import SpeedModes, fuse_flutter_predictions
+
+        rows = [SpeedModes.from_estimate(u, m) for u, m in by_speed.items()]
+        fused = fuse_flutter_predictions(rows, self._initial_params.rho, params=self._initial_params,
+                                         settings=self.config.fusion_settings(),
+                                         model_based=self._model_based_of_dwells())
+        self._predictions = {m.method: m for m in fused.methods}
+        return fused, by_speed
+
+    def _model_based_of_dwells(self):
+        """The model-based margin of the finished dwells, recomputed only when they change
+        (it costs about ten flutter solutions; the current dwell's live modes are left to
+        the data-driven methods until the dwell ends)."""
+        from aeroelastic_twin.estimation.fusion import SpeedModes, model_based_method
+
+        rows = {}
+        for d in self.dwells:
+            if not d.lco:
+                key = min(rows, key=lambda k: abs(k - d.speed_mps), default=None)
+                if key is not None and abs(key - d.speed_mps) <= self.config.speed_tolerance_mps:
+                    del rows[key]
+                rows[d.speed_mps] = d.modes
+        key = tuple((u, id(m)) for u, m in rows.items())
+        if self._model_cache is None or self._model_cache[0] != key:
+            if not rows:
+                return None
+            result = model_based_method([SpeedModes.from_estimate(u, m) for u, m in rows.items()],
+                                        self._initial_params, self.config.fusion_settings())
+            self._model_cache = (key, result)
+        return self._model_cache[1]
 
     def _pred_speed(self, method: str) -> float:
         p = self._predictions.get(method)
-        return p.flutter_speed_mps if p is not None else NAN
+        return p.flutter_speed_mps if p is not None and p.used else NAN
 
     def _measured_amplitudes(self) -> tuple[float, float, float, float]:
         """Oscillation over the last lco_window_s: (pitch amplitude rad, plunge amplitude m,
@@ -568,6 +654,8 @@ class OnlineEstimator:
                 continue
             sel = ch.t >= ch.t[-1] - cfg.lco_window_s
             t, x = ch.t[sel], ch.v[sel] - ch.v[sel].mean()
+            if _has_gap(ch.t[ch.t >= ch.t[-1] - 2 * cfg.lco_window_s]):
+                continue  # samples lost (a starved subscriber): no amplitude, not a wrong one
             amps[j] = float(np.sqrt(2.0) * x.std())
             if j == 0:
                 env = np.abs(hilbert(x))
@@ -606,6 +694,10 @@ class OnlineEstimator:
         U_pred = pred.flutter_speed_mps if pred is not None else NAN
         lo = pred.low_mps if pred is not None else NAN
         hi = pred.high_mps if pred is not None else NAN
+        forecast = self._forecast(pred)
+        warnings = list(pred.warnings) if pred is not None else []
+        if self.lco_unavailable:
+            warnings.append(self.lco_unavailable)
         U_ref = U_pred if np.isfinite(U_pred) else self.model_flutter_speed_mps
         margin = 1.0 - (speed / U_ref) ** 2 if np.isfinite(speed) and np.isfinite(U_ref) else NAN
         zw_now = float(zw_margin(modes.eigenvalues)) if modes is not None else NAN
@@ -615,12 +707,14 @@ class OnlineEstimator:
         onset = bool(np.isfinite(a_meas) and a_meas >= cfg.lco_min_pitch_amplitude_rad
                      and np.isfinite(cv) and cv <= cfg.lco_max_envelope_cv
                      and np.isfinite(growth) and growth >= -cfg.lco_max_growth_rate_per_s)
+        if onset and modes is not None and clearly_damped(modes, cfg.lco_min_damping):
+            onset = False  # turbulence-driven response of a stable mode, not a limit cycle
         a_pred, h_pred, fold = NAN, NAN, NAN
         subcritical = False
         if self._lco is not None and np.isfinite(speed):
             try:
-                if onset:
-                    self._lco.calibrate(speed, a_meas, h_meas)
+                if onset and not dropouts and abs(growth) <= cfg.lco_calibration_max_growth_per_s:
+                    self._lco.calibrate(speed, a_meas, h_meas)  # a steady cycle only
                 lp = self._lco.predict(speed)
                 a_pred, h_pred = lp.pitch_amplitude_rad, lp.plunge_amplitude_m
                 subcritical = bool(self._lco.subcritical)
@@ -631,24 +725,28 @@ class OnlineEstimator:
             self._event("lco_onset")
         self._in_lco = onset
         # level
-        level, reasons = "OK", []
+        level, reasons = OK, []
         if np.isfinite(margin) and margin < cfg.error_margin:
-            level = "ERROR"
+            level = ERROR
             reasons.append(f"flutter margin {margin:.2f} < {cfg.error_margin}")
         elif np.isfinite(margin) and margin < cfg.warn_margin:
-            level = "WARN"
+            level = WARN
             reasons.append(f"flutter margin {margin:.2f} < {cfg.warn_margin}")
         if onset:
-            level = "ERROR"
+            level = ERROR
             reasons.append(f"LCO, pitch amplitude {a_meas:.4f} rad")
         if modes is not None and np.any(modes.damping_ratios < 0):
-            level = "ERROR"
+            level = ERROR
             reasons.append("a mode has negative damping")
+        if forecast is not None and forecast.criticality == "subcritical":
+            level = WARN if level == OK else level
+            reasons.append(f"bifurcation forecast: subcritical (confidence {forecast.confidence:.2f}): "
+                           "an LCO may appear before the flutter speed")
         if subcritical and np.isfinite(fold) and np.isfinite(speed) and speed >= fold:
-            level = "WARN" if level == "OK" else level
+            level = WARN if level == OK else level
             reasons.append(f"subcritical rig above the fold speed {fold:.2f} m/s: LCO possible")
-        if dropouts and level == "OK":
-            level = "WARN"
+        if dropouts and level == OK:
+            level = WARN
         if dropouts:
             reasons.append("no data from " + ", ".join(dropouts))
         reasons += notes
@@ -677,7 +775,8 @@ class OnlineEstimator:
             "fold_speed_mps": fold,
             "zw_flutter_speed_mps": self._pred_speed("zimmerman-weissenburger"),
             "damping_extrapolation_flutter_speed_mps": self._pred_speed("damping-extrapolation"),
-            "damping_trend_last_two_flutter_speed_mps": self._pred_speed("damping-trend-last-two"),
+            "model_based_flutter_speed_mps": self._pred_speed("model-based"),
+            "highest_stable_speed_mps": pred.highest_stable_speed_mps if pred is not None else NAN,
         }
         events = tuple(self._events)
         self._events = []
@@ -691,4 +790,24 @@ class OnlineEstimator:
             lco_measured_pitch_amplitude_rad=a_meas, lco_measured_plunge_amplitude_m=h_meas,
             lco_onset=onset, level=level, message="; ".join(reasons), events=events,
             values={k: float(v) for k, v in values.items()},
+            flutter_methods=tuple(m.to_dict() for m in pred.methods) if pred is not None else (),
+            highest_stable_speed_mps=pred.highest_stable_speed_mps if pred is not None else NAN,
+            prediction_reason=pred.reason if pred is not None else "no model: no prediction",
+            forecast_criticality=forecast.criticality if forecast is not None else "undetermined",
+            forecast_confidence=forecast.confidence if forecast is not None else 0.0,
+            forecast_lco=tuple(forecast.lco) if forecast is not None else (),
+            warnings=tuple(warnings),
         )
+
+    def _forecast(self, pred):
+        """Bifurcation forecast from the finished dwells' free decays (or None)."""
+        from aeroelastic_twin.estimation.bifurcation_forecast import forecast_bifurcation
+
+        rows = [(d.speed_mps, d.modes) for d in self.dwells if not d.lco]
+        U_f = pred.flutter_speed_mps if pred is not None else NAN
+        try:
+            return forecast_bifurcation(rows, U_f)
+        except (DataError, ParameterError) as exc:
+            self._event("forecast_failed")
+            self._forecast_note = str(exc)
+            return None

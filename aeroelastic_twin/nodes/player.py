@@ -7,19 +7,23 @@ is published d / rate seconds after the start. ``/clock`` is replayed if the bag
 otherwise (``publish_clock``) the player publishes /clock from the bag timestamps, so
 nodes with ``use_sim_time`` run on the recording's time. Recorded names are published
 relative (the leading '/' dropped) so that a namespace can be pushed, except /clock and
-/diagnostics.
+/diagnostics. Each topic is offered with the QoS recorded in the bag's metadata.yaml
+(``offered_qos_profiles``, as ``ros2 bag play`` does); a topic without one gets the
+interface's publisher QoS.
 """
 from __future__ import annotations
 
 import time
 from pathlib import Path
 
+import yaml
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 
 from aeroelastic_twin.bags.bagio import bag_topics, iter_raw
 from aeroelastic_twin.errors import ParameterError
+from aeroelastic_twin.interface import QosSpec
 from aeroelastic_twin.nodes.ros_common import (
     CONTROL_QOS,
     DATA_QOS,
@@ -27,6 +31,7 @@ from aeroelastic_twin.nodes.ros_common import (
     declare,
     guarded_main,
     parse_cli,
+    qos_profile,
     resolve_ros_type,
     run_node,
     stamp,
@@ -40,14 +45,59 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("publish_clock", True, "publish /clock from the bag timestamps when the bag "
               "has no /clock of its own"),
     ParamSpec("wait_for_subscribers", 0, "before starting, wait until every data topic has "
-              "this many subscribers", "", (0, 100)),
+              "this many subscribers", "subscribers", (0, 100)),
     ParamSpec("wait_settle_s", 1.0, "after the subscribers matched, wait this long", "s", (0.0, 60.0)),
     ParamSpec("wait_timeout_s", 30.0, "give up waiting for subscribers after this long (exit 1)",
               "s", (0.0, 3600.0)),
-    ParamSpec("timer_period_s", 0.005, "pacing timer period", "s", (0.001, 0.1)),
+    ParamSpec("timer_period_s", 0.005, "pacing timer period (wall time): the messages due are "
+              "published this often", "s", (0.001, 0.1)),
     ParamSpec("topics", [""], "replay only these recorded topics (names as in the bag, "
               "e.g. /encoder/pitch); [''] replays all"),
 )
+
+# rosbag2 writes QoS policies as names (Jazzy) or as rmw enum numbers (older bags).
+_POLICY_NAMES = {
+    "reliability": {1: "reliable", 2: "best_effort"},
+    "durability": {1: "transient_local", 2: "volatile"},
+    "history": {1: "keep_last", 2: "keep_all"},
+}
+
+
+def recorded_qos(bag: Path) -> dict[str, QosSpec]:
+    """Topic -> the first offered QoS profile in the bag's metadata.yaml (where readable)."""
+    meta = bag / "metadata.yaml"
+    if not meta.is_file():
+        return {}
+    try:
+        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+        entries = info["topics_with_message_count"]
+    except (yaml.YAMLError, KeyError, TypeError):
+        return {}
+    out = {}
+    for e in entries:
+        md = e.get("topic_metadata", {})
+        profiles = md.get("offered_qos_profiles") or []
+        if isinstance(profiles, str):  # format version <= 8: a YAML string
+            profiles = yaml.safe_load(profiles) or []
+        spec = _qos_spec(profiles[0]) if profiles else None
+        if spec is not None:
+            out[md.get("name", "")] = spec
+    return out
+
+
+def _qos_spec(profile: dict) -> QosSpec | None:
+    """A QosSpec from one rosbag2 profile dict, or None if a policy is not understood."""
+    try:
+        names = {}
+        for key, table in _POLICY_NAMES.items():
+            v = profile[key]
+            names[key] = table.get(v) if isinstance(v, int) else str(v).lower()
+            if names[key] not in table.values():
+                return None
+        depth = int(profile.get("depth", 0)) or 10  # 0 with keep_all / system default
+        return QosSpec(depth=depth, **names)
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 class PlayerNode(Node):
@@ -68,14 +118,18 @@ class PlayerNode(Node):
             topics = {t: topics[t] for t in chosen}
         self.rate = float(v["rate"])
         self._pubs = {}
+        self.qos = recorded_qos(path)
         for name, msgtype in topics.items():
             pub_name = name if name in GLOBAL_TOPICS else name.lstrip("/")
             qos = CONTROL_QOS if name in GLOBAL_TOPICS else DATA_QOS
+            if name in self.qos:
+                qos = qos_profile(self.qos[name])
             self._pubs[name] = self.create_publisher(resolve_ros_type(msgtype), pub_name, qos)
         self._own_clock = bool(v["publish_clock"]) and "/clock" not in topics
         self._pub_clock = self.create_publisher(Clock, "/clock", CONTROL_QOS) if self._own_clock else None
         self._m_clock = Clock()
-        self._messages = iter_raw(path)
+        # only the replayed topics pace the replay (a topic left out may sit on another axis)
+        self._messages = (m for m in iter_raw(path) if m[0] in self._pubs)
         self._pending = next(self._messages, None)
         self._t0_bag = self._pending[2] if self._pending else 0
         self.published = 0
@@ -126,7 +180,7 @@ class PlayerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     argv = parse_cli(args, "player", __doc__.split("\n\n")[0], SPECS)
-    return guarded_main(lambda: run_node(PlayerNode, argv))
+    return guarded_main(lambda: run_node(PlayerNode, argv, events_executor=True))
 
 
 if __name__ == "__main__":

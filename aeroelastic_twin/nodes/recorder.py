@@ -1,30 +1,40 @@
 """``recorder`` node: writes the twin's topics to a rosbag2 folder (MCAP or SQLite3).
 
-Raw subscriptions (clean CDR bytes, no deserialisation; DESIGN.md) on the EventsExecutor,
-written with :class:`aeroelastic_twin.bags.bagio.BagWriter` (rosbags). Each message is stamped
-with its receive time on the node's clock (ROS time: wall time, or /clock with
-``use_sim_time``), as ``ros2 bag record`` does; the sample time stays in the header.
+Raw subscriptions (clean CDR bytes, no deserialisation; docs/architecture.md) on the EventsExecutor,
+written with :class:`aeroelastic_twin.bags.bagio.BagWriter`, each topic with its offered QoS
+(the interface's) in metadata.yaml, so that ``ros2 bag play`` and our player re-offer it.
+
+Time base (``log_time``): by default the log time of a message stamped with a sample time
+(every sensor topic, the estimate, /clock) is its header stamp, so that the bag's time axis
+is the sample time, whichever clock the session runs on. Other messages (the Float64
+commands; /diagnostics, stamped by each publisher's own clock) get the node clock's time if
+``use_sim_time`` is true (it follows /clock), else the newest sample stamp recorded before
+them: one time base in every case. ``log_time:=receive``
+stamps every message with its receive time on the node clock, as ``ros2 bag record`` does.
 
 Crash safety: every ``flush_period_s`` the pending data is pushed to the file (MCAP: the
-open chunk is closed and written; SQLite3: the transaction is committed), so a recorder
-killed with SIGKILL leaves a bag that ``bagio`` reads up to about the last flush. SIGINT
-and SIGTERM close the bag cleanly (metadata.yaml written). An existing folder is refused.
+open chunk; SQLite3: a commit), so a recorder killed with SIGKILL leaves a bag that
+``bagio`` reads up to about the last flush. SIGINT and SIGTERM close the bag cleanly
+(metadata.yaml written). An existing folder is refused.
+
+/diagnostics: status ``aeroelastic_twin: recorder`` every ``diagnostics_period_s``: messages
+recorded and the queue lag of the pitch stream (:class:`QueueLag`), WARN past ``lag_warn_s``.
 """
 from __future__ import annotations
 
 import time
 from datetime import datetime
-from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
-from aeroelastic_twin.bags.bagio import BagWriter
+from aeroelastic_twin import interface
+from aeroelastic_twin.bags.bagio import BagWriter, header_stamp_ns
+from aeroelastic_twin.errors import ParameterError
+from aeroelastic_twin.interface import ALL_TOPICS
 from aeroelastic_twin.nodes.ros_common import (
-    CLOCK_TOPIC,
+    CONTROL_QOS,
     DATA_SUB_QOS,
-    DIAGNOSTICS_TOPIC,
-    ESTIMATOR_TOPICS,
-    SENSOR_TOPICS,
     ParamSpec,
     declare,
     guarded_main,
@@ -34,45 +44,54 @@ from aeroelastic_twin.nodes.ros_common import (
 )
 
 #: Topics recorded by default: the sensor interface, /clock, estimator outputs, diagnostics
-#: and the tunnel commands.
-DEFAULT_TOPICS: dict[str, str] = {
-    **SENSOR_TOPICS,
-    CLOCK_TOPIC[0]: CLOCK_TOPIC[1],
-    **ESTIMATOR_TOPICS,
-    DIAGNOSTICS_TOPIC[0]: DIAGNOSTICS_TOPIC[1],
-    "tunnel/set_speed": "std_msgs/msg/Float64",
-    "disturbance/pluck": "std_msgs/msg/Float64",
-}
+#: and the tunnel commands (interface.ALL_TOPICS).
+DEFAULT_TOPICS: dict[str, str] = {name: t.type for name, t in ALL_TOPICS.items()}
+#: Topics whose header stamp is a sample time (sensors, the estimate, /clock): logged at
+#: their stamp. The others (commands without a header, /diagnostics, whose publishers stamp
+#: it with their own clocks) are logged on the same axis by ``_unstamped_time``.
+SAMPLE_STAMPED = (*interface.SENSORS, *interface.ESTIMATOR, interface.CLOCK)
 
 SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("output", "", "bag folder to create (refused if it exists); "
               "empty: ./bag_<YYYYmmdd_HHMMSS>"),
-    ParamSpec("storage", "mcap", "storage plugin: mcap or sqlite3"),
+    ParamSpec("storage", "mcap", "storage plugin of the bag (rosbag2 storage_identifier)",
+              choices=("mcap", "sqlite3")),
     ParamSpec("flush_period_s", 1.0, "push pending data to disk this often (bounds the loss "
               "of a SIGKILL)", "s", (0.05, 60.0)),
-    ParamSpec("topics", list(DEFAULT_TOPICS), "topics to record (relative names are "
-              "resolved in the node's namespace); each must be one of the known topics"),
+    ParamSpec("log_time", "header", "log time of stamped messages: their header stamp (one "
+              "time base with the samples) or their receive time on the node clock",
+              choices=("header", "receive")),
+    ParamSpec("topics", list(DEFAULT_TOPICS), "topics to record, each one of the interface's "
+              "(relative names are resolved in the node's namespace)"),
+    ParamSpec("diagnostics_period_s", 1.0, "publish the recorder's status on /diagnostics this "
+              "often (wall time)", "s", (0.05, 60.0)),
+    ParamSpec("lag_warn_s", 0.5, "the status turns WARN when pitch samples reach the recorder "
+              "this much later than the earliest-delivered one did", "s", (0.001, 60.0)),
 )
+#: Name of the recorder's status on /diagnostics.
+DIAG_NAME = "aeroelastic_twin: recorder"
 
 
-def flush_bag(bag: BagWriter) -> None:
-    """Push what ``bag`` holds in memory to its file, so a killed process loses little.
+class QueueLag:
+    """Delivery lag of a stamped stream: arrival (wall) - stamp, relative to its minimum.
 
-    rosbags keeps an MCAP chunk (up to 1 MiB, about 4 s at default rates) in memory and
-    commits SQLite3 only at close; this writes the open chunk / commits the transaction.
-    It reaches into rosbags' storage objects (rosbags 0.11), checked attribute by attribute.
+    The earliest-delivered sample sets the reference, so the figure is how much later than
+    that one a sample reached the recorder (its queue and executor delay), in wall s.
     """
-    writer: Any = getattr(bag, "_writer", None)
-    storage = getattr(writer, "storage", None)
-    if storage is None:
-        return
-    chunk = getattr(storage, "chunk", None)
-    if chunk is not None and hasattr(storage, "close_chunk"):  # MCAP
-        if chunk.bio.tell():
-            storage.close_chunk()
-        storage.bio.flush()
-    elif hasattr(storage, "conn"):  # SQLite3
-        storage.conn.commit()
+
+    def __init__(self) -> None:
+        self.base: float | None = None
+        self.window_s = 0.0
+        self.max_s = 0.0
+
+    def saw(self, stamp_ns: int) -> None:
+        d = time.monotonic() - stamp_ns * 1e-9
+        if self.base is None or d < self.base:
+            self.base = d
+        lag = d - self.base
+        if lag > self.window_s:
+            self.window_s = lag
+            self.max_s = max(self.max_s, lag)
 
 
 class RecorderNode(Node):
@@ -85,38 +104,89 @@ class RecorderNode(Node):
         topics = [str(t) for t in v["topics"]]
         unknown = [t for t in topics if t not in DEFAULT_TOPICS]
         if unknown:
-            from aeroelastic_twin.errors import ParameterError
-            raise ParameterError(f"topics: {unknown} are not known topics; known: {list(DEFAULT_TOPICS)}.")
+            raise ParameterError(f"parameter topics = {unknown}: not known topics; each must be "
+                                 f"one of {list(DEFAULT_TOPICS)}.")
         self.bag = BagWriter(output, storage=str(v["storage"]))
         self.bag.open()
         self.counts: dict[str, int] = {}
         self._closed = False
-        now = self.get_clock().now
+        self._header_time = v["log_time"] == "header"
+        self._newest = [-1]  # newest header stamp written (ns), shared by the callbacks
+        self.lag = QueueLag()
+        self._lag_warn_s = float(v["lag_warn_s"])
+        self._pub_diag = self.create_publisher(DiagnosticArray, interface.DIAGNOSTICS, CONTROL_QOS)
         for rel in topics:
             msgtype = DEFAULT_TOPICS[rel]
-            sub_name = rel
-            self.create_subscription(resolve_ros_type(msgtype), sub_name, self._writer_for(rel, msgtype, now),
+            self.create_subscription(resolve_ros_type(msgtype), rel, self._writer_for(rel, msgtype),
                                      DATA_SUB_QOS, raw=True)
-        self._t_last_flush = time.monotonic()
         self.create_timer(float(v["flush_period_s"]), self._flush)
-        self.get_logger().info(f"recording {len(topics)} topics to {output} ({v['storage']})")
+        self.create_timer(float(v["diagnostics_period_s"]), self._publish_diagnostics)
+        self.get_logger().info(f"recording {len(topics)} topics to {output} ({v['storage']}, "
+                               f"log time = {v['log_time']})")
 
-    def _writer_for(self, rel: str, msgtype: str, now):
+    def _writer_for(self, rel: str, msgtype: str):
         # Full name in the bag = the name this subscription resolved to (namespace pushed).
         full = self.resolve_topic_name(rel)
-        self.bag.add_topic(full, msgtype)
+        self.bag.add_topic(full, msgtype, ALL_TOPICS[rel].qos)
         self.counts[full] = 0
         write = self.bag.write_raw
         counts = self.counts
+        if rel == interface.PITCH:  # the densest stream measures the queue lag
+            raw_write, saw = write, self.lag.saw
 
-        def on_message(data: bytes) -> None:
-            write(full, now().nanoseconds, data)
-            counts[full] += 1
+            def write(name: str, t_ns: int, data: bytes) -> None:
+                saw(header_stamp_ns(data))
+                raw_write(name, t_ns, data)
+        if not self._header_time:
+            now = self.get_clock().now
+
+            def on_message(data: bytes) -> None:
+                write(full, now().nanoseconds, data)
+                counts[full] += 1
+        elif rel not in SAMPLE_STAMPED:
+            def on_message(data: bytes) -> None:
+                write(full, self._unstamped_time(), data)
+                counts[full] += 1
+        else:
+            newest = self._newest
+
+            def on_message(data: bytes) -> None:
+                t = header_stamp_ns(data)
+                write(full, t, data)
+                counts[full] += 1
+                if t > newest[0]:
+                    newest[0] = t
         return on_message
+
+    def _unstamped_time(self) -> int:
+        """Log time (ns) of a message without a header in 'header' mode: the node clock with
+        use_sim_time (it follows /clock), else the newest stamp recorded so far, so that
+        the bag keeps one time base (the node clock before any stamped message)."""
+        if self.get_parameter("use_sim_time").value or self._newest[0] < 0:
+            return self.get_clock().now().nanoseconds
+        return self._newest[0]
+
+    def _publish_diagnostics(self) -> None:
+        lag = self.lag
+        late = lag.window_s > self._lag_warn_s
+        level = DiagnosticStatus.WARN if late else DiagnosticStatus.OK
+        message = (f"late: pitch samples reach the recorder {lag.window_s:.2f} s late" if late
+                   else "recording")
+        values = {"messages_recorded": str(sum(self.counts.values())),
+                  "queue_lag_ms": repr(lag.window_s * 1e3), "queue_lag_max_ms": repr(lag.max_s * 1e3),
+                  "bag": str(self.bag.path)}
+        st = DiagnosticStatus(level=level, name=DIAG_NAME, hardware_id=interface.HARDWARE_ID, message=message,
+                              values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        msg = DiagnosticArray(status=[st])
+        t = self._unstamped_time()  # on the bag's time axis, since the bag records it too
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t, 1_000_000_000)
+        msg.header.frame_id = interface.FRAME_ID
+        self._pub_diag.publish(msg)
+        lag.window_s = 0.0
 
     def _flush(self) -> None:
         if not self._closed:
-            flush_bag(self.bag)
+            self.bag.flush()
 
     def close(self) -> None:
         if self._closed:

@@ -2,25 +2,31 @@
 
 Headless by default: writes a .rrd file (``output``). ``connect_url`` streams to a viewer
 instead (e.g. rerun+http://127.0.0.1:9876/proxy); ``serve`` hosts a gRPC server on
-``serve_address`` (default 127.0.0.1; rerun_io explains why the rerun executable is used).
-Samples are buffered and logged with send_columns every ``flush_period_s``; the phase
-portrait (last second of pitch, every ``phase_decimation``-th sample) is logged at each
-flush and the model's eigenvalues whenever the airspeed changes by ``eigen_speed_step_mps``.
+``serve_address`` (default 127.0.0.1; rerun_io explains why the rerun executable is used);
+the server ends with the node, and a taken port is an error naming it.
+Samples are buffered and logged with send_columns, one chunk per entity at least every
+``flush_period_s`` (default: 0.5 s when streaming, 30 s into a file, so that a file holds
+large chunks); the phase portrait (last second of pitch, every ``phase_decimation``-th
+sample) is logged every 0.5 s and the model's eigenvalues whenever the airspeed changes by
+``eigen_speed_step_mps``. The estimate is read from ``estimator/estimate`` by
+``interface.estimate_from_message``.
 Entities: rerun_io.SCALARS, EIGENVALUES, PHASE_PORTRAIT (docs/interfaces.md).
 """
 from __future__ import annotations
 
 from collections import deque
+from pathlib import Path
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float64MultiArray
 
+from aeroelastic_twin import interface
+from aeroelastic_twin.interface import ACCEL, ESTIMATE, PITCH, PLUNGE, SPEED
 from aeroelastic_twin.nodes.ros_common import (
     DATA_SUB_QOS,
-    ESTIMATE_LAYOUT,
     ParamSpec,
     declare,
     guarded_main,
@@ -40,16 +46,17 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("serve", False, "host a gRPC server for viewers instead of a file"),
     ParamSpec("serve_address", "127.0.0.1", "address the server binds (0.0.0.0 only if you "
               "mean every interface)"),
-    ParamSpec("serve_port", 9876, "gRPC port of the server", "", (1, 65535)),
-    ParamSpec("rig_config", "abdelkefi2013.yaml", "rig model for the eigenvalue view"),
-    ParamSpec("flush_period_s", 0.5, "log buffered samples this often", "s", (0.01, 10.0)),
-    ParamSpec("phase_decimation", 10, "phase portrait: every n-th encoder sample", "", (1, 1000)),
+    ParamSpec("serve_port", 9876, "TCP port of the gRPC server (refused if taken)", "1", (1, 65535)),
+    ParamSpec("rig_config", "abdelkefi2013.yaml", "rig model for the eigenvalue view: a path or a "
+              "file name in config/; empty: no eigenvalues"),
+    ParamSpec("flush_period_s", 0.0, "log each entity's buffered samples at least this often "
+              "(wall time); 0: 0.5 s when streaming, 30 s into a file", "s", (0.0, 3600.0)),
+    ParamSpec("phase_decimation", 10, "phase portrait: every n-th encoder sample", "1", (1, 1000)),
     ParamSpec("eigen_speed_step_mps", 0.05, "log eigenvalues when U moved this much", "m/s",
               (0.0, 100.0)),
 )
 
-_IDX = {name: i for i, (name, _) in enumerate(ESTIMATE_LAYOUT)}
-#: estimator/state fields -> entity
+#: Estimate fields -> entity
 _ESTIMATE_ENTITIES = {
     "flutter_margin": "estimator/flutter_margin",
     "predicted_flutter_speed_mps": "estimator/flutter_speed/predicted",
@@ -67,16 +74,18 @@ class RerunLoggerNode(Node):
     def __init__(self) -> None:
         super().__init__("rerun_logger")
         v = declare(self, SPECS)
-        from pathlib import Path
         out = None
         if not v["connect_url"] and not v["serve"]:
             out = Path(v["output"])
             if out.exists():
                 raise FileExistsError(f"output {out} exists already; not writing over it")
+        latency = float(v["flush_period_s"]) or (30.0 if out is not None else 0.5)
+        self._closed = True  # until the recording is open: close() has nothing to do
         self.rec, self._server = rerun_io.open_recording(
-            out, connect_url=v["connect_url"],
-            serve_address=v["serve_address"] if v["serve"] else "", serve_port=int(v["serve_port"]))
-        self.batch = rerun_io.ColumnBatcher(self.rec)
+            out, connect_url=v["connect_url"], serve_address=v["serve_address"] if v["serve"] else "",
+            serve_port=int(v["serve_port"]), latency_s=latency)
+        self._closed = False
+        self.batch = rerun_io.ColumnBatcher(self.rec, max_latency_s=latency)
         self.model = AeroelasticModel(load_parameters(v["rig_config"])) if v["rig_config"] else None
         self._phase = deque(maxlen=max(1, int(1000 / int(v["phase_decimation"]))))
         self._phase_n = 0
@@ -84,15 +93,25 @@ class RerunLoggerNode(Node):
         self._eig_step = float(v["eigen_speed_step_mps"])
         self._eig_U: float | None = None
         self._last_t = 0.0
+        self.rejected = 0  # malformed messages dropped
         self.points_frames = {rerun_io.EIGENVALUES: 0, rerun_io.PHASE_PORTRAIT: 0}
-        self.create_subscription(JointState, "encoder/pitch", self._on_pitch, DATA_SUB_QOS)
-        self.create_subscription(JointState, "plunge", self._on_plunge, DATA_SUB_QOS)
-        self.create_subscription(Imu, "accelerometer/plunge", self._on_accel, DATA_SUB_QOS)
-        self.create_subscription(TwistStamped, "tunnel/airspeed", self._on_speed, DATA_SUB_QOS)
-        self.create_subscription(Float64MultiArray, "estimator/state", self._on_estimate, DATA_SUB_QOS)
-        self.create_timer(float(v["flush_period_s"]), self._flush)
-        self._closed = False
+        for msg_type, topic, callback in ((JointState, PITCH, self._on_pitch),
+                                          (JointState, PLUNGE, self._on_plunge),
+                                          (Imu, ACCEL, self._on_accel),
+                                          (TwistStamped, SPEED, self._on_speed),
+                                          (DiagnosticArray, ESTIMATE, self._on_estimate)):
+            self.create_subscription(msg_type, topic, self._guard(callback), DATA_SUB_QOS)
+        self.create_timer(0.5, self._flush)
         self.get_logger().info(f"logging to {out or v['connect_url'] or v['serve_address']}")
+
+    def _guard(self, callback):
+        """A malformed message from any peer is counted and dropped, never fatal."""
+        def guarded(msg) -> None:
+            try:
+                callback(msg)
+            except (IndexError, TypeError, ValueError, AttributeError):
+                self.rejected += 1
+        return guarded
 
     def _on_pitch(self, m: JointState) -> None:
         t = stamp_ns(m.header.stamp) * 1e-9
@@ -112,26 +131,24 @@ class RerunLoggerNode(Node):
         t = stamp_ns(m.header.stamp) * 1e-9
         U = m.twist.linear.x
         self.batch.add("sensors/airspeed", t, U)
-        if self.model is not None and (self._eig_U is None or abs(U - self._eig_U) >= self._eig_step):
+        if (self.model is not None and np.isfinite(U)
+                and (self._eig_U is None or abs(U - self._eig_U) >= self._eig_step)):
             self._eig_U = U
             lam = eigenvalues(self.model, U)
             rerun_io.log_points(self.rec, rerun_io.EIGENVALUES, t, np.column_stack([lam.real, lam.imag]))
             self.points_frames[rerun_io.EIGENVALUES] += 1
 
-    def _on_estimate(self, m: Float64MultiArray) -> None:
-        d = m.data
-        if len(d) < len(ESTIMATE_LAYOUT):
-            return
-        t = d[_IDX["stamp_s"]]
+    def _on_estimate(self, m: DiagnosticArray) -> None:
+        e = interface.estimate_from_message(m)
         for name, entity in _ESTIMATE_ENTITIES.items():
-            x = d[_IDX[name]]
+            x = float(getattr(e, name))
             if np.isfinite(x):
-                self.batch.add(entity, t, x)
+                self.batch.add(entity, e.stamp_s, x)
 
-    def _flush(self) -> None:
+    def _flush(self, force: bool = False) -> None:
         if self._closed:
             return
-        self.batch.flush()
+        self.batch.flush(force)
         if self._phase:
             rerun_io.log_points(self.rec, rerun_io.PHASE_PORTRAIT, self._last_t, np.array(self._phase))
             self.points_frames[rerun_io.PHASE_PORTRAIT] += 1
@@ -139,15 +156,16 @@ class RerunLoggerNode(Node):
     def close(self) -> None:
         if self._closed:
             return
-        self._flush()
-        self._closed = True
-        self.rec.flush()
-        self.rec.disconnect()
-        if self._server is not None:
-            self._server.terminate()
-            self._server.wait(timeout=5)
+        try:
+            self._flush(force=True)
+            self.rec.flush()
+            self.rec.disconnect()
+        finally:
+            self._closed = True
+            rerun_io.stop_server(self._server)
         rows = ", ".join(f"{k}: {n}" for k, n in self.batch.rows.items())
-        print(f"[rerun_logger] closed: rows {rows}", flush=True)
+        print(f"[rerun_logger] closed: {self.batch.chunks} scalar chunks, rows {rows}, "
+              f"{self.rejected} malformed messages dropped", flush=True)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -2,19 +2,24 @@
 
 Edge module (imports rclpy); the core never imports it.
 
-- QoS: every data topic is RELIABLE / KEEP_LAST / VOLATILE with a deep queue, so that a
-  recorder loses nothing at default rates; a best-effort subscriber (e.g. a viewer using
-  the sensor-data profile) still receives from these publishers.
+- QoS and topics are plain data in :mod:`aeroelastic_twin.interface`; :func:`qos_profile`
+  gives the rclpy profiles.
 - Stamps are integer nanoseconds computed from the step counter: sample k at rate r Hz
   is at exactly round(k * 1e9 / r) ns.
-- Parameters are declared from :class:`ParamSpec` tables with descriptors and ranges.
-- :func:`run_node` spins a node until SIGINT or SIGTERM (rclpy installs handlers for
-  both) and always calls the node's ``close()`` then ``rclpy.try_shutdown()``.
+- Parameters are declared from :class:`ParamSpec` tables (description, unit, range); a
+  value of the wrong type or out of range stops the node with one line naming the
+  parameter, the value, the allowed range and the unit.
+- :func:`run_node` spins a node until SIGINT or SIGTERM with its own signal handlers, then
+  calls the node's ``close()``, destroys it and shuts rclpy down, in that order: exit 0.
 """
 from __future__ import annotations
 
 import argparse
+import math
+import signal
 import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
@@ -23,53 +28,36 @@ from typing import Any
 import rclpy
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
-#: Sensor and estimator topics: reliable with a queue of 2 s of encoder samples, so a
-#: subscriber that stalls for a moment does not lose samples.
-DATA_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                      depth=2000, durability=DurabilityPolicy.VOLATILE)
-#: Subscriptions to DATA_QOS topics: a deeper queue (10 s of encoder samples), so that a
-#: subscriber busy for a while (an estimator update, a replay faster than real time) loses
-#: nothing: a reliable reader with KEEP_LAST drops its oldest unread samples when full.
-DATA_SUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                          depth=10000, durability=DurabilityPolicy.VOLATILE)
-#: Commands (set speed, pluck), /diagnostics and /clock.
-CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                         depth=10, durability=DurabilityPolicy.VOLATILE)
+from aeroelastic_twin import interface
+from aeroelastic_twin.errors import ParameterError
+from aeroelastic_twin.interface import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, ESTIMATOR_TOPICS, SENSOR_TOPICS  # noqa: F401
 
-#: The fixed sensor interface (DESIGN.md): relative topic -> ROS type name.
-SENSOR_TOPICS: dict[str, str] = {
-    "encoder/pitch": "sensor_msgs/msg/JointState",
-    "accelerometer/plunge": "sensor_msgs/msg/Imu",
-    "plunge": "sensor_msgs/msg/JointState",
-    "tunnel/airspeed": "geometry_msgs/msg/TwistStamped",
-}
-#: Estimator outputs (docs/interfaces.md).
-ESTIMATOR_TOPICS: dict[str, str] = {
-    "estimator/flutter_margin": "std_msgs/msg/Float64",
-    "estimator/predicted_flutter_speed": "std_msgs/msg/Float64",
-    "estimator/state": "std_msgs/msg/Float64MultiArray",
-}
-DIAGNOSTICS_TOPIC = ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")
-CLOCK_TOPIC = ("/clock", "rosgraph_msgs/msg/Clock")
+_RELIABILITY = {interface.RELIABLE: ReliabilityPolicy.RELIABLE,
+                interface.BEST_EFFORT: ReliabilityPolicy.BEST_EFFORT}
+_HISTORY = {interface.KEEP_LAST: HistoryPolicy.KEEP_LAST, interface.KEEP_ALL: HistoryPolicy.KEEP_ALL}
+_DURABILITY = {interface.VOLATILE: DurabilityPolicy.VOLATILE,
+               interface.TRANSIENT_LOCAL: DurabilityPolicy.TRANSIENT_LOCAL}
 
-#: Layout of ``estimator/state`` (Float64MultiArray data[i]); docs/interfaces.md.
-ESTIMATE_LAYOUT: tuple[tuple[str, str], ...] = (
-    ("stamp_s", "s"), ("speed_mps", "m/s"),
-    ("frequency_1_hz", "Hz"), ("frequency_2_hz", "Hz"),
-    ("damping_ratio_1", "1"), ("damping_ratio_2", "1"),
-    ("damping_std_1", "1"), ("damping_std_2", "1"),
-    ("flutter_margin", "1"), ("predicted_flutter_speed_mps", "m/s"),
-    ("predicted_flutter_speed_low_mps", "m/s"), ("predicted_flutter_speed_high_mps", "m/s"),
-    ("model_flutter_speed_mps", "m/s"),
-    ("lco_predicted_pitch_amplitude_rad", "rad"), ("lco_predicted_plunge_amplitude_m", "m"),
-    ("lco_measured_pitch_amplitude_rad", "rad"), ("lco_measured_plunge_amplitude_m", "m"),
-    ("lco_onset", "1 if onset detected else 0"), ("level", "0 OK, 1 WARN, 2 ERROR"),
-)
+
+def qos_profile(spec: interface.QosSpec) -> QoSProfile:
+    """The rclpy QoSProfile of a plain-data QoS of :mod:`aeroelastic_twin.interface`.
+
+    The topic table names above are re-exported from interface for the nodes."""
+    return QoSProfile(reliability=_RELIABILITY[spec.reliability], history=_HISTORY[spec.history],
+                      depth=spec.depth, durability=_DURABILITY[spec.durability])
+
+
+#: rclpy forms of interface.DATA_QOS, DATA_SUB_QOS and CONTROL_QOS (see there why).
+DATA_QOS = qos_profile(interface.DATA_QOS)
+DATA_SUB_QOS = qos_profile(interface.DATA_SUB_QOS)
+CONTROL_QOS = qos_profile(interface.CONTROL_QOS)
 
 
 def resolve_ros_type(name: str) -> type:
@@ -112,7 +100,9 @@ def stamp_ns(t: Time) -> int:
 class ParamSpec:
     """One ROS parameter: name, default (its type is the parameter's), doc, unit, range.
 
-    ``limits`` = (low, high) is enforced by rclpy (floating_point_range or integer_range).
+    ``limits`` = (low, high): for a number, enforced by rclpy (floating_point_range or
+    integer_range) and checked at start-up by :func:`declare`; for a list of numbers, the
+    range of each item (checked by :func:`declare`). ``choices``: the allowed strings.
     ``read_only`` parameters can only be set at start-up (params file, --ros-args -p).
     """
 
@@ -122,33 +112,88 @@ class ParamSpec:
     unit: str = ""
     limits: tuple[float, float] | None = None
     read_only: bool = True
+    choices: tuple[str, ...] = ()
+
+    @property
+    def is_list(self) -> bool:
+        return isinstance(self.default, list)
+
+    def range_text(self) -> str:
+        """The allowed values in words, with the unit: 'in [0.05, 20] s', "one of 'mcap', 'sqlite3'"."""
+        unit = " (dimensionless)" if self.unit == "1" else (f" {self.unit}" if self.unit else "")
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.limits is None:
+            return "any value" + unit
+        lo, hi = self.limits
+        return f"{'each ' if self.is_list else ''}in [{lo:g}, {hi:g}]{unit}"
 
     def descriptor(self) -> ParameterDescriptor:
         text = self.description + (f" ({self.unit})" if self.unit else "")
-        d = ParameterDescriptor(description=text, read_only=self.read_only)
-        if self.limits is not None:
+        d = ParameterDescriptor(description=text, read_only=self.read_only,
+                                additional_constraints=self.range_text())
+        if self.limits is not None and not self.is_list and not isinstance(self.default, bool):
             lo, hi = self.limits
-            if isinstance(self.default, bool):
-                pass
-            elif isinstance(self.default, int):
+            if isinstance(self.default, int):
                 d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
             else:
                 d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
         return d
 
+    def check(self, value: Any) -> None:
+        """Raise ParameterError (one line: name, value, allowed range, unit) if ``value`` is out."""
+        if self.choices and value not in self.choices:
+            raise ParameterError(f"parameter {self.name} = {value!r}: must be {self.range_text()}.")
+        if self.limits is None or isinstance(self.default, (bool, str)):
+            return
+        lo, hi = self.limits
+        items = value if self.is_list else [value]
+        for x in items:
+            if isinstance(x, (int, float)) and not (math.isfinite(x) and lo <= x <= hi):
+                raise ParameterError(f"parameter {self.name} = {value!r}: must be "
+                                     f"{self.range_text()}.")
+
+
+def _type_name(default: Any) -> str:
+    if isinstance(default, bool):
+        return "a boolean (true or false)"
+    if isinstance(default, int):
+        return "an integer (e.g. 3)"
+    if isinstance(default, float):
+        return "a floating-point number (e.g. 1.0, with the decimal point)"
+    if isinstance(default, str):
+        return "a string"
+    return "a list of floating-point numbers (e.g. [8.0, 9.0])"
+
 
 def declare(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
-    """Declare ``specs`` on ``node``; return their current values by name."""
+    """Declare ``specs`` on ``node``; return their current values by name.
+
+    Raises ParameterError with one line (name, value, allowed range and unit) for a value
+    of the wrong type or out of range, instead of rclpy's traceback.
+    """
     out: dict[str, Any] = {}
     for s in specs:
-        if isinstance(s.default, list) and not s.default:
-            # An empty list has no element type: declare as a typed, unset double array.
-            p = node.declare_parameter(s.name, Parameter.Type.DOUBLE_ARRAY, s.descriptor())
-            out[s.name] = list(p.value) if p.value is not None else []
-        else:
-            p = node.declare_parameter(s.name, s.default, s.descriptor())
-            v = p.value
-            out[s.name] = list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v
+        given = getattr(node, "_parameter_overrides", {}).get(s.name)
+        given_text = repr(given.value) if given is not None else "?"
+        try:
+            if s.is_list and not s.default:
+                # An empty list has no element type: declare as a typed, unset double array.
+                p = node.declare_parameter(s.name, Parameter.Type.DOUBLE_ARRAY, s.descriptor())
+            else:
+                p = node.declare_parameter(s.name, s.default, s.descriptor())
+        except InvalidParameterTypeException:
+            raise ParameterError(f"parameter {s.name} = {given_text}: expected "
+                                 f"{_type_name(s.default)}, {s.range_text()}.") from None
+        except InvalidParameterValueException:
+            raise ParameterError(f"parameter {s.name} = {given_text}: must be "
+                                 f"{s.range_text()}.") from None
+        v = p.value
+        if v is None:
+            v = []
+        v = list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v
+        s.check(v)
+        out[s.name] = v
     return out
 
 
@@ -164,10 +209,9 @@ def parameter_help(specs: Sequence[ParamSpec]) -> str:
     """Text listing the parameters, for ``--help``."""
     lines = ["ROS parameters (set with --ros-args -p name:=value or --params-file FILE):"]
     for s in specs:
-        rng = f" [{s.limits[0]}, {s.limits[1]}]" if s.limits else ""
         unit = f" {s.unit}" if s.unit else ""
         ro = "" if s.read_only else " (settable at run time)"
-        lines.append(f"  {s.name} = {s.default!r}{unit}{rng}{ro}: {s.description}")
+        lines.append(f"  {s.name} = {s.default!r}{unit}, {s.range_text()}{ro}: {s.description}")
     return "\n".join(lines)
 
 
@@ -185,16 +229,61 @@ def parse_cli(args: Sequence[str] | None, prog: str, description: str,
     return argv
 
 
+class StopFlag:
+    """Set by SIGINT or SIGTERM (our handlers); the spin loop polls it."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal: int | None = None
+
+    def install(self) -> dict[int, Any]:
+        """Install handlers for SIGINT and SIGTERM; return the previous ones."""
+        def handler(signum, _frame):
+            self.signal = signum
+            self.event.set()
+        return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def is_set(self) -> bool:
+        return self.event.is_set()
+
+
+def _spin(node: Node, executor: Any, stop: StopFlag) -> None:
+    """spin_once until a signal, the node's ``finished`` future, or rclpy shutdown.
+
+    A node with a ``pace()`` method is called whenever it is due: pace() does its work and
+    returns the wall seconds until it wants to run again (the simulator's sample clock).
+    """
+    finished = getattr(node, "finished", None)
+    pace = getattr(node, "pace", None)
+    wake = time.monotonic()
+    while not stop.is_set() and rclpy.ok() and not (finished is not None and finished.done()):
+        timeout = 0.1
+        if pace is not None:
+            now = time.monotonic()
+            if now >= wake:
+                wake = now + max(0.0, float(pace()))
+            timeout = min(timeout, max(0.0, wake - time.monotonic()))
+        executor.spin_once(timeout_sec=timeout)
+
+
 def run_node(make_node: Callable[[], Node], args: Sequence[str] | None, *,
              events_executor: bool = False) -> int:
     """Create a node, spin it until SIGINT/SIGTERM or it finishes, then close cleanly.
 
     The node may define ``close()`` (called once, before the node is destroyed, also after
-    a signal: e.g. a recorder closes its bag there) and a ``finished`` attribute, an
-    ``rclpy.task.Future`` whose completion stops spinning (e.g. a simulator at the end of
-    its run). Returns the exit code: 0, or the node's ``exit_code`` attribute.
+    a signal: e.g. a recorder closes its bag there), a ``finished`` attribute (an
+    ``rclpy.task.Future`` whose completion stops spinning, e.g. a simulator at the end of its
+    run) and ``pace()`` (see :func:`_spin`). Returns the exit code: 0 (also after a signal),
+    or the node's ``exit_code`` attribute.
+
+    rclpy's own signal handlers are off: they shut the context down at once, while a
+    callback may still be publishing ("publisher's context is invalid"). Ours only set a
+    flag; the context is shut down last, after close() and destroy_node().
     """
-    rclpy.init(args=list(args) if args is not None else None)
+    stop = StopFlag()
+    previous = stop.install()
+    rclpy.init(args=list(args) if args is not None else None,
+               signal_handler_options=SignalHandlerOptions.NO)
     node: Node | None = None
     try:
         node = make_node()
@@ -204,29 +293,29 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None, *,
         else:
             executor = SingleThreadedExecutor()
         executor.add_node(node)
-        finished = getattr(node, "finished", None)
         try:
-            # spin_once in a loop, not spin(): EventsExecutor.spin() of Jazzy's rclpy 7.1
-            # ignores SIGINT/SIGTERM (measured here), spin_once returns to Python.
-            while rclpy.ok() and not (finished is not None and finished.done()):
-                executor.spin_once(timeout_sec=0.1)
+            _spin(node, executor, stop)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         return int(getattr(node, "exit_code", 0))
     finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            try:
-                if close is not None:
-                    close()
-            finally:
-                node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            if node is not None:
+                close = getattr(node, "close", None)
+                try:
+                    if close is not None:
+                        close()
+                finally:
+                    node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+            for s, h in previous.items():
+                signal.signal(s, h)
 
 
 def guarded_main(fn: Callable[[], int]) -> int:
     """Run a node main body; turn a start-up error into one line on stderr, exit code 1."""
-    from aeroelastic_twin.errors import ConfigFileError, DataError, ParameterError, SolverError
+    from aeroelastic_twin.errors import ConfigFileError, DataError, SolverError
 
     try:
         return fn()

@@ -20,10 +20,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import lu_factor, lu_solve
 
-from aeroelastic_twin.errors import SolverError
+from aeroelastic_twin.errors import ParameterError, SolverError
 from aeroelastic_twin.nonlinear.integrate import expm_small
-from aeroelastic_twin.nonlinear.normal_form import hopf_normal_form
+from aeroelastic_twin.nonlinear.normal_form import NormalForm, hopf_normal_form
 from aeroelastic_twin.physics.model import ALPHA, ALPHA_DOT, AeroelasticModel, H
+from aeroelastic_twin.progress import progress
 
 DEFAULT_HARMONICS = 10
 
@@ -31,7 +32,9 @@ DEFAULT_HARMONICS = 10
 @dataclass(frozen=True)
 class BranchPoint:
     """One LCO on a branch: speed (m/s), amplitudes (half peak-to-peak), means, RMS,
-    frequency (Hz), stability and the largest non-trivial Floquet multiplier modulus."""
+    frequency (Hz), stability and the largest non-trivial Floquet multiplier modulus.
+    ``response`` is 'lco' on a continued branch ('hopf' at its first point); a sweep point may also be 'decaying',
+    'rest' or 'growing' (sweep.py): then it is not an LCO."""
 
     speed_mps: float
     plunge_amplitude_m: float
@@ -43,6 +46,7 @@ class BranchPoint:
     plunge_mean_m: float = 0.0
     pitch_mean_rad: float = 0.0
     floquet_max: float = float("nan")
+    response: str = "lco"
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -100,7 +104,7 @@ class HarmonicBalance:
     def __init__(self, model: AeroelasticModel, harmonics: int = DEFAULT_HARMONICS,
                  samples: int | None = None):
         if not (isinstance(harmonics, int) and 1 <= harmonics <= 64):
-            raise ValueError(f"harmonics = {harmonics!r} must be an integer from 1 to 64.")
+            raise ParameterError(f"harmonics = {harmonics!r}: need an integer from 1 to 64.")
         self.model = model
         self.H = harmonics
         self.n = model.n_states
@@ -312,7 +316,7 @@ def periodic_orbit(model: AeroelasticModel, speed_mps: float, guess: Branch | np
     else:
         X0, w0 = np.asarray(guess, dtype=float), frequency_rad_s
         if w0 is None:
-            raise ValueError("frequency_rad_s is needed with a coefficient guess.")
+            raise ParameterError("frequency_rad_s (rad/s) is needed with a coefficient guess.")
     y = _solve_at_speed(hb, X0, w0, speed_mps, "periodic-orbit solve")
     K, n = hb.K, hb.n
     return hb.describe(y[:K * n].reshape(K, n), y[-2], y[-1])
@@ -322,6 +326,11 @@ def continue_lco(model: AeroelasticModel, speed_range: tuple[float, float] | Non
                  points: int = 100, harmonics: int = DEFAULT_HARMONICS, step: float | None = None,
                  max_pitch_amplitude: float = 0.5, progress_bar: bool = False) -> Branch:
     """Continue the LCO branch born at the Hopf (flutter) point.
+
+    Pseudo-arclength continuation of the harmonic-balance orbits [X, w, U]: a predictor
+    along the branch tangent, a Newton corrector on the plane normal to it, the step
+    adapted to the corrector's effort; folds are where the tangent's speed component
+    changes sign.
 
     Parameters
     ----------
@@ -337,99 +346,125 @@ def continue_lco(model: AeroelasticModel, speed_range: tuple[float, float] | Non
     SolverError naming the speed and amplitude where continuation could not proceed.
     """
     if not (isinstance(points, int) and points >= 3):
-        raise ValueError(f"points = {points!r} must be an integer >= 3.")
+        raise ParameterError(f"points = {points!r}: need an integer >= 3.")
     nf = hopf_normal_form(model)
     U_f = nf.flutter_speed_mps
-    lo, hi = speed_range if speed_range is not None else (0.5 * U_f, 1.6 * U_f)
-    if not (0 <= lo < hi):
-        raise ValueError(f"speed_range = ({lo}, {hi}) m/s must satisfy 0 <= lo < hi.")
-    if not lo <= U_f <= hi:
-        raise SolverError(f"the Hopf speed {U_f:.4g} m/s lies outside the speed range [{lo}, {hi}] m/s.")
+    lo, hi = _continuation_range(speed_range, U_f)
     hb = HarmonicBalance(model, harmonics)
     K, n = hb.K, hb.n
-    # scaling of the unknowns for the arclength metric
-    q = nf.q / abs(nf.q[ALPHA])
-    a_ref = 0.1
-    sx = np.tile(np.maximum(np.abs(q), 1e-6) * a_ref, K)
-    scale = np.concatenate([sx, [nf.omega], [hi - lo]])
+    scale = _arclength_scale(nf, K, hi - lo)
     ds = step if step is not None else 2.0 / points
     ds_max, ds_min = 2 * ds, ds * 1e-4
 
-    # first point: normal form a little way along the branch
-    side = 1.0 if nf.criticality == "supercritical" else -1.0
-    U1 = U_f * (1 + side * 0.002)
-    Zw = nf.waveform(U1)
-    X1 = hb.from_waveform(Zw)
-    w1 = 2 * np.pi * nf.predict([U1])[0].frequency_hz
-    y = _solve_at_speed(hb, X1, w1, U1, "continuation start near the Hopf point")
-
+    y = _start_near_hopf(nf, hb)
     hopf = BranchPoint(U_f, 0.0, 0.0, nf.flutter_frequency_hz, nf.criticality == "supercritical",
-                       floquet_max=1.0)
+                       floquet_max=1.0, response="hopf")
     pts = [hopf, hb.describe(y[:K * n].reshape(K, n), y[-2], y[-1])]
     coeffs, freqs = [y[:K * n].reshape(K, n).copy()], [y[-2]]
-    # initial tangent: from the Hopf point to the first solution
-    y_h = np.concatenate([np.zeros(K * n), [nf.omega, U_f]])
-    tan = (y - y_h) / scale
-    tan /= np.linalg.norm(tan)
+    # initial direction: from the Hopf point (zero amplitude) to the first orbit
+    y_hopf = np.concatenate([np.zeros(K * n), [nf.omega, U_f]])
+    tan = (y - y_hopf) / scale
+    tan = _tangent(hb, scale, y, tan / np.linalg.norm(tan))
     folds: list[float] = []
-    from aeroelastic_twin.progress import progress
-    bar = progress(range(points - 2), "continuation", enabled=progress_bar or None)
-    rhs = np.zeros(K * n + 2)
-    rhs[-1] = 1.0
-
-    def tangent(yv: np.ndarray, previous: np.ndarray) -> np.ndarray:
-        # null vector of the scaled Jacobian, continuing the previous direction
-        _, J = hb.residual(yv)
-        A = np.vstack([J * scale[None, :], previous[None, :]])
-        try:
-            t = _solve(A, rhs)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise SolverError(f"continuation stopped at U = {yv[-1]:.4g} m/s: singular tangent "
-                              "system (branch point or lost convergence).") from exc
-        t /= np.linalg.norm(t)
-        return t if t @ previous >= 0 else -t
-
-    tan = tangent(y, tan)
-    for _ in bar:
-        while True:
-            y_pred = y + ds * tan * scale
-            y_prev = y.copy()
-
-            def arclength(yv, y_prev=y_prev, tan=tan):
-                return float(((yv - y_prev) / scale) @ tan - ds), tan / scale
-            try:
-                y_new, its = _newton(hb, y_pred, arclength, 1e-9, 10)
-                break
-            except ValueError as exc:
-                ds *= 0.5
-                if ds < ds_min:
-                    p = pts[-1]
-                    raise SolverError(
-                        f"continuation stopped at U = {p.speed_mps:.4g} m/s (pitch amplitude "
-                        f"{p.pitch_amplitude_rad:.3g} rad): Newton failed even with step {ds:.2g} ({exc})."
-                    ) from exc
-        dU_old = tan[-1]
-        y = y_new
+    for _ in progress(range(points - 2), "continuation", enabled=progress_bar or None):
+        y, iterations, ds = _arclength_step(hb, y, tan, scale, ds, ds_min, pts[-1])
         pt = hb.describe(y[:K * n].reshape(K, n), y[-2], y[-1])
         pts.append(pt)
         coeffs.append(y[:K * n].reshape(K, n).copy())
         freqs.append(y[-2])
-        if its <= 3:
-            ds = min(ds * 1.3, ds_max)
-        elif its > 5:
-            ds *= 0.7
-        tan = tangent(y, tan)
-        # fold: the speed component of the tangent changes sign
-        if np.sign(tan[-1]) != np.sign(dU_old) and len(pts) >= 4:
-            s3 = np.array([p.speed_mps for p in pts[-3:]])
-            amp = np.array([p.pitch_amplitude_rad for p in pts[-3:]])
-            # parabola U(amplitude) through the last three points: its extremum is the fold
-            c = np.polyfit(amp, s3, 2)
-            folds.append(float(np.polyval(c, -c[1] / (2 * c[0]))) if c[0] != 0 else float(s3[1]))
+        ds = _adapted_step(ds, iterations, ds_max)
+        speed_direction = tan[-1]
+        tan = _tangent(hb, scale, y, tan)
+        if np.sign(tan[-1]) != np.sign(speed_direction) and len(pts) >= 4:
+            folds.append(_fold_speed(pts[-3:]))
         if not (lo <= y[-1] <= hi) or pt.pitch_amplitude_rad > max_pitch_amplitude:
             break
     return Branch(points=pts, hopf_speed_mps=U_f, criticality=nf.criticality, fold_speeds_mps=folds,
                   harmonics=harmonics, coefficients=np.array(coeffs), frequencies_rad_s=np.array(freqs))
+
+
+def _continuation_range(speed_range: tuple[float, float] | None, U_f: float) -> tuple[float, float]:
+    """(lo, hi) m/s of the continuation, default 0.5..1.6 U_f; it must hold U_f."""
+    lo, hi = speed_range if speed_range is not None else (0.5 * U_f, 1.6 * U_f)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo < hi):
+        raise ParameterError(f"speed_range = ({lo}, {hi}) m/s: need finite 0 <= lo < hi.")
+    if not lo <= U_f <= hi:
+        raise SolverError(f"the Hopf speed {U_f:.4g} m/s lies outside the speed range [{lo}, {hi}] m/s.")
+    return float(lo), float(hi)
+
+
+def _arclength_scale(nf: NormalForm, K: int, speed_width: float) -> np.ndarray:
+    """Scale of each unknown [X, w, U] in the arclength metric: the flutter mode at a
+    pitch amplitude of 0.1 rad, the flutter frequency (rad/s) and the speed range (m/s)."""
+    q = nf.q / abs(nf.q[ALPHA])
+    sx = np.tile(np.maximum(np.abs(q), 1e-6) * 0.1, K)
+    return np.concatenate([sx, [nf.omega], [speed_width]])
+
+
+def _start_near_hopf(nf: NormalForm, hb: HarmonicBalance) -> np.ndarray:
+    """First orbit [X, w, U]: Newton from the normal-form cycle 0.2 % past U_f on the LCO side."""
+    side = 1.0 if nf.criticality == "supercritical" else -1.0
+    U1 = nf.flutter_speed_mps * (1 + side * 0.002)
+    X1 = hb.from_waveform(nf.waveform(U1))
+    w1 = 2 * np.pi * nf.predict([U1])[0].frequency_hz
+    return _solve_at_speed(hb, X1, w1, U1, "continuation start near the Hopf point")
+
+
+def _tangent(hb: HarmonicBalance, scale: np.ndarray, y: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """Unit tangent of the branch at y (scaled unknowns), oriented along ``previous``:
+    the null vector of the scaled Jacobian, normalised by its product with ``previous``."""
+    _, J = hb.residual(y)
+    A = np.vstack([J * scale[None, :], previous[None, :]])
+    rhs = np.zeros(y.size)
+    rhs[-1] = 1.0
+    try:
+        t = _solve(A, rhs)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SolverError(f"continuation stopped at U = {y[-1]:.4g} m/s: singular tangent "
+                          "system (branch point or lost convergence).") from exc
+    t /= np.linalg.norm(t)
+    return t if t @ previous >= 0 else -t
+
+
+def _arclength_step(hb: HarmonicBalance, y: np.ndarray, tan: np.ndarray, scale: np.ndarray,
+                    ds: float, ds_min: float, last: BranchPoint) -> tuple[np.ndarray, int, float]:
+    """One predictor-corrector step of length ds along ``tan``, halved until Newton converges.
+
+    Returns (new orbit, Newton iterations, step length used); SolverError once the step
+    falls below ds_min, naming the last point reached.
+    """
+    while True:
+        def arclength(yv, ds=ds):
+            # the corrector stays on the plane at distance ds along the tangent
+            return float(((yv - y) / scale) @ tan - ds), tan / scale
+        try:
+            y_new, iterations = _newton(hb, y + ds * tan * scale, arclength, 1e-9, 10)
+            return y_new, iterations, ds
+        except ValueError as exc:
+            ds *= 0.5
+            if ds < ds_min:
+                raise SolverError(
+                    f"continuation stopped at U = {last.speed_mps:.4g} m/s (pitch amplitude "
+                    f"{last.pitch_amplitude_rad:.3g} rad): Newton failed even with step {ds:.2g} ({exc})."
+                ) from exc
+
+
+def _adapted_step(ds: float, iterations: int, ds_max: float) -> float:
+    """Longer after an easy correction (<= 3 Newton iterations), shorter after a hard one (> 5)."""
+    if iterations <= 3:
+        return min(ds * 1.3, ds_max)
+    if iterations > 5:
+        return ds * 0.7
+    return ds
+
+
+def _fold_speed(last_three: list[BranchPoint]) -> float:
+    """Speed (m/s) of a fold just passed: the extremum of the parabola U(pitch amplitude)
+    through the last three points (the middle speed if they are collinear)."""
+    speeds = np.array([p.speed_mps for p in last_three])
+    amplitudes = np.array([p.pitch_amplitude_rad for p in last_three])
+    c = np.polyfit(amplitudes, speeds, 2)
+    return float(np.polyval(c, -c[1] / (2 * c[0]))) if c[0] != 0 else float(speeds[1])
 
 
 # --------------------------------------------------------------------------------------
@@ -559,45 +594,16 @@ def amplitude_branch(model: AeroelasticModel, pitch_amplitudes, harmonics: int =
     """
     A = np.asarray(pitch_amplitudes, dtype=float).ravel()
     if A.size < 2 or not np.all(np.isfinite(A)) or np.any(A <= 0):
-        raise ValueError("pitch_amplitudes must hold >= 2 positive finite amplitudes (rad).")
-    order = np.argsort(A)
+        raise ParameterError("pitch_amplitudes: need >= 2 positive finite amplitudes (rad).")
     hb = HarmonicBalance(model, harmonics)
-    K, n = hb.K, hb.n
     U_f, w_f, v = _hopf_of_linear_part(model)
-    ic = n + ALPHA  # Xc_1[alpha] in the flattened unknowns
-
-    def fresh(a: float, U: float, w: float) -> np.ndarray:
-        X = np.zeros((K, n))
-        X[1], X[2] = a * v.real, -a * v.imag
-        return np.concatenate([X.ravel(), [w, U]])
-
-    N = A.size
-    Y = np.full((N, K * n + 2), np.nan)
-    done: list[int] = []
+    order = np.argsort(A)
+    Y = np.full((A.size, hb.K * hb.n + 2), np.nan)
+    done: list[int] = []  # solved indices since the last gap, in amplitude order
     failures = 0
     for j in order:
-        a = float(A[j])
-
-        def fix_amplitude(y, a=a):
-            d = np.zeros(y.size)
-            d[ic] = 1.0
-            return y[ic] - a, d
-        guesses = []
-        if len(done) >= 2:
-            (i1, a1), (i2, a2) = (done[-2], A[done[-2]]), (done[-1], A[done[-1]])
-            guesses.append(Y[i2] + (Y[i2] - Y[i1]) * (a - a2) / (a2 - a1))
-        elif done:
-            guesses.append(Y[done[-1]] * np.concatenate([np.full(K * n, a / A[done[-1]]), [1.0, 1.0]]))
-        guesses.append(fresh(a, U_f, w_f))
-        y = None
-        for g in guesses:
-            try:
-                y, _ = _newton(hb, g, fix_amplitude, 1e-9, 15)
-            except ValueError:
-                continue
-            if 0.0 < y[-1] < max_speed_factor * U_f and y[-2] > 0:
-                break
-            y = None
+        guesses = _secant_guesses(Y, A, done, float(A[j])) + [_flutter_mode_guess(hb, v, float(A[j]), U_f, w_f)]
+        y = _orbit_at_amplitude(hb, guesses, float(A[j]), max_speed_factor * U_f)
         if y is None:
             failures += 1
             if failures >= max_failures:
@@ -607,6 +613,53 @@ def amplitude_branch(model: AeroelasticModel, pitch_amplitudes, harmonics: int =
         failures = 0
         Y[j] = y
         done.append(j)
+    return _amplitude_branch_from(hb, A, order, Y, U_f)
+
+
+def _flutter_mode_guess(hb: HarmonicBalance, v: np.ndarray, a: float, U: float, w: float) -> np.ndarray:
+    """[X, w, U] of the linear flutter mode v (alpha component 1) at pitch amplitude a (rad)."""
+    X = np.zeros((hb.K, hb.n))
+    X[1], X[2] = a * v.real, -a * v.imag
+    return np.concatenate([X.ravel(), [w, U]])
+
+
+def _secant_guesses(Y: np.ndarray, A: np.ndarray, done: list[int], a: float) -> list[np.ndarray]:
+    """Predictors for amplitude a from the solved points: the secant through the last two,
+    or the last one scaled to a; none before the first solve."""
+    if len(done) >= 2:
+        i1, i2 = done[-2], done[-1]
+        return [Y[i2] + (Y[i2] - Y[i1]) * (a - A[i2]) / (A[i2] - A[i1])]
+    if done:
+        i = done[-1]
+        n_coeff = Y.shape[1] - 2
+        return [Y[i] * np.concatenate([np.full(n_coeff, a / A[i]), [1.0, 1.0]])]
+    return []
+
+
+def _orbit_at_amplitude(hb: HarmonicBalance, guesses: list[np.ndarray], a: float,
+                        max_speed: float) -> np.ndarray | None:
+    """The orbit whose first-harmonic pitch amplitude is a (rad), from the first guess that
+    converges to a speed in (0, max_speed) m/s and a positive frequency; None otherwise."""
+    ic = hb.n + ALPHA  # Xc_1[alpha] in the flattened unknowns
+
+    def fix_amplitude(y):
+        d = np.zeros(y.size)
+        d[ic] = 1.0
+        return y[ic] - a, d
+    for guess in guesses:
+        try:
+            y, _ = _newton(hb, guess, fix_amplitude, 1e-9, 15)
+        except ValueError:
+            continue
+        if 0.0 < y[-1] < max_speed and y[-2] > 0:
+            return y
+    return None
+
+
+def _amplitude_branch_from(hb: HarmonicBalance, A: np.ndarray, order: np.ndarray, Y: np.ndarray,
+                           U_f: float) -> AmplitudeBranch:
+    """The AmplitudeBranch of the solved rows Y (NaN rows: no orbit); stable where dU/dA > 0."""
+    K, n, N = hb.K, hb.n, A.size
     U = Y[:, -1]
     ok = np.isfinite(U)
     X = Y[:, :K * n].reshape(N, K, n)
@@ -620,4 +673,4 @@ def amplitude_branch(model: AeroelasticModel, pitch_amplitudes, harmonics: int =
                            plunge_amplitude_m=np.where(ok, h1, np.nan),
                            pitch_mean_rad=np.where(ok, X[:, 0, ALPHA], np.nan),
                            frequency_hz=np.where(ok, Y[:, -2] / (2 * np.pi), np.nan),
-                           stable=ok & (slope > 0), hopf_speed_mps=float(U_f), harmonics=harmonics)
+                           stable=ok & (slope > 0), hopf_speed_mps=float(U_f), harmonics=hb.H)

@@ -3,7 +3,8 @@
 Front door: :func:`simulate`. Speeds may be a number (m/s), an array of speeds (one
 trajectory per speed, integrated together as a batch), or a callable U(t) such as a
 :class:`~aeroelastic_twin.rig.schedule.SpeedSchedule`. A gust w_g(t) (m/s, upward) may be
-added as a callable. :func:`step_block` is the streaming entry point of the simulator.
+added as a callable. :func:`simulate_many` integrates many models (sessions, candidate
+parameter sets) at once; :func:`step_block` is the streaming entry point of the simulator.
 
 Method
 ------
@@ -17,12 +18,18 @@ predictor-corrector* (PECE):
   polynomial through its past samples (predictor, order ``order``) and then through the
   predicted end value and the past samples (corrector, order ``order + 1``); the
   convolution integrals of those polynomials with e^{B(h - s)} are computed once, exactly,
-  from one augmented matrix exponential (phi-functions);
+  and predictor and corrector share one augmented matrix exponential (phi-functions);
 * the method starts itself with a Picard (fixed-point) iteration over its first
-  ``order`` steps, so no lower-order start spoils the accuracy.
+  ``order`` steps, so no lower-order start spoils the accuracy; its coefficients (one more
+  exponential, batched over the p start steps) are made only where a run (re)starts.
 
-A single trajectory is advanced by a small generated loop over Python floats (a few
-microseconds per step); a batch of speeds by numpy arrays along a leading axis.
+A new speed therefore costs one small batched exponential (:func:`expm_small`, numpy
+only; scipy's expm costs milliseconds per matrix when OpenBLAS threads contend), about
+0.1 ms, and the new speeds of one streamed block share one call (bench_nonlinear.py ramp).
+
+Every path (one trajectory, a batch of speeds, many models, streaming) runs the same
+compiled loop over a leading batch axis (:func:`compiled_kernel`): generated once from the
+effects registry, compiled by numba and cached on disk (about 0.1-0.2 us per step).
 Accuracy for the smooth polynomial effects is about 1e-7 relative on a 20 s LCO at the
 default 1 ms step; non-smooth effects (free-play clip, steep tanh friction) make the
 forcing non-polynomial over a step, so the error there is O(h^2) near the kinks and the
@@ -30,17 +37,22 @@ step is reduced automatically for friction (see docs/nonlinear.md).
 """
 from __future__ import annotations
 
+import hashlib
+import importlib.util
 import math
+import os
+import sys
+import tempfile
 import weakref
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
-from scipy.linalg import expm
 
 from aeroelastic_twin.errors import SolverError
-from aeroelastic_twin.physics.effects import COULOMB_SMOOTHING_RAD_S
+from aeroelastic_twin.physics.effects import COULOMB_SMOOTHING_RAD_S, kernel_source
 from aeroelastic_twin.physics.model import ALPHA, ALPHA_DOT, H_DOT, AeroelasticModel, H
 
 SpeedInput = float | np.ndarray | Callable[[float], float]
@@ -106,13 +118,7 @@ class _Channels:
 
 
 def _channels(model: AeroelasticModel, gust: bool) -> _Channels:
-    nl = model.nonlinearity
-    rows = []
-    if nl.k_h3:
-        rows.append(0)
-    if nl.k_a1 or nl.k_a2 or nl.freeplay or nl.M_f:
-        rows.append(1)
-    return _Channels(tuple(rows), bool(gust))
+    return _Channels(model.nonlinearity.rows, bool(gust))
 
 
 def _input_matrix(model: AeroelasticModel, ch: _Channels, U: np.ndarray) -> np.ndarray:
@@ -135,13 +141,8 @@ def _forces(model: AeroelasticModel, ch: _Channels, Z: np.ndarray) -> np.ndarray
     nl = model.nonlinearity
     out = np.empty(Z.shape[:-1] + (len(ch.force_rows),))
     for c, row in enumerate(ch.force_rows):
-        if row == 0:
-            out[..., c] = nl.plunge_force(Z[..., H])
-        else:
-            out[..., c] = nl.pitch_moment(Z[..., ALPHA], Z[..., ALPHA_DOT])
+        out[..., c] = nl.row_force(row, Z[..., H], Z[..., H_DOT], Z[..., ALPHA], Z[..., ALPHA_DOT])
     return out
-
-
 def expm_small(A: np.ndarray) -> np.ndarray:
     """Batched exponential of small matrices (..., m, m): scaling and squaring with a
     degree-12 Taylor polynomial (truncation below 3e-14 after scaling to norm <= 1/2).
@@ -160,6 +161,50 @@ def expm_small(A: np.ndarray) -> np.ndarray:
     return out
 
 
+def _phi_blocks(B: np.ndarray, G: np.ndarray, taus: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """E = expm(tau B) and the K convolution blocks of one augmented exponential per tau.
+
+    Parameters
+    ----------
+    B : (..., n, n) state matrix (1/s). G : (..., n, r) input columns.
+    taus : (J,) step lengths (s). K : number of blocks (polynomial degree K - 1).
+
+    Returns
+    -------
+    E : (..., J, n, n). X : (..., J, K, n, r), X[m] = int_0^tau e^{B(tau-s)} G sigma^m ds / m!
+    with sigma = s / tau, i.e. tau phi_{m+1}(tau B) G.
+
+    Notes
+    -----
+    All blocks come from expm of [[tau B, tau G, 0..], [0, 0, I, 0..], ..., [0 .. 0]]
+    (top block row); every tau and every batch member goes through one batched
+    :func:`expm_small` call (scipy's expm loops in Python and costs ms per matrix).
+    """
+    n, r = G.shape[-2:]
+    N = n + K * r
+    tau = np.asarray(taus, dtype=float)[:, None, None]
+    A = np.zeros(B.shape[:-2] + (tau.shape[0], N, N))
+    A[..., :n, :n] = tau * B[..., None, :, :]
+    A[..., :n, n:n + r] = tau * G[..., None, :, :]
+    for j in range(K - 1):
+        A[..., n + j * r:n + (j + 1) * r, n + (j + 1) * r:n + (j + 2) * r] = np.eye(r)
+    X = expm_small(A)
+    top = X[..., :n, n:].reshape(X.shape[:-2] + (n, K, r))
+    return X[..., :n, :n], np.moveaxis(top, -2, -3)
+
+
+def _lagrange_weights(X: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Weights W (..., K, n, r) of the samples u(sigma_i tau) from blocks X (..., >=K, n, r).
+
+    The Lagrange basis through the nodes sigma (in units of the step) is
+    l_i(sigma) = sum_m C[m, i] sigma^m, and the convolution of sigma^m is m! X[m].
+    """
+    K = sigma.size
+    C = np.linalg.inv(np.vander(sigma, K, increasing=True))
+    fact = np.array([math.factorial(m) for m in range(K)], dtype=float)
+    return np.einsum("mi,m,...mnr->...inr", C, fact, X[..., :K, :, :])
+
+
 def polynomial_convolution_weights(B: np.ndarray, G: np.ndarray, tau: float,
                                    nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Exact step coefficients for Z' = B Z + G u(t) with u a polynomial in time.
@@ -174,32 +219,12 @@ def polynomial_convolution_weights(B: np.ndarray, G: np.ndarray, tau: float,
     -------
     E : (..., n, n) = expm(tau B). W : (..., K, n, r) with
         Z(tau) = E Z(0) + sum_i W[i] u(nodes[i]).
-
-    Notes
-    -----
-    With sigma = s / tau, int_0^tau e^{B(tau-s)} G sigma^m ds = m! tau phi_{m+1}(tau B) G;
-    all tau phi_j(tau B) G come from one exponential of the augmented matrix
-    [[tau B, tau G, 0..], [0, 0, I, 0..], ..., [0 .. 0]] (top block row).
     """
     B = np.asarray(B, dtype=float)
     G = np.asarray(G, dtype=float)
     nodes = np.asarray(nodes, dtype=float)
-    n, r = G.shape[-2:]
-    K = nodes.size
-    N = n + K * r
-    A = np.zeros(B.shape[:-2] + (N, N))
-    A[..., :n, :n] = tau * B
-    A[..., :n, n:n + r] = tau * G
-    for j in range(K - 1):
-        A[..., n + j * r:n + (j + 1) * r, n + (j + 1) * r:n + (j + 2) * r] = np.eye(r)
-    X = expm_small(A) if A.ndim > 2 else expm(A)
-    E = X[..., :n, :n]
-    blocks = np.stack([X[..., :n, n + j * r:n + (j + 1) * r] for j in range(K)], axis=-3)
-    # Lagrange basis in sigma: l_i(sigma) = sum_m C[m, i] sigma^m
-    C = np.linalg.inv(np.vander(nodes / tau, K, increasing=True))
-    fact = np.array([math.factorial(m) for m in range(K)], dtype=float)
-    W = np.einsum("mi,m,...mnr->...inr", C, fact, blocks)
-    return E, W
+    E, X = _phi_blocks(B, G, np.array([tau]), nodes.size)
+    return E[..., 0, :, :], _lagrange_weights(X[..., 0, :, :, :], nodes / tau)
 
 
 @dataclass(frozen=True)
@@ -209,47 +234,94 @@ class _StepCoefficients:
     E: np.ndarray    # (..., n, n)
     Wp: np.ndarray   # (..., p, n, r): predictor, samples at 0, -h, ..., -(p-1)h
     Wc: np.ndarray   # (..., p+1, n, r): corrector, samples at h, 0, ..., -(p-1)h
-    Es: np.ndarray   # (..., p, n, n): start block, expm(j h B), j = 1..p
+    Es: np.ndarray   # (..., p, n, n): start block, expm(j h B), j = 1..p (empty if not made)
     Ws: np.ndarray   # (..., p, p+1, n, r): start block weights, samples at 0, h, ..., p h
+
+    @property
+    def has_start(self) -> bool:
+        return self.Es.size > 0
 
 
 def _step_coefficients(model: AeroelasticModel, ch: _Channels, U, h: float,
                        order: int, start: bool = True) -> _StepCoefficients:
     U = np.asarray(U, dtype=float)
-    B = model.state_matrices(U)
-    G = _input_matrix(model, ch, U)
-    p = order
-    E, Wp = polynomial_convolution_weights(B, G, h, -h * np.arange(p))
-    _, Wc = polynomial_convolution_weights(B, G, h, h * np.arange(1, -p, -1))
+    return _weights(model.state_matrices(U), _input_matrix(model, ch, U), h, order, start)
+
+
+def _weights(B: np.ndarray, G: np.ndarray, h: float, p: int, start: bool) -> _StepCoefficients:
+    """Step coefficients for state matrices B (..., n, n) and input columns G (..., n, r).
+
+    The predictor and corrector share one augmented exponential (p + 1 blocks at tau = h);
+    the start block, needed only where an integration (re)starts, is one more batched
+    exponential over tau = h, 2h, ..., p h.
+    """
+    B = np.asarray(B, dtype=float)
+    G = np.asarray(G, dtype=float)
+    E, X = _phi_blocks(B, G, np.array([h]), p + 1)
+    E, X = E[..., 0, :, :], X[..., 0, :, :, :]
+    Wp = _lagrange_weights(X, -np.arange(p, dtype=float))
+    Wc = _lagrange_weights(X, np.arange(1, -p, -1, dtype=float))
     if not start:
         return _StepCoefficients(E, Wp, Wc, np.empty(0), np.empty(0))
-    start_nodes = h * np.arange(p + 1)
-    Es, Ws = [], []
-    for j in range(1, p + 1):
-        Ej, Wj = polynomial_convolution_weights(B, G, j * h, start_nodes)
-        Es.append(Ej)
-        Ws.append(Wj)
-    return _StepCoefficients(E, Wp, Wc, np.stack(Es, axis=-3), np.stack(Ws, axis=-4))
+    j = np.arange(1, p + 1, dtype=float)
+    Es, Xs = _phi_blocks(B, G, j * h, p + 1)
+    # samples at 0, h, ..., p h are at sigma = i / j in units of the start step j h
+    Ws = np.stack([_lagrange_weights(Xs[..., jj, :, :, :], np.arange(p + 1) / j[jj])
+                   for jj in range(p)], axis=-4)
+    return _StepCoefficients(E, Wp, Wc, Es, Ws)
 
 
 # Per-model cache of step coefficients: (channels, speed, h, order) -> coefficients.
 _CACHE: "weakref.WeakKeyDictionary[AeroelasticModel, OrderedDict]" = weakref.WeakKeyDictionary()
-_CACHE_SIZE = 512
+#: Speeds kept per model: a 0-40 m/s ramp at the simulator's 0.01 m/s quantum (about 1 MB).
+_CACHE_SIZE = 4096
 
 
 def _cached_coefficients(model: AeroelasticModel, ch: _Channels, U: float, h: float,
-                         order: int) -> _StepCoefficients:
+                         order: int, start: bool = True) -> _StepCoefficients:
+    """Coefficients at one speed (m/s), from the cache; the start block only if ``start``."""
     cache = _CACHE.setdefault(model, OrderedDict())
     key = (ch, float(U), float(h), int(order))
     hit = cache.get(key)
-    if hit is not None:
+    if hit is not None and (hit.has_start or not start):
         cache.move_to_end(key)
         return hit
-    coeffs = _step_coefficients(model, ch, float(U), h, order)
+    coeffs = _step_coefficients(model, ch, float(U), h, order, start)
+    _remember(cache, key, coeffs)
+    return coeffs
+
+
+def _remember(cache: OrderedDict, key: tuple, coeffs: _StepCoefficients) -> None:
     cache[key] = coeffs
+    cache.move_to_end(key)
     if len(cache) > _CACHE_SIZE:
         cache.popitem(last=False)
-    return coeffs
+
+
+def _coefficient_table(model: AeroelasticModel, ch: _Channels, speeds: np.ndarray, h: float,
+                       p: int) -> _Table:
+    """Stacked step coefficients (no start block) for distinct speeds (m/s).
+
+    Speeds not in the cache are computed together in batched exponentials (chunks of
+    2048), so a ramp's new speeds cost one call per block rather than one per speed.
+    A table larger than the cache (a long fine ramp in ``simulate``) bypasses it.
+    """
+    use_cache = speeds.size <= _CACHE_SIZE // 2
+    cache = _CACHE.setdefault(model, OrderedDict()) if use_cache else OrderedDict()
+    keys = [(ch, float(u), float(h), int(p)) for u in speeds]
+    found = [cache.get(k) for k in keys]
+    missing = [i for i, c in enumerate(found) if c is None]
+    for i0 in range(0, len(missing), 2048):
+        idx = missing[i0:i0 + 2048]
+        co = _step_coefficients(model, ch, speeds[idx], h, p, start=False)
+        for b, i in enumerate(idx):
+            found[i] = _StepCoefficients(co.E[b], co.Wp[b], co.Wc[b], co.Es, co.Ws)
+            if use_cache:
+                _remember(cache, keys[i], found[i])
+    for k in keys:
+        if k in cache:
+            cache.move_to_end(k)
+    return _Table(*(np.stack([getattr(c, f) for c in found]) for f in ("E", "Wp", "Wc")))
 
 
 # ---------------------------------------------------------------------------------
@@ -298,134 +370,168 @@ def _start(model: AeroelasticModel, ch: _Channels, co: _StepCoefficients, Z0: np
 
 
 # ---------------------------------------------------------------------------------
-# Scalar kernel: generated loop over Python floats (one trajectory)
+# Compiled kernel: one loop for every effect, single trajectories and batches alike
 # ---------------------------------------------------------------------------------
-_KERNELS: dict[tuple, Callable] = {}
+# The module is generated once from the effects registry (effects.kernel_source: every
+# force effect, inactive ones at their neutral parameter) plus the fixed step loop below,
+# written to a file named by its content hash so that numba's on-disk cache (cache=True)
+# stays valid; without numba the same source runs as plain Python (slow but correct).
+_KERNEL_HEADER = '''\
+"""Generated by aeroelastic_twin.nonlinear.integrate from the effects registry; do not edit."""
+from math import tanh
 
+import numpy as np
 
-def _force_expressions(model: AeroelasticModel, ch: _Channels) -> list[str]:
-    """Python-float expressions of the force channels in terms of h_, a_, ad_."""
-    nl = model.nonlinearity
-    exprs = []
-    for row in ch.force_rows:
-        if row == 0:
-            exprs.append(f"{nl.k_h3!r}*h_*h_*h_")
-        else:
-            e = f"({nl.k_a1!r} + {nl.k_a2!r}*a_)*a_*a_"
-            if nl.freeplay:
-                d = nl.freeplay
-                e += f" - {nl.k_a0!r}*({d!r} if a_ > {d!r} else ({-d!r} if a_ < {-d!r} else a_))"
-            if nl.M_f:
-                e += f" + {nl.M_f!r}*_tanh(ad_*{1.0 / COULOMB_SMOOTHING_RAD_S!r})"
-            exprs.append(e)
-    return exprs
+try:
+    from numba import njit
+except ImportError:  # plain Python fallback
+    def njit(**_kw):
+        return lambda f: f
 
+'''
 
-def _kernel(model: AeroelasticModel, ch: _Channels, n: int, p: int) -> Callable:
-    exprs = _force_expressions(model, ch)
-    key = (n, p, ch, tuple(exprs))
-    fn = _KERNELS.get(key)
-    if fn is not None:
-        return fn
-    r, nf = ch.r, len(exprs)
-    needs = {H: "h_", ALPHA: "a_", ALPHA_DOT: "ad_"}
-    used = [i for i, name in needs.items() if any(name in e for e in exprs)]
-    E = [f"e{i}_{j}" for i in range(n) for j in range(n)]
-    Wp = [f"p{c}_{j}_{i}" for j in range(p) for i in range(n) for c in range(r)]
-    Wc = [f"c{c}_{j}_{i}" for j in range(p + 1) for i in range(n) for c in range(r)]
-    z = [f"z{i}" for i in range(n)]
-    L = ["def kernel(zin, hist, cf, nsteps, g, out):",
-         f"    ({', '.join(E + Wp + Wc)},) = cf",
-         f"    ({', '.join(z)},) = zin"]
-    for c in range(r):
-        L.append(f"    ({', '.join(f'u{c}_{j}' for j in range(p))},) = hist[{c}]")
-    L.append("    app = out.append")
-    L.append("    for k in range(nsteps):")
-    for i in range(n):
-        L.append(f"        y{i} = " + " + ".join(f"e{i}_{j}*z{j}" for j in range(n)))
-    for i in used:
-        terms = [f"p{c}_{j}_{i}*u{c}_{j}" for j in range(p) for c in range(r)]
-        L.append(f"        {needs[i]} = " + " + ".join([f"y{i}"] + terms))
-    for c in range(nf):
-        L.append(f"        s{c} = {exprs[c]}")
-    if ch.gust:
-        L.append(f"        s{r - 1} = g[k + 1]")
-    for i in range(n):
-        terms = [f"c{c}_0_{i}*s{c}" for c in range(r)]
-        terms += [f"c{c}_{j + 1}_{i}*u{c}_{j}" for j in range(p) for c in range(r)]
-        L.append(f"        z{i} = " + " + ".join([f"y{i}"] + terms))
-    for i in used:
-        L.append(f"        {needs[i]} = z{i}")
-    for c in range(r):
-        for j in range(p - 1, 0, -1):
-            L.append(f"        u{c}_{j} = u{c}_{j - 1}")
-        L.append(f"        u{c}_0 = {exprs[c] if c < nf else f's{c}'}")
-    L.append(f"        app(({', '.join(z)},))")
-    L.append(f"    return ({', '.join(z)},), [[{'], ['.join(', '.join(f'u{c}_{j}' for j in range(p)) for c in range(r))}]]"
-             if r else f"    return ({', '.join(z)},), []")
-    namespace: dict = {"_tanh": math.tanh}
-    exec(compile("\n".join(L), f"<aeroelastic_twin kernel n={n} p={p} r={r}>", "exec"), namespace)
-    fn = namespace["kernel"]
-    _KERNELS[key] = fn
-    return fn
+_STEP_SOURCE = '''
 
+@njit(cache=True)
+def run(E, Wp, Wc, seg_end, seg_coef, Z, H, g, gust, P, rig, rows, step0, every, offset, out):
+    """Exponential Adams PECE steps for nb trajectories (see integrate.py).
 
-def _flat(co: _StepCoefficients) -> tuple[float, ...]:
-    """Coefficient tuple in the kernel's unpacking order."""
-    # Wp[j, i, c] ordering j, i, c matches the generated names p{c}_{j}_{i}
-    return tuple(np.concatenate([co.E.ravel(), co.Wp.ravel(), co.Wc.ravel()]).tolist())
-
-
-def _run_scalar(model: AeroelasticModel, ch: _Channels, co: _StepCoefficients, Z: np.ndarray,
-                hist: np.ndarray, nsteps: int, g: np.ndarray | None) -> tuple[list, np.ndarray, np.ndarray]:
-    """Advance one state ``nsteps`` steps. hist: (p, r) newest first. Returns (states, Z, hist)."""
-    p = co.Wp.shape[0]
-    fn = _kernel(model, ch, model.n_states, p)
-    out: list = []
-    gl = g.tolist() if g is not None else None
-    zend, hl = fn(Z.tolist(), hist.T.tolist(), _flat(co), nsteps, gl, out)
-    hist_new = np.array(hl, dtype=float).T.reshape(p, ch.r) if ch.r else np.zeros((p, 0))
-    return out, np.array(zend), hist_new
-
-
-# ---------------------------------------------------------------------------------
-# Batch kernel: numpy along a leading axis of speeds
-# ---------------------------------------------------------------------------------
-def _run_batch(model: AeroelasticModel, ch: _Channels, co: _StepCoefficients, Z: np.ndarray,
-               hist: np.ndarray, nsteps: int, g: np.ndarray | None, step0: int, every: int,
-               out: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Advance states Z (nb, n), history hist (p, nb, r) newest first, from global step
-    ``step0``; the state after global step s is stored in out[s // every] when
-    s % every == 0."""
-    nf = len(ch.force_rows)
-    p = co.Wp.shape[-3]
-    E = co.E
+    E (m, n, n), Wp (m, p, n, r), Wc (m, p + 1, n, r): coefficient table; segment s
+    covers local steps up to seg_end[s] with table row seg_coef[s, b] for member b.
+    Z (nb, n) and H (nb, p, r) (forcing history, newest first) are advanced in place.
+    g[k + 1]: gust at the end of local step k (used when gust). P (nb, n_par) effect
+    parameters; rig (nb, 2) = (k_h, k_a0); rows (nf,) force rows of the channels.
+    After global step s = step0 + k + 1 with s % every == 0, Z[b] goes to
+    out[s // every - offset, b].
+    """
     nb, n = Z.shape
-    r = ch.r
-    # Fold the history sum into one matmul per step: (nb, n, p r) @ (nb, p r)
-    Wp = np.moveaxis(co.Wp, -3, -2).reshape(nb, n, p * r)
-    Wc0 = co.Wc[:, 0]
-    Wch = np.moveaxis(co.Wc[:, 1:], -3, -2).reshape(nb, n, p * r)
-    H_ = np.moveaxis(hist, 0, 1).reshape(nb, p * r).copy()   # newest first per speed
-    ustar = np.zeros((nb, r))
-    for k in range(nsteps):
-        y = np.einsum("bij,bj->bi", E, Z)
-        if nf:
-            Zp = y + np.einsum("bij,bj->bi", Wp, H_)
-            ustar[:, :nf] = _forces(model, ch, Zp)
-        if ch.gust:
-            ustar[:, nf] = g[k + 1]
-        Z = y + np.einsum("bir,br->bi", Wc0, ustar) + np.einsum("bij,bj->bi", Wch, H_)
-        if r:
-            H_[:, r:] = H_[:, :-r].copy()
-        if nf:
-            H_[:, :nf] = _forces(model, ch, Z)
-        if ch.gust:
-            H_[:, nf] = g[k + 1]
-        s = step0 + k + 1
-        if s % every == 0:
-            out[s // every] = Z
-    return Z, np.moveaxis(H_.reshape(nb, p, r), 1, 0)
+    p = Wp.shape[1]
+    r = Wp.shape[3]
+    nf = rows.shape[0]
+    y = np.empty(n)
+    zp = np.empty(n)
+    s = np.zeros(r + 1)
+    for b in range(nb):
+        k = 0
+        for seg in range(seg_end.shape[0]):
+            c = seg_coef[seg, b]
+            while k < seg_end[seg]:
+                for i in range(n):
+                    acc = 0.0
+                    for j in range(n):
+                        acc += E[c, i, j] * Z[b, j]
+                    y[i] = acc
+                    for j in range(p):
+                        for q in range(r):
+                            acc += Wp[c, j, i, q] * H[b, j, q]
+                    zp[i] = acc
+                F0, F1 = forces(zp[0], zp[1], zp[2], zp[3], rig[b, 0], rig[b, 1], P[b])
+                for q in range(nf):
+                    s[q] = F0 if rows[q] == 0 else F1
+                if gust:
+                    s[r - 1] = g[k + 1]
+                for i in range(n):
+                    acc = y[i]
+                    for q in range(r):
+                        acc += Wc[c, 0, i, q] * s[q]
+                    for j in range(p):
+                        for q in range(r):
+                            acc += Wc[c, j + 1, i, q] * H[b, j, q]
+                    Z[b, i] = acc
+                for j in range(p - 1, 0, -1):
+                    for q in range(r):
+                        H[b, j, q] = H[b, j - 1, q]
+                F0, F1 = forces(Z[b, 0], Z[b, 1], Z[b, 2], Z[b, 3], rig[b, 0], rig[b, 1], P[b])
+                for q in range(nf):
+                    H[b, 0, q] = F0 if rows[q] == 0 else F1
+                if gust:
+                    H[b, 0, r - 1] = g[k + 1]
+                k += 1
+                st = step0 + k
+                if st % every == 0:
+                    for i in range(n):
+                        out[st // every - offset, b, i] = Z[b, i]
+'''
+
+_RUN: Callable | None = None
+
+
+def _kernel_dir() -> Path:
+    """Folder of the generated kernel (and numba's cache beside it)."""
+    env = os.environ.get("AEROELASTIC_TWIN_CACHE")
+    base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    folder = (base if env else base / "aeroelastic_twin") / "kernels"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if os.access(folder, os.W_OK):
+            return folder
+    except OSError:
+        pass
+    folder = Path(tempfile.gettempdir()) / f"aeroelastic_twin_kernels_{os.getuid()}"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def compiled_kernel() -> Callable:
+    """The step loop, generated from the effects registry and compiled on first use.
+
+    The first call in a fresh cache compiles it (a few seconds); later processes load it
+    from numba's cache beside the generated file.
+    """
+    global _RUN
+    if _RUN is not None:
+        return _RUN
+    forces_src = "@njit(cache=True)\n" + kernel_source()
+    source = _KERNEL_HEADER + forces_src + "\n" + _STEP_SOURCE
+    digest = hashlib.sha256(source.encode()).hexdigest()[:16]
+    path = _kernel_dir() / f"kernel_{digest}.py"
+    if not path.exists():
+        # write once, atomically: rewriting would change the mtime numba's cache checks
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(source)
+        os.replace(tmp, path)
+    name = f"aeroelastic_twin_kernel_{digest}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module   # numba's cache re-imports the module by this name
+    spec.loader.exec_module(module)
+    _RUN = module.run
+    return _RUN
+
+
+@dataclass(frozen=True)
+class _Table:
+    """Step coefficients of several speeds stacked: E (m, n, n), Wp, Wc (m, ..., n, r)."""
+
+    E: np.ndarray
+    Wp: np.ndarray
+    Wc: np.ndarray
+
+    @staticmethod
+    def of(co: _StepCoefficients) -> "_Table":
+        if co.E.ndim == 2:
+            return _Table(co.E[None], co.Wp[None], co.Wc[None])
+        return _Table(co.E, co.Wp, co.Wc)
+
+
+def _advance(models: AeroelasticModel | list[AeroelasticModel], ch: _Channels, table: _Table,
+             seg_end: np.ndarray, seg_coef: np.ndarray, Z: np.ndarray, H: np.ndarray,
+             g: np.ndarray | None, step0: int, every: int, offset: int, out: np.ndarray) -> None:
+    """Run the compiled loop: Z (nb, n), H (nb, p, r) advanced in place; see ``run``.
+
+    ``models``: one model for every member, or one model per member (simulate_many).
+    """
+    nb = Z.shape[0]
+    members = models if isinstance(models, list) else [models]
+    P = np.array([m.nonlinearity.kernel_parameters for m in members])
+    rig = np.array([[m.nonlinearity.rig.k_h, m.nonlinearity.rig.k_a0] for m in members])
+    if len(members) != nb:
+        P, rig = np.repeat(P, nb, axis=0), np.repeat(rig, nb, axis=0)
+    gg = np.zeros(1) if g is None else np.ascontiguousarray(g, dtype=float)
+    compiled_kernel()(table.E, table.Wp, table.Wc, np.asarray(seg_end, dtype=np.int64),
+                      np.asarray(seg_coef, dtype=np.int64), Z, H, gg, g is not None, P, rig,
+                      np.array(ch.force_rows, dtype=np.int64), int(step0), int(every),
+                      int(offset), out)
 
 
 # ---------------------------------------------------------------------------------
@@ -519,81 +625,64 @@ def simulate(model: AeroelasticModel, duration: float, Z0: np.ndarray | None = N
     if batch:
         speeds = np.asarray(speed(t0), dtype=float)
         co = _step_coefficients(model, ch, speeds, h, p)
-        Z_out = np.empty((n_out,) + Z.shape)
-        Z_out[0] = Z
-        Zs, u = _start(model, ch, co, Z, None if g is None else g[:p + 1])
-        for j in range(1, min(p, nsteps) + 1):
-            if j % every == 0:
-                Z_out[j // every] = Zs[j - 1]
-        if nsteps > p:
-            _run_batch(model, ch, co, Zs[-1], u[::-1][:p], nsteps - p,
-                       None if g is None else g[p:], p, every, Z_out)
-        _check_finite(Z_out, t_out[-1], h)
+        table = _Table.of(co)
+        seg_end, seg_coef = np.array([max(nsteps - p, 0)]), np.arange(speeds.size)[None]
+    else:
+        u_steps = _step_speeds(U, speed, t0, h, nsteps + p)
+        co = _cached_coefficients(model, ch, u_steps[0], h, p)  # the start block's speed
+        table, seg_end, seg_coef = _segments(model, ch, u_steps[p:nsteps], h, p)
+        Z = Z[None]
+    Z_out = np.empty((n_out,) + Z.shape)
+    Z_out[0] = Z
+    Zs, u = _start(model, ch, co, Z, None if g is None else g[:p + 1])
+    for j in range(1, min(p, nsteps) + 1):
+        if j % every == 0:
+            Z_out[j // every] = Zs[j - 1]
+    if nsteps > p:
+        H_ = np.ascontiguousarray(np.moveaxis(u[::-1][:p], 0, 1))   # (nb, p, r), newest first
+        _advance(model, ch, table, seg_end, seg_coef, Zs[-1].copy(), H_,
+                 None if g is None else g[p:], p, every, 0, Z_out)
+    _check_finite(Z_out, t_out[-1], h)
+    if batch:
         U_out = np.broadcast_to(speeds, (n_out, speeds.size)).copy()
         return Trajectory(t=t_out, Z=Z_out, U=U_out, state_names=model.state_names)
-
-    # one trajectory: constant speed, or a callable held at step mid-times
-    if callable(U):
-        t_mid = t0 + (np.arange(nsteps + p) + 0.5) * h
-        try:
-            u_steps = np.asarray(U(t_mid), dtype=float)
-            if u_steps.shape != t_mid.shape:
-                raise TypeError
-        except (TypeError, ValueError):
-            u_steps = np.array([float(U(t)) for t in t_mid])
-        if not np.all(np.isfinite(u_steps)) or np.any(u_steps < 0):
-            raise ValueError("the speed schedule U(t) returned a negative or non-finite speed (m/s).")
-    else:
-        u_steps = np.full(nsteps + p, float(speed(t0)))
-    states = _integrate_runs(model, ch, Z, u_steps, h, p, nsteps, g)
-    Z_out = np.empty((n_out, n))
-    Z_out[0] = Z
-    Z_out[1:] = states[every - 1::every][:n_out - 1]
-    _check_finite(Z_out, t_out[-1], h)
     U_out = np.asarray(speed(t_out), dtype=float) if callable(U) else np.full(n_out, float(speed(t0)))
     if U_out.shape != t_out.shape:
         U_out = np.array([float(speed(t)) for t in t_out])
-    return Trajectory(t=t_out, Z=Z_out, U=U_out, state_names=model.state_names)
+    return Trajectory(t=t_out, Z=Z_out[:, 0], U=U_out, state_names=model.state_names)
 
 
-def _integrate_runs(model: AeroelasticModel, ch: _Channels, Z: np.ndarray, u_steps: np.ndarray,
-                    h: float, p: int, nsteps: int, g: np.ndarray | None) -> np.ndarray:
-    """States after each of ``nsteps`` steps (nsteps, n), speed u_steps[k] over step k."""
-    n = model.n_states
-    states = np.empty((max(nsteps, p), n))
-    # start block at the first speed (the start spans p steps; speeds there are held)
-    co = _cached_coefficients(model, ch, u_steps[0], h, p)
-    Zs, u = _start(model, ch, co, Z, None if g is None else g[:p + 1])
-    states[:p] = Zs
-    hist = u[::-1][:p]            # (p, r) newest first
-    Zc = Zs[-1]
-    k = p
-    # runs of equal speed share one kernel call
-    change = np.nonzero(np.diff(u_steps[p:nsteps]) != 0)[0] + 1 + p if nsteps > p else []
-    bounds = [p] + list(change) + [nsteps]
-    run_speeds = np.array([u_steps[a] for a in bounds[:-1]])
-    uniq, inverse = np.unique(run_speeds, return_inverse=True)
-    if uniq.size > 8:
-        # a ramp: coefficients for all distinct speeds at once, in chunks
-        parts = [_step_coefficients(model, ch, uniq[i:i + 2048], h, p, start=False)
-                 for i in range(0, uniq.size, 2048)]
-        table = [_StepCoefficients(*(np.concatenate([getattr(c, f) for c in parts]) if f in ("E", "Wp", "Wc")
-                                     else None for f in ("E", "Wp", "Wc", "Es", "Ws")))]
-    for r_i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
-        if b <= a:
-            continue
-        if uniq.size > 8:
-            j = inverse[r_i]
-            t0 = table[0]
-            co = _StepCoefficients(t0.E[j], t0.Wp[j], t0.Wc[j], t0.Es, t0.Ws)
-        else:
-            co = _cached_coefficients(model, ch, u_steps[a], h, p)
-        out, Zc, hist = _run_scalar(model, ch, co, Zc, hist, b - a, None if g is None else g[a:])
-        states[a:b] = out
-        k = b
-        if not all(math.isfinite(x) for x in out[-1]):
-            _check_finite(np.asarray(out[-1]), k * h, h)
-    return states[:nsteps]
+def _step_speeds(U: SpeedInput, speed: Callable, t0: float, h: float, count: int) -> np.ndarray:
+    """Speed (m/s) over each of ``count`` steps: a callable is held at step mid-times."""
+    if not callable(U):
+        return np.full(count, float(speed(t0)))
+    t_mid = t0 + (np.arange(count) + 0.5) * h
+    try:
+        u_steps = np.asarray(U(t_mid), dtype=float)
+        if u_steps.shape != t_mid.shape:
+            raise TypeError
+    except (TypeError, ValueError):
+        u_steps = np.array([float(U(t)) for t in t_mid])
+    if not np.all(np.isfinite(u_steps)) or np.any(u_steps < 0):
+        raise ValueError("the speed schedule U(t) returned a negative or non-finite speed (m/s).")
+    return u_steps
+
+
+def _segments(model: AeroelasticModel, ch: _Channels, u_steps: np.ndarray, h: float,
+              p: int) -> tuple[_Table, np.ndarray, np.ndarray]:
+    """Coefficient table and segments of equal speed for one trajectory's steps.
+
+    Returns (table, seg_end, seg_coef): segment s ends at step seg_end[s] (exclusive,
+    counted from the first step of ``u_steps``) and uses table row seg_coef[s, 0].
+    """
+    if u_steps.size == 0:
+        return _coefficient_table(model, ch, np.zeros(1), h, p), np.zeros(0), np.zeros((0, 1))
+    change = np.nonzero(np.diff(u_steps) != 0)[0] + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [u_steps.size]])
+    uniq, inverse = np.unique(u_steps[starts], return_inverse=True)
+    table = _coefficient_table(model, ch, uniq, h, p)
+    return table, ends, inverse.reshape(-1, 1)
 
 
 # Streaming state carried between step_block calls: if a call starts exactly where the
@@ -630,51 +719,96 @@ def step_block(model: AeroelasticModel, Z0: np.ndarray, dt: float, U: np.ndarray
     h = dt / substeps
     p = DEFAULT_ORDER
     use_gust = bool(np.any(w))
-    ch = _channels(model, True) if use_gust else _channels(model, False)
-    Uq = np.round(U / STREAM_SPEED_RESOLUTION) * STREAM_SPEED_RESOLUTION
-    us = np.repeat(Uq, substeps)
+    ch = _channels(model, use_gust)
+    us = np.repeat(np.round(U / STREAM_SPEED_RESOLUTION) * STREAM_SPEED_RESOLUTION, substeps)
     gs = np.repeat(w, substeps)
-    Z_out = np.empty((U.size, n))
+    total = us.size
+    Z_out = np.empty((U.size, 1, n))
     prev = _STREAM.get(model)
     if prev is not None and prev[0] == (ch, h) and np.array_equal(prev[1], Z):
-        hist, Zc = prev[2], Z
-        k = 0
+        H_, Zc, a = prev[2].copy(), Z[None].copy(), 0
     else:
         co = _cached_coefficients(model, ch, us[0], h, p)
-        g0 = np.full(p + 1, gs[0]) if use_gust else None
-        Zs, u = _start(model, ch, co, Z, g0)
-        hist = u[::-1][:p]
+        Zs, u = _start(model, ch, co, Z[None], np.full(p + 1, gs[0]) if use_gust else None)
         # the start block covers p steps at the first speed and gust sample
-        k = min(p, us.size)
-        states = Zs[:k]
-        Zc = Zs[k - 1]
-        if k < p:
-            # fewer steps than the start block: restart next time
-            hist = None
-        for j in range(substeps - 1, k, substeps):
-            Z_out[j // substeps] = states[j]
-    total = us.size
-    a = k
-    while a < total and hist is not None:
-        b = a + 1
-        while b < total and us[b] == us[a]:
-            b += 1
-        co = _cached_coefficients(model, ch, us[a], h, p)
-        # gust samples g[j + 1] are the values at the end of step a + j (held)
-        g = np.concatenate([[gs[a]], gs[a:b]]) if use_gust else None
-        out, Zc, hist = _run_scalar(model, ch, co, Zc, hist, b - a, g)
-        for j in range(a, b):
-            if (j + 1) % substeps == 0:
-                Z_out[j // substeps] = out[j - a]
-        a = b
-    if hist is None:
-        # very short block: a fresh start covered it
-        for j in range(substeps - 1, total, substeps):
+        a = min(p, total)
+        for j in range(substeps - 1, a, substeps):
             Z_out[j // substeps] = Zs[j]
-        _STREAM.pop(model, None)
+        Zc = Zs[a - 1].copy()
+        H_ = np.ascontiguousarray(np.moveaxis(u[::-1][:p], 0, 1)) if a == p else None
+    if H_ is not None and a < total:
+        table, seg_end, seg_coef = _segments(model, ch, us[a:], h, p)
+        # g[k + 1] is the gust held over local step k
+        g = np.concatenate([[gs[a]], gs[a:]]) if use_gust else None
+        _advance(model, ch, table, seg_end, seg_coef, Zc, H_, g, a, substeps, 1, Z_out)
+    Z_out = Z_out[:, 0]
+    if H_ is None:
+        _STREAM.pop(model, None)   # fewer steps than the start block: restart next time
     else:
-        _STREAM[model] = ((ch, h), Z_out[-1].copy(), hist)
+        _STREAM[model] = ((ch, h), Z_out[-1].copy(), H_)
     if not np.all(np.isfinite(Z_out)):
         raise SolverError("integration diverged (state no longer finite); check the parameters.")
     dZ_out = model.rhs(Z_out, U, w)
     return Z_out, dZ_out
+
+
+def simulate_many(models, duration: float, Z0: np.ndarray | None = None, U=0.0, *,
+                  dt: float | None = None, output_rate: float = 1000.0,
+                  order: int = DEFAULT_ORDER) -> Trajectory:
+    """Many models (e.g. sessions or candidate parameter sets) at once, one compiled loop.
+
+    Parameters
+    ----------
+    models : sequence of AeroelasticModel with the same number of states (any effects).
+    duration : s. Z0 : (n,) for all or (len(models), n); default rest.
+    U : speed (m/s) for all, or one per model; held constant.
+    dt : largest internal step (s), shared (the tightest any model needs).
+    output_rate : Hz. order : predictor order of the exponential Adams scheme.
+
+    Returns
+    -------
+    Trajectory with Z of shape (N, len(models), n) and U of shape (N, len(models)).
+    """
+    models = list(models)
+    if not models:
+        raise ValueError("models is empty: give at least one AeroelasticModel.")
+    n = models[0].n_states
+    if any(m.n_states != n for m in models):
+        raise ValueError("all models must have the same number of states (same aerodynamic model).")
+    nb = len(models)
+    speeds = np.asarray(U, dtype=float)
+    if speeds.ndim > 1 or speeds.size not in (1, nb) or not np.all(np.isfinite(speeds)) or np.any(speeds < 0):
+        raise ValueError(f"U = {U!r} m/s: give one finite non-negative speed, or one per model ({nb}).")
+    speeds = np.broadcast_to(speeds.ravel(), (nb,))
+    Z = np.broadcast_to(np.zeros(n) if Z0 is None else np.asarray(Z0, dtype=float), (nb, n)).copy()
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration = {duration} s must be positive.")
+    if not (np.isfinite(output_rate) and output_rate > 0):
+        raise ValueError(f"output_rate = {output_rate} Hz must be positive.")
+    out_dt = 1.0 / output_rate
+    every = max(1, int(np.ceil(out_dt / min(_max_step(m, dt) for m in models) - 1e-9)))
+    h, p = out_dt / every, order
+    n_out = int(np.floor(duration * output_rate + 1e-9)) + 1
+    nsteps = (n_out - 1) * every
+    # one channel layout for all: a row some model does not force just carries zeros
+    ch = _Channels(tuple(sorted({r for m in models for r in m.nonlinearity.rows})), False)
+    # coefficients of all members in one batched computation (models differ, so no cache)
+    co = _weights(np.stack([m.state_matrix(u) for m, u in zip(models, speeds)]),
+                  np.stack([_input_matrix(m, ch, u) for m, u in zip(models, speeds)]), h, p, True)
+    table = _Table.of(co)
+    cos = [_StepCoefficients(co.E[b], co.Wp[b], co.Wc[b], co.Es[b], co.Ws[b]) for b in range(nb)]
+    Z_out = np.empty((n_out, nb, n))
+    Z_out[0] = Z
+    starts = [_start(m, ch, c, Z[b], None) for b, (m, c) in enumerate(zip(models, cos))]
+    Zs = np.stack([zs for zs, _ in starts], axis=1)               # (p, nb, n)
+    for j in range(1, min(p, nsteps) + 1):
+        if j % every == 0:
+            Z_out[j // every] = Zs[j - 1]
+    if nsteps > p:
+        H_ = np.ascontiguousarray(np.stack([u[::-1][:p] for _, u in starts]))   # (nb, p, r)
+        _advance(models, ch, table, np.array([nsteps - p]), np.arange(nb)[None], Zs[-1].copy(),
+                 H_, None, p, every, 0, Z_out)
+    t_out = np.arange(n_out) * out_dt
+    _check_finite(Z_out, t_out[-1], h)
+    return Trajectory(t=t_out, Z=Z_out, U=np.broadcast_to(speeds, (n_out, nb)).copy(),
+                      state_names=models[0].state_names)

@@ -196,12 +196,9 @@ def characterize(t: np.ndarray, x: np.ndarray, settle_time: float | None = None,
     t, x, fs = _check(t, x)
     if settle_time is not None and not np.isfinite(settle_time):
         raise DataError(f"settle_time = {settle_time} s must be finite.")
+    none = _no_oscillation(t, x)
     spread = float(np.max(x) - np.min(x))
     f0, prominence = spectral_frequency(x, fs, f_min)
-    none = LcoCharacter(0.0, float(np.std(x)), float(np.mean(x)), float("nan"),
-                        (abs(float(np.mean(x))),) + (0.0,) * N_HARMONICS, float("nan"), 0.0,
-                        "none", False, float(t[0]), 0, np.empty(0), np.empty(0),
-                        float(np.std(x)))
     if spread <= 1e-14 * max(1.0, float(np.max(np.abs(x)))) or not np.isfinite(f0):
         return none
     yb = _bandpass(x, fs, f0)
@@ -210,61 +207,88 @@ def characterize(t: np.ndarray, x: np.ndarray, settle_time: float | None = None,
     tc = _crossings(t, yb)
     if tc.size < 3:
         return none
-    # Peaks from the raw signal if it is clean, else from a copy low-passed above
-    # the fifth harmonic (noise would bias raw extremes outward).
-    amps_all, noise = harmonic_fit(t, x, f0, N_HARMONICS)
-    xp = _lowpass(x, fs, (N_HARMONICS + 1.5) * f0) if noise > 1e-3 * max(amps_all[1], 1e-300) else x
-    idx = np.searchsorted(t, tc)
-    cyc_amp = np.array([0.5 * (_peak(xp[i0:i1], 1.0) - _peak(xp[i0:i1], -1.0))
-                        for i0, i1 in zip(idx[:-1], idx[1:])])
+    cyc_amp = _cycle_amplitudes(t, x, fs, f0, tc)
     cyc_mid = 0.5 * (tc[:-1] + tc[1:])
-    if settle_time is None:
-        ref = float(np.median(cyc_amp[-min(5, cyc_amp.size):]))
-        outside = np.nonzero(np.abs(cyc_amp - ref) > tolerance * max(ref, 1e-300))[0]
-        first = int(outside[-1]) + 1 if outside.size else 0
-        steady = cyc_amp.size - first >= 3 and first < cyc_amp.size
-        if not steady:
-            first = int(np.searchsorted(tc, t[0] + 0.75 * (t[-1] - t[0])))
-            first = min(first, max(cyc_amp.size - 2, 0))
-        t_start = float(tc[first])
-    else:
-        t_start = max(float(settle_time), float(t[0]))
-        first = int(np.searchsorted(tc, t_start))
-        steady = True
+    first, steady, t_start = _settled_cycles(cyc_amp, tc, t, settle_time, tolerance)
     last = cyc_amp.size  # cycles first..last-1 analysed
     if last - first < 1:
         return none
     n_cyc = last - first
     i0, i1 = int(np.searchsorted(t, tc[first])), int(np.searchsorted(t, tc[last]))
-    frequency = n_cyc / float(tc[last] - tc[first])
     seg_t, seg_x = t[i0:i1], x[i0:i1]
-    # mean and RMS over whole cycles (trapezoid weights remove end bias)
+    # mean and RMS over whole cycles
     mean = float(np.mean(seg_x))
     rms = float(np.sqrt(np.mean((seg_x - mean) ** 2)))
-    frequency = _refine_frequency(seg_t, seg_x, frequency)
+    frequency = _refine_frequency(seg_t, seg_x, n_cyc / float(tc[last] - tc[first]))
     harmonics, noise = harmonic_fit(seg_t, seg_x, frequency, N_HARMONICS)
     harmonics[0] = abs(mean)
     even = float(np.sqrt(np.sum(harmonics[2::2] ** 2)))
     odd = float(np.sqrt(np.sum(harmonics[1::2] ** 2)))
-    amp = float(np.mean(cyc_amp[first:last]))
-    # growth: slope of ln(amplitude) over the analysed cycles
-    if n_cyc >= 3 and np.all(cyc_amp[first:last] > 0):
-        growth = float(np.polyfit(cyc_mid[first:last], np.log(cyc_amp[first:last]), 1)[0])
-    else:
-        growth = 0.0
-    window = float(tc[last] - tc[first])
-    change = growth * window
-    if prominence < 5.0 and harmonics[1] < 3 * noise:
-        state = "none"
-    elif change > 0.05:
-        state = "growing"
-    elif change < -0.05:
-        state = "decaying"
-    else:
-        state = "steady"
+    growth = _growth_rate(cyc_mid[first:last], cyc_amp[first:last])
+    state = _trend(growth * float(tc[last] - tc[first]), prominence, harmonics[1], noise)
     return LcoCharacter(
-        amplitude=amp, rms=rms, mean=mean, frequency_hz=float(frequency),
+        amplitude=float(np.mean(cyc_amp[first:last])), rms=rms, mean=mean, frequency_hz=float(frequency),
         harmonics=tuple(float(a) for a in harmonics), even_odd_ratio=even / odd if odd > 0 else float("nan"),
         growth_rate=growth, state=state, steady=bool(steady), settle_time=t_start,
         n_cycles=int(n_cyc), cycle_amplitudes=cyc_amp, cycle_times=cyc_mid, noise_rms=noise,
     )
+
+
+def _no_oscillation(t: np.ndarray, x: np.ndarray) -> LcoCharacter:
+    """The answer for a record with no detectable oscillation: amplitude 0, frequency NaN."""
+    return LcoCharacter(0.0, float(np.std(x)), float(np.mean(x)), float("nan"),
+                        (abs(float(np.mean(x))),) + (0.0,) * N_HARMONICS, float("nan"), 0.0,
+                        "none", False, float(t[0]), 0, np.empty(0), np.empty(0), float(np.std(x)))
+
+
+def _cycle_amplitudes(t: np.ndarray, x: np.ndarray, fs: float, f0: float, tc: np.ndarray) -> np.ndarray:
+    """Half peak-to-peak of each cycle between successive crossing times tc (s).
+
+    Peaks come from the raw signal if it is clean, else from a copy low-passed above the
+    fifth harmonic (noise would bias raw extremes outward).
+    """
+    amps_all, noise = harmonic_fit(t, x, f0, N_HARMONICS)
+    xp = _lowpass(x, fs, (N_HARMONICS + 1.5) * f0) if noise > 1e-3 * max(amps_all[1], 1e-300) else x
+    idx = np.searchsorted(t, tc)
+    return np.array([0.5 * (_peak(xp[i0:i1], 1.0) - _peak(xp[i0:i1], -1.0))
+                     for i0, i1 in zip(idx[:-1], idx[1:])])
+
+
+def _settled_cycles(cyc_amp: np.ndarray, tc: np.ndarray, t: np.ndarray, settle_time: float | None,
+                    tolerance: float) -> tuple[int, bool, float]:
+    """(first cycle analysed, whether the amplitude settled, start of the window in s).
+
+    Given ``settle_time`` (s), the first cycle after it. Otherwise the start of the last
+    run of cycles within ``tolerance`` of the final amplitude (at least 3 cycles), or,
+    when the amplitude never settles, the last quarter of the record.
+    """
+    if settle_time is not None:
+        t_start = max(float(settle_time), float(t[0]))
+        return int(np.searchsorted(tc, t_start)), True, t_start
+    ref = float(np.median(cyc_amp[-min(5, cyc_amp.size):]))
+    outside = np.nonzero(np.abs(cyc_amp - ref) > tolerance * max(ref, 1e-300))[0]
+    first = int(outside[-1]) + 1 if outside.size else 0
+    if cyc_amp.size - first >= 3:
+        return first, True, float(tc[first])
+    first = int(np.searchsorted(tc, t[0] + 0.75 * (t[-1] - t[0])))
+    first = min(first, max(cyc_amp.size - 2, 0))
+    return first, False, float(tc[first])
+
+
+def _growth_rate(mid_times: np.ndarray, amplitudes: np.ndarray) -> float:
+    """Slope of ln(cycle amplitude) over the analysed cycles (1/s); 0 with fewer than 3."""
+    if amplitudes.size >= 3 and np.all(amplitudes > 0):
+        return float(np.polyfit(mid_times, np.log(amplitudes), 1)[0])
+    return 0.0
+
+
+def _trend(change: float, prominence: float, first_harmonic: float, noise: float) -> str:
+    """'none' for a weak line in noise, else 'growing' / 'decaying' when the amplitude
+    changes by more than 5 % (``change`` = growth rate * window) over the window, else 'steady'."""
+    if prominence < 5.0 and first_harmonic < 3 * noise:
+        return "none"
+    if change > 0.05:
+        return "growing"
+    if change < -0.05:
+        return "decaying"
+    return "steady"

@@ -113,17 +113,24 @@ class NormalForm:
         return float(lam[k].real), float(abs(lam[k].imag))
 
     def waveform(self, U: float, n: int = 256, local: bool = True) -> np.ndarray | None:
-        """One LCO period of the state predicted at U, shape (n, n_states), or None.
+        """One LCO period of the state predicted at U (m/s), shape (n, n_states), or None.
 
         ``local`` evaluates the eigenvectors and c1 at U itself (parameter-dependent
         normal form, more accurate away from U_f); else the U_f values are used with
-        the exact growth rate mu(U).
+        the exact growth rate mu(U). None where the normal form has no LCO: on the
+        wrong side of U_f for its criticality (a supercritical Hopf has none below U_f,
+        a subcritical one none above), or where the local c1 has lost the sign it has
+        at U_f (too far from U_f for the expansion to hold).
         """
+        mu, _ = self.growth_rate(_checked_speed(U))
+        if not self.has_lco(mu):
+            return None
         if local:
             lam, q, _, h11, h20, c1 = _reduce(self.model, U, self.omega)
             mu = lam.real
+            if np.sign(c1.real) != np.sign(self.c1.real):
+                return None
         else:
-            mu, _ = self.growth_rate(U)
             q, h11, h20, c1 = self.q, self.h11, self.h20, self.c1
         rho2 = -mu / c1.real
         if not rho2 > 0:
@@ -134,10 +141,19 @@ class NormalForm:
         return (2 * rho * (q[None, :] * e1).real + rho2 * h11.real[None, :]
                 + rho2 * (h20[None, :] * e1 ** 2).real)
 
+    def has_lco(self, mu: float) -> bool:
+        """Whether a small LCO exists at growth rate mu (1/s) of the flutter mode.
+
+        The cycle radius squared is -mu / Re c1 at U_f: positive only above U_f
+        (mu > 0) for a supercritical Hopf and only below it (mu < 0) for a subcritical.
+        """
+        return bool(-mu / self.c1.real > 0)
+
     def predict(self, speeds, local: bool = True) -> list[LcoPrediction]:
         """Predicted LCO at each speed (m/s); ``local`` as in :meth:`waveform`."""
         out = []
         for U in np.atleast_1d(np.asarray(speeds, dtype=float)):
+            U = _checked_speed(U)
             mu, w = self.growth_rate(U)
             Z = self.waveform(U, local=local)
             if Z is None:
@@ -175,6 +191,18 @@ class NormalForm:
             "offset_coefficients": self.offset_coefficients,
             "frequency_shift": self.frequency_shift,
         }
+
+
+def _checked_speed(U: float) -> float:
+    """U as a float, or ParameterError unless it is a finite speed >= 0 (m/s).
+
+    0 (wind-off, e.g. the live estimator before the tunnel starts) is a physical speed;
+    the command line asks for > 0.
+    """
+    U = float(U)
+    if not (np.isfinite(U) and U >= 0):
+        raise ParameterError(f"speed {U:g} m/s: a normal-form speed must be finite and >= 0")
+    return U
 
 
 def _force_columns(model: AeroelasticModel) -> tuple[np.ndarray, np.ndarray]:
@@ -241,8 +269,8 @@ def hopf_normal_form(model: AeroelasticModel, flutter_speed_mps: float | None = 
     non-smooth at the rest state and raise ParameterError.
     """
     nl = model.nonlinearity
-    if nl.freeplay or nl.M_f:
-        which = "pitch_freeplay" if nl.freeplay else "pitch_coulomb_friction"
+    if nl.non_smooth_effects:
+        which = nl.non_smooth_effects[0]
         raise ParameterError(
             f"effects.{which}: the Hopf normal form needs forces that are smooth at the rest "
             "state; use time integration or continuation for this effect."

@@ -4,6 +4,10 @@ Each speed is started from the previous speed's end state plus a small pluck (so
 state that has become unstable is disturbed, as tunnel turbulence would), integrated for
 ``dwell`` seconds, and the last ``window`` seconds are characterised (lco.py). Sweeping
 up and then down shows hysteresis where the Hopf bifurcation is subcritical.
+
+A point is an LCO only when its amplitude is sustained over the second half of the dwell
+(:func:`classify_response`); a transient that still decays or grows is labelled so and
+gets no amplitude (docs/nonlinear.md, "Sweeps").
 """
 from __future__ import annotations
 
@@ -11,11 +15,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aeroelastic_twin.errors import ParameterError
 from aeroelastic_twin.nonlinear.continuation import BranchPoint
 from aeroelastic_twin.nonlinear.integrate import simulate
-from aeroelastic_twin.nonlinear.lco import characterize
+from aeroelastic_twin.nonlinear.lco import LcoCharacter, characterize
 from aeroelastic_twin.physics.model import AeroelasticModel, H
 from aeroelastic_twin.progress import progress
+
+#: A point is an LCO only when its cycle amplitude changes by less than this fraction
+#: over the judged span (|d ln A/dt| * span): a decaying transient is not a cycle.
+SUSTAIN_TOLERANCE = 0.05
+#: Below this fraction of the pluck (plunge amplitude) a response counts as at rest.
+REST_FRACTION = 0.01
 
 
 @dataclass(frozen=True)
@@ -24,8 +35,11 @@ class SweepResult:
 
     Attributes
     ----------
-    up, down : BranchPoint per speed, in sweep order (``stable`` is True for a settled
-        response; amplitudes are 0 where the response decays to rest).
+    up, down : BranchPoint per speed, in sweep order. ``response`` says what the end of
+        the dwell showed: 'lco' (amplitude sustained; ``stable`` True), 'rest' (no
+        oscillation left, or less than REST_FRACTION of the pluck: amplitudes 0), or
+        'decaying' / 'growing' (still changing at the end of the dwell, so not an LCO
+        and no amplitude: NaN; a longer dwell settles it).
     """
 
     up: list[BranchPoint]
@@ -39,20 +53,43 @@ class SweepResult:
         return {"up": [p.to_dict() for p in self.up], "down": [p.to_dict() for p in self.down]}
 
 
+def classify_response(character: LcoCharacter, span_s: float) -> str:
+    """'lco', 'decaying', 'growing' or 'rest' from a characterisation of a dwell's end.
+
+    ``span_s`` (s) is the time over which the amplitude must hold: an LCO's cycle
+    amplitude changes by less than SUSTAIN_TOLERANCE (relative) over it, i.e.
+    |growth_rate| * span_s <= SUSTAIN_TOLERANCE.
+    """
+    if character.state == "none" or character.n_cycles < 3:
+        return "rest"
+    change = character.growth_rate * span_s
+    if change < -SUSTAIN_TOLERANCE:
+        return "decaying"
+    if change > SUSTAIN_TOLERANCE:
+        return "growing"
+    return "lco"
+
+
 def _point(model: AeroelasticModel, U: float, Z0: np.ndarray, dwell: float, window: float,
-           dt: float | None) -> tuple[BranchPoint, np.ndarray]:
+           dt: float | None, pluck_m: float) -> tuple[BranchPoint, np.ndarray]:
+    """Integrate one dwell at U (m/s) and describe its last ``window`` seconds."""
     tr = simulate(model, dwell, Z0, U, dt=dt, output_rate=200.0)
+    # judge the trend over the second half of the dwell (at least the window): a slow
+    # transient near U_f changes little within one short window
+    span = max(window, 0.5 * dwell)
+    response = classify_response(characterize(tr.t, tr.alpha, settle_time=tr.t[-1] - span), span)
     t_start = tr.t[-1] - window
     ca = characterize(tr.t, tr.alpha, settle_time=t_start)
     chh = characterize(tr.t, tr.h, settle_time=t_start)
-    if ca.state == "none":
-        # no oscillation left: the response has decayed to rest
-        amp_a = amp_h = 0.0
-    else:
-        amp_a, amp_h = ca.amplitude, chh.amplitude
+    if response == "decaying" and chh.amplitude < REST_FRACTION * pluck_m:
+        response = "rest"
+    amp_a, amp_h, rms_a, rms_h = ca.amplitude, chh.amplitude, ca.rms, chh.rms
+    if response != "lco":
+        fill = 0.0 if response == "rest" else float("nan")
+        amp_a = amp_h = rms_a = rms_h = fill
     point = BranchPoint(float(U), float(amp_h), float(amp_a), ca.frequency_hz,
-                        ca.state != "growing", float(chh.rms), float(ca.rms),
-                        float(chh.mean), float(ca.mean))
+                        response == "lco", float(rms_h), float(rms_a),
+                        float(chh.mean), float(ca.mean), response=response)
     return point, tr.Z[-1]
 
 
@@ -68,11 +105,9 @@ def sweep(model: AeroelasticModel, speeds, *, dwell: float = 60.0, window: float
     Z0 : state at the first speed (default rest). both : also sweep back down.
     dt : integration step (s); 2 ms keeps amplitudes accurate to ~1e-6.
     """
-    speeds = np.asarray(speeds, dtype=float)
-    if speeds.ndim != 1 or speeds.size == 0 or np.any(speeds < 0):
-        raise ValueError("speeds must be a non-empty 1-D array of non-negative values in m/s.")
-    if not (dwell > 0 and 0 < window <= dwell):
-        raise ValueError(f"need dwell = {dwell} s > 0 and 0 < window = {window} s <= dwell.")
+    speeds = _checked_speeds(speeds)
+    if not (np.isfinite(dwell) and dwell > 0 and 0 < window <= dwell):
+        raise ParameterError(f"dwell = {dwell} s, window = {window} s: need dwell > 0 and 0 < window <= dwell.")
     Z = np.array(model.zero_state() if Z0 is None else Z0, dtype=float)
     order = list(speeds) + (list(speeds[::-1][1:]) if both else [])
     up: list[BranchPoint] = []
@@ -80,8 +115,17 @@ def sweep(model: AeroelasticModel, speeds, *, dwell: float = 60.0, window: float
     for i, U in enumerate(progress(order, "sweep", total=len(order), enabled=progress_bar)):
         Z = Z.copy()
         Z[H] += pluck_m
-        point, Z = _point(model, float(U), Z, dwell, window, dt)
+        point, Z = _point(model, float(U), Z, dwell, window, dt, pluck_m)
         (up if i < speeds.size else down).append(point)
     return SweepResult(up=up, down=down)
 
 
+def _checked_speeds(speeds) -> np.ndarray:
+    """Speeds (m/s) as a 1-D array, or ParameterError naming the first bad value."""
+    arr = np.atleast_1d(np.asarray(speeds, dtype=float))
+    if arr.ndim != 1 or arr.size == 0:
+        raise ParameterError(f"speeds: need a non-empty list of speeds in m/s, got shape {arr.shape}.")
+    bad = arr[~(np.isfinite(arr) & (arr >= 0))]
+    if bad.size:
+        raise ParameterError(f"speed {bad[0]:g} m/s: sweep speeds must be finite and >= 0.")
+    return arr

@@ -1,5 +1,6 @@
-"""Physics: the rig's parameters, aerodynamics, physical effects, equations of motion
-and linear flutter analysis (docs/physics.md, docs/model.md).
+"""Physics: the rig's parameters, aerodynamics, physical effects (one spec each),
+equations of motion and linear flutter analysis (docs/physics.md, docs/model.md).
 
-The bottom layer. Imports only numpy, scipy, yaml and `aeroelastic_twin.errors`.
+The bottom layer. Imports only numpy, scipy, yaml and the top-level helpers
+(errors, resources).
 """

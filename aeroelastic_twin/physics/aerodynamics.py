@@ -1,6 +1,6 @@
 """Aerodynamic loads: quasi-steady and unsteady (indicial, augmented lag state).
 
-Equations from the seed paper (eq. 3-5, 18-32) as restated in shared/docs/MODEL.md.
+Equations from the seed paper (eq. 3-5, 18-32) as restated in docs/model.md.
 Loads are per unit span, as in the paper's formulation. An indicial (Wagner-function)
 approximation phi(tau) = c0 - c1 exp(-c2 tau) - c3 exp(-c4 tau) is plain data: add a
 new one to INDICIAL to use it from a config file.
@@ -24,7 +24,7 @@ def aero_matrices(rho: float, b: float, a: float, U: float, model: str,
 
     For ``model == "quasi-steady"`` the matrices are 2x2 over p = [h, alpha]; for
     ``"unsteady"`` they are 3x3 over p = [h, alpha, xbar] and include the lag-state row.
-    Returns (Ma, Da, Ka) so that M1 = Ms + Ma, D1 = Ds + Da, K1 = Ks + Ka (MODEL.md).
+    Returns (Ma, Da, Ka) so that M1 = Ms + Ma, D1 = Ds + Da, K1 = Ks + Ka (docs/model.md).
     """
     pi = math.pi
     c0, c1, c2, c3, c4 = c

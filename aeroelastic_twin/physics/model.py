@@ -1,6 +1,6 @@
 """The assembled aeroelastic model: second-order matrices, state space B(U), nonlinear RHS.
 
-Second-order form (MODEL.md, paper eq. 28-32), p = [h, alpha] (quasi-steady) or
+Second-order form (docs/model.md, paper eq. 28-32), p = [h, alpha] (quasi-steady) or
 [h, alpha, xbar] (unsteady):
 
     M1 p'' + D1(U) p' + K1(U) p + G(h, h', alpha, alpha') = E_g(U) w_g
@@ -40,7 +40,7 @@ class AeroelasticModel:
         self.n_dof = 3 if self.unsteady else 2
         self.n_states = 2 * self.n_dof
         self.state_names = STATE_NAMES_UNSTEADY if self.unsteady else STATE_NAMES_QS
-        self.nonlinearity = StructuralNonlinearity(params.effects, params.k_a0)
+        self.nonlinearity = StructuralNonlinearity(params.effects, params.k_a0, params.k_h)
         # Positions and velocities of p inside Z.
         self._pos = np.arange(0, self.n_states, 2)
         self._vel = self._pos + 1
@@ -51,8 +51,10 @@ class AeroelasticModel:
         inv = np.linalg.inv(vander)
         Bs = np.array([self._state_matrix_direct(u) for u in speeds])
         es = np.array([self._gust_input_direct(u) for u in speeds])
+        Ks = np.array([self.matrices(u)[2] for u in speeds])
         self._B_coeffs = np.einsum("ij,jkl->ikl", inv, Bs)
         self._e_coeffs = np.einsum("ij,jk->ik", inv, es)
+        self._K_coeffs = np.einsum("ij,jkl->ikl", inv, Ks)
 
     # -- second-order matrices -----------------------------------------------------
     def structural_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -71,7 +73,7 @@ class AeroelasticModel:
         return Ms, Ds, Ks
 
     def matrices(self, U: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(M1, D1, K1) at freestream speed U (m/s), MODEL.md's assembled form."""
+        """(M1, D1, K1) at freestream speed U (m/s), docs/model.md's assembled form."""
         p = self.params
         Ms, Ds, Ks = self.structural_matrices()
         Ma, Da, Ka = aero_matrices(p.rho, p.b, p.a, float(U), p.aero, p.indicial)
@@ -109,6 +111,17 @@ class AeroelasticModel:
         """B(U) for an array of speeds, shape U.shape + (n, n)."""
         U = np.asarray(U, dtype=float)[..., None, None]
         c = self._B_coeffs
+        return c[0] + U * (c[1] + U * (c[2] + U * c[3]))
+
+    def state_matrix_derivative(self, U: float) -> np.ndarray:
+        """dB/dU (1/m per state unit) at speed U (m/s), exact from the polynomial."""
+        c = self._B_coeffs
+        return c[1] + U * (2.0 * c[2] + 3.0 * U * c[3])
+
+    def stiffness_matrices(self, U) -> np.ndarray:
+        """K1(U) for a speed or an array of speeds, shape U.shape + (n_dof, n_dof)."""
+        U = np.asarray(U, dtype=float)[..., None, None]
+        c = self._K_coeffs
         return c[0] + U * (c[1] + U * (c[2] + U * c[3]))
 
     def gust_input(self, U) -> np.ndarray:

@@ -241,8 +241,8 @@ def load_parameters(path: str | Path) -> RigParameters:
         except (ImportError, FileNotFoundError) as exc:
             raise ConfigFileError(f"config file {str(path)!r} not found: {exc}") from exc
     try:
-        text = p.read_text()
-    except OSError as exc:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:  # a folder, no permission, binary bytes
         raise ConfigFileError(f"cannot read config file {p}: {exc}") from exc
     try:
         data = yaml.safe_load(text)

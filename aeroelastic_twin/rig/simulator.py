@@ -15,6 +15,7 @@ Dryden vertical gust. Speed and gust are held over each sample interval (zero-or
 """
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from collections.abc import Iterable
@@ -36,7 +37,8 @@ AIRSPEED_RATE_HZ = 20.0
 
 #: The tunnel speed is applied in steps of this size (m/s), as a speed controller's
 #: resolution: the streaming integrator prepares its coefficients once per distinct speed
-#: (about 3 ms each), so a ramp at finer resolution would cost more than real time.
+#: (about 0.1 ms each, cached), so a ramp costs a few percent of a core
+#: (bench/bench_nonlinear.py ramp).
 SPEED_QUANTUM_MPS = 0.01
 
 #: The gust filter is re-discretised only when the speed moves by this much (m/s); its
@@ -205,6 +207,10 @@ class RigSimulator:
             raise ParameterError(f"speed = {speed_mps!r} m/s: must be a finite non-negative number.")
         self._override = v
 
+    def reset_state(self) -> None:
+        """Put the rig at rest (state zero) from the next sample; the counter continues."""
+        self._Z = self.model.zero_state()
+
     def pluck(self, h0_m: float) -> None:
         """Request a pluck: at the next sample, h = h0 (m) and h' = 0."""
         v = float(h0_m)
@@ -231,9 +237,27 @@ class RigSimulator:
             return np.full(k.shape, float(self._override))
         if self.schedule is None:
             return np.zeros(k.shape)
+        dwell = self._dwell_speed(k)
+        if dwell is not None:
+            return np.full(k.shape, dwell)
         U = np.asarray(self.schedule(k / self.rate), dtype=float).reshape(k.shape)
         on_ramp = ~np.isin(U, np.asarray(self.schedule.speeds, dtype=float))
         return np.where(on_ramp, np.round(U / SPEED_QUANTUM_MPS) * SPEED_QUANTUM_MPS, U)
+
+    def _dwell_speed(self, k: np.ndarray) -> float | None:
+        """The speed (m/s) if all of k lies inside one dwell of the schedule, else None."""
+        if k.size == 0:
+            return None
+        times, speeds = self.schedule.times, self.schedule.speeds
+        t0, t1 = float(k.min()) / self.rate, float(k.max()) / self.rate
+        i = bisect.bisect_right(times, t0) - 1
+        if i < 0:
+            return None
+        if i == len(times) - 1:
+            return float(speeds[-1])  # after the end: the last speed holds
+        if t1 < times[i + 1] and speeds[i] == speeds[i + 1]:
+            return float(speeds[i])
+        return None
 
     # -- stepping -----------------------------------------------------------------
     def advance(self, n_samples: int) -> SampleBlock:
@@ -291,8 +315,10 @@ class RigSimulator:
     def _gust_series(self, U: np.ndarray) -> np.ndarray:
         if not self._gust_on:
             return np.zeros(U.shape)
-        w = np.empty(U.shape)
         q = GUST_SPEED_QUANTUM_MPS
+        if self._gust_speed is not None and U.size and np.all(np.abs(U - self._gust_speed) < q):
+            return self._gust.block(self._gust_speed, U.size)  # one filter speed: the common case
+        w = np.empty(U.shape)
         for i, u in enumerate(U):
             if self._gust_speed is None or abs(u - self._gust_speed) >= q:
                 self._gust_speed = round(float(u) / q) * q

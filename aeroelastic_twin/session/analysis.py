@@ -48,8 +48,16 @@ class AnalysisSettings:
         oscillation is an LCO (rad, m).
     lco_max_amplitude_cv : largest spread (std/mean) of the cycle amplitudes of an LCO (-);
         turbulence-driven random response (Rayleigh envelope, ~0.5) and decays exceed it.
-    prediction_method : 'zimmerman-weissenburger' or 'damping-extrapolation'.
+    prediction_method : kept for compatibility; the headline is the fusion of all methods
+        (estimation.fusion), whatever this says.
     rho : air density for dynamic pressure (kg/m^3); from the config when given.
+    lco_min_damping : a candidate LCO whose least-damped identified mode has a damping
+        ratio above this (and above 1.5 std) is the random response of a stable mode (-).
+    free_decay : also fit the free decay after a pluck/hammer hit at a segment's start
+        (modal_id.identify_free_decay) and combine it with the SSI modes.
+    decay_rate_hz : rate of the decay fit (Hz). decay_min_ratio : a hit is present when the
+        plunge in the first 2 s exceeds this multiple of the tail's amplitude (sqrt 2 RMS).
+    decay_max_s : longest decay fitted (s).
     """
 
     settle_s: float = 5.0
@@ -66,6 +74,11 @@ class AnalysisSettings:
     lco_plunge_threshold_m: float = 0.002
     prediction_method: str = "zimmerman-weissenburger"
     rho: float = 1.225
+    lco_min_damping: float = 0.002
+    free_decay: bool = True
+    decay_rate_hz: float = 200.0
+    decay_min_ratio: float = 4.0
+    decay_max_s: float = 30.0
 
     def __post_init__(self) -> None:
         units = {"settle_s": "s", "id_settle_s": "s", "min_segment_s": "s", "speed_tolerance_mps": "m/s",
@@ -133,12 +146,20 @@ class SessionAnalysis:
     source: str = ""
     model: dict[str, Any] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    fused: Any = None  # fusion.FusedPrediction of all up-sweep speeds below onset
+    data_quality: dict[str, Any] = field(default_factory=dict)  # topic -> quality.session_quality
+    forecast: Any = None  # bifurcation_forecast.BifurcationForecast
 
     def to_dict(self) -> dict[str, Any]:
+        f = self.fused.to_dict() if self.fused is not None else {}
         return {
             "source": self.source,
             "segments": [s.to_dict() for s in self.segments],
             "predicted_flutter_speed_mps": self.predicted_flutter_speed_mps,
+            "predicted_flutter_speed_low_mps": f.get("flutter_speed_low_mps"),
+            "predicted_flutter_speed_high_mps": f.get("flutter_speed_high_mps"),
+            "flutter_prediction": f,
+            "bifurcation_forecast": self.forecast.to_dict() if self.forecast is not None else None,
             "flutter_predictions": self.predictions,
             "lco_onset_speed_mps": self.lco_onset_speed_mps,
             "lco_onset_bracket_mps": list(self.lco_onset_bracket_mps),
@@ -147,6 +168,7 @@ class SessionAnalysis:
             "model": self.model,
             "settings": {k: getattr(self.settings, k) for k in self.settings.__dataclass_fields__},
             "notes": list(self.notes),
+            "data_quality": self.data_quality,
         }
 
 
@@ -203,10 +225,11 @@ def identification_input(session: SessionData, t0: float, t1: float, rate_hz: fl
 def analyse_segment(session: SessionData, seg: Segment, settings: AnalysisSettings,
                     reference: np.ndarray | None = None) -> SegmentResult:
     """Characterise and identify one segment (see the module docstring)."""
-    from aeroelastic_twin.estimation.modal_id import ModalIdSettings, identify_modes
+    from aeroelastic_twin.estimation.dwell_id import identify_ssi, with_free_decay
     from aeroelastic_twin.nonlinear.lco import characterize
+    from aeroelastic_twin.session.quality import valid_window
 
-    t0, t1 = _window(session, seg, settings.settle_s)
+    t0, t1 = valid_window(session, *_window(session, seg, settings.settle_s))  # skip long gaps
     lco: dict[str, dict[str, Any]] = {}
     is_lco = False
     thresholds = {"alpha": settings.lco_pitch_threshold_rad, "h": settings.lco_plunge_threshold_m}
@@ -226,36 +249,48 @@ def analyse_segment(session: SessionData, seg: Segment, settings: AnalysisSettin
         # spread of the cycle amplitudes over the analysed (settled) cycles only
         amps = c.cycle_amplitudes[c.cycle_times >= c.settle_time]
         d["cycle_amplitude_cv"] = (float(np.std(amps) / np.mean(amps))
-                                   if amps.size >= 3 and np.mean(amps) > 0 else math.nan)
+                                   if amps.size >= 2 and np.mean(amps) > 0 else math.nan)  # 2: short records
         lco[key] = d
         sustained = d["cycle_amplitude_cv"] <= settings.lco_max_amplitude_cv
         if c.state in ("steady", "growing") and sustained and c.amplitude >= thresholds[key]:
             is_lco = True
     modes, note = None, ""
-    id_window = _window(session, seg, settings.id_settle_s)
+    id_window = valid_window(session, *_window(session, seg, settings.id_settle_s))
+    # identified in LCO candidates too: a clearly damped mode rules the LCO out
+    dset = dwell_settings(settings)
+    y, _names = identification_input(session, *id_window, settings.id_rate_hz)
+    modes, note = identify_ssi(y, dset, reference)
+    if is_lco and modes is not None and _clearly_damped(modes, settings.lco_min_damping):
+        # A lightly damped stable mode driven by turbulence has a slowly varying
+        # envelope that can pass the amplitude-spread test over a short window; its
+        # identified damping is what tells it from a limit cycle (damping ~ 0).
+        is_lco = False
+        note = "random response of a stable mode (identified damping > 0), not an LCO"
     if is_lco:
-        note = "LCO: modes not identified"
-    else:
-        y, names = identification_input(session, *id_window, settings.id_rate_hz)
-        mset = ModalIdSettings(block_rows=settings.block_rows, n_segments=settings.id_segments,
-                               f_max_hz=0.4 * settings.id_rate_hz)
-        if y.shape[0] < 8 * settings.block_rows:
-            note = (f"window {id_window[1] - id_window[0]:.1f} s too short for identification at "
-                    f"{settings.id_rate_hz} Hz")
-        else:
-            try:
-                modes = identify_modes(y, settings.id_rate_hz, mset, reference=reference)
-            except (DataError, SolverError, np.linalg.LinAlgError) as exc:
-                # A heavily damped second mode may not be excited (a pluck): keep the
-                # least-damped one, which is the mode that flutters.
-                try:
-                    modes = identify_modes(y, settings.id_rate_hz, replace(mset, n_modes=1),
-                                           reference=None if reference is None
-                                           else reference[np.argmin(-reference.real)][None])
-                    note = f"one mode identified ({exc})"
-                except (DataError, SolverError, np.linalg.LinAlgError) as exc1:
-                    note = f"identification failed: {exc1}"
+        modes, note = None, "LCO: modes not identified"
+    if modes is not None and settings.free_decay:
+        y_decay, names = identification_input(session, seg.start_s, seg.end_s, settings.decay_rate_hz)
+        if "h" in names:
+            modes, why = with_free_decay(y_decay, dset, modes, reference)
+            note = "; ".join(x for x in (note, why) if x)
     return SegmentResult(seg, (t0, t1), id_window, lco, is_lco, modes, note)
+
+
+def dwell_settings(settings: AnalysisSettings):
+    """The estimation.dwell_id settings of these analysis settings (shared with the
+    live estimator)."""
+    from aeroelastic_twin.estimation.dwell_id import DwellIdSettings
+
+    return DwellIdSettings(rate_hz=settings.id_rate_hz, settle_s=settings.id_settle_s,
+                           block_rows=settings.block_rows, n_segments=settings.id_segments,
+                           free_decay=settings.free_decay, decay_rate_hz=settings.decay_rate_hz,
+                           decay_min_ratio=settings.decay_min_ratio, decay_max_s=settings.decay_max_s)
+
+
+def _clearly_damped(modes: Any, min_damping: float) -> bool:
+    from aeroelastic_twin.estimation.dwell_id import clearly_damped
+
+    return clearly_damped(modes, min_damping)
 
 
 def _decimated(t: np.ndarray, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -284,7 +319,8 @@ def _model_reference(model: Any, speed: float) -> np.ndarray | None:
 
 
 def analyse_session(session: SessionData, settings: AnalysisSettings | None = None, *,
-                    params: Any = None, show_progress: bool | None = None) -> SessionAnalysis:
+                    params: Any = None, show_progress: bool | None = None,
+                    quality_rules: Any = None) -> SessionAnalysis:
     """Analyse a whole session (see the module docstring).
 
     Parameters
@@ -293,20 +329,28 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
     settings : AnalysisSettings (defaults if None); ``rho`` is taken from ``params`` if given.
     params : RigParameters of a model: its eigenvalues guide mode selection and its flutter
         speed, root locus and LCO branch are reported next to the measurement.
+    quality_rules : session.quality.QualityRules masking invalid samples (defaults if None).
     """
     from aeroelastic_twin.progress import progress
+    from aeroelastic_twin.session.quality import session_quality, short_record_check
 
     settings = settings or AnalysisSettings()
     if params is not None:
         settings = replace(settings, rho=float(params.rho))
     session.require("pitch", "airspeed")
-    clean = session.cleaned()
+    masked, data_quality, quality_notes = session_quality(session, quality_rules)
+    clean = masked.cleaned()
     segs = [s for s in clean.segments(tolerance_mps=settings.speed_tolerance_mps,
                                       relative_tolerance=settings.speed_relative_tolerance,
                                       min_duration_s=settings.min_segment_s)]
-    if not segs:
-        raise DataError(f"session {session.source or '(arrays)'}: no constant-speed segment of at "
-                        f"least {settings.min_segment_s} s")
+    seg_settings = settings
+    if not segs:  # a short record: analysed whole (no settling) if it holds >= 3 cycles
+        segs = clean.segments(tolerance_mps=settings.speed_tolerance_mps,
+                              relative_tolerance=settings.speed_relative_tolerance, min_duration_s=0.5)
+        seg_settings = replace(settings, settle_s=0.0, id_settle_s=0.0)
+        if not segs:
+            raise DataError(f"session {session.source or '(arrays)'}: no constant-speed segment of at "
+                            f"least {settings.min_segment_s} s (nor of 0.5 s for a short record)")
     model = None
     if params is not None:
         from aeroelastic_twin.physics.model import AeroelasticModel
@@ -315,23 +359,43 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
     results = []
     for seg in progress(segs, "analysing segments", total=len(segs), enabled=show_progress):
         ref = _model_reference(model, seg.speed_mps) if model is not None else None
-        results.append(analyse_segment(clean, seg, settings, reference=ref))
-    predictions, notes = _predictions(results, settings)
-    best = best_prediction(predictions, settings.prediction_method)
+        results.append(analyse_segment(clean, seg, seg_settings, reference=ref))
+    if seg_settings is not settings:
+        quality_notes = quality_notes + short_record_check(results, session.source, settings.min_segment_s)
+    predictions, notes, fused = _predictions(results, settings, params)
+    forecast = _forecast(results, fused)
     onset, bracket, lowest_down = _onset(results)
     model_info = model_summary(params, results) if params is not None else {}
-    return SessionAnalysis(results, predictions, best, onset, bracket, lowest_down, settings,
-                           session.source, model_info, tuple(notes) + tuple(session.notes))
+    return SessionAnalysis(results, predictions, fused.flutter_speed_mps, onset, bracket, lowest_down,
+                           settings, session.source, model_info,
+                           tuple(notes) + tuple(session.notes) + tuple(f"data quality: {w}" for w in quality_notes),
+                           fused, data_quality, forecast)
 
 
-def _predictions(results: list[SegmentResult], settings: AnalysisSettings
-                 ) -> tuple[list[dict[str, Any]], list[str]]:
-    """Flutter predictions after each new up-sweep speed (subcritical segments only).
+def _forecast(results: list[SegmentResult], fused: Any) -> Any:
+    """Bifurcation forecast from the up-sweep segments below onset (the estimator's rows)."""
+    from aeroelastic_twin.estimation.bifurcation_forecast import forecast_bifurcation
 
-    Zimmerman-Weissenburger needs both modes at every speed used; damping extrapolation
-    uses the least-damped mode (so it also works when only that mode was identified).
+    rows = []
+    for r in results:
+        if r.segment.direction != "up":
+            continue
+        if r.is_lco:
+            break
+        if r.modes is not None:
+            rows.append((r.segment.speed_mps, r.modes))
+    return forecast_bifurcation(rows, fused.flutter_speed_mps if fused is not None else math.nan)
+
+
+def _predictions(results: list[SegmentResult], settings: AnalysisSettings, params: Any = None
+                 ) -> tuple[list[dict[str, Any]], list[str], Any]:
+    """Fused flutter predictions after each new up-sweep speed (subcritical segments only).
+
+    Each is ``fusion.fuse_flutter_predictions`` of the modes identified so far, the code
+    path the live estimator uses. Returns (history of dicts, notes, final FusedPrediction
+    or None).
     """
-    from aeroelastic_twin.estimation.flutter_prediction import predict_flutter
+    from aeroelastic_twin.estimation.fusion import FusionSettings, SpeedModes, fuse_flutter_predictions
 
     notes: list[str] = []
     usable = []
@@ -344,57 +408,24 @@ def _predictions(results: list[SegmentResult], settings: AnalysisSettings
         if m is None or m.eigenvalues.size < 1 or not np.all(np.isfinite(m.eigenvalues)):
             continue
         usable.append(r)
+    fs = FusionSettings(seed=0)
     out: list[dict[str, Any]] = []
-    for k in range(2, len(usable) + 1):
-        use = usable[:k]
-        U = np.array([r.segment.speed_mps for r in use])
-        if np.unique(np.round(U, 6)).size < 2:
+    fused = None
+    by_speed: dict[float, SpeedModes] = {}
+    for k, r in enumerate(usable):
+        by_speed[round(r.segment.speed_mps, 3)] = SpeedModes.from_estimate(r.segment.speed_mps, r.modes)
+        if len(by_speed) < 2 and k < len(usable) - 1:
             continue
-        both = all(r.modes.eigenvalues.size == 2 for r in use)
-        for method in ("zimmerman-weissenburger", "damping-extrapolation"):
-            if method == "zimmerman-weissenburger" and not both:
-                continue
-            lam, s_sig, f_sig = _mode_arrays(use, two=(method == "zimmerman-weissenburger"))
-            try:
-                p = predict_flutter(U, lam, s_sig, f_sig, settings.rho, method=method, n_draws=500)
-            except (DataError, ParameterError, np.linalg.LinAlgError) as exc:
-                notes.append(f"{method} after {U[-1]:.3f} m/s failed: {exc}")
-                continue
-            d = p.to_dict()
-            d["after_speed_mps"] = float(U[-1])
-            d["n_speeds"] = int(k)
-            out.append(d)
-    if len(usable) < 2:
-        notes.append(f"flutter prediction needs identified modes at >= 2 up-sweep speeds below "
-                     f"LCO onset; have {len(usable)}")
-    return out, notes
-
-
-def _mode_arrays(use: list[SegmentResult], two: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(n, 2) eigenvalues and standard deviations; with ``two`` False the least-damped mode
-    is repeated in both columns (damping extrapolation looks at that mode only)."""
-    lam, s_sig, f_sig = [], [], []
-    for r in use:
-        m = r.modes
-        e, sd, fd = m.eigenvalues, np.nan_to_num(m.decay_rate_std, nan=0.0), \
-            np.nan_to_num(m.frequency_std_hz, nan=0.0)
-        if not two:
-            j = int(np.argmax(e.real))
-            e, sd, fd = np.repeat(e[j], 2), np.repeat(sd[j], 2), np.repeat(fd[j], 2)
-        lam.append(e)
-        s_sig.append(sd)
-        f_sig.append(fd)
-    return np.array(lam), np.array(s_sig), np.array(f_sig)
-
-
-def best_prediction(predictions: list[dict[str, Any]], method: str) -> float:
-    """The prediction that used the most speeds, of ``method`` if it has one (m/s; NaN if none)."""
-    if not predictions:
-        return math.nan
-    most = max(p["n_speeds"] for p in predictions)
-    latest = [p for p in predictions if p["n_speeds"] == most]
-    chosen = next((p for p in latest if p["method"] == method), latest[-1])
-    return float(chosen["flutter_speed_mps"])
+        fused = fuse_flutter_predictions(list(by_speed.values()), settings.rho, params=params, settings=fs)
+        d = fused.to_dict()
+        d["after_speed_mps"] = float(r.segment.speed_mps)
+        d["n_speeds"] = len(by_speed)
+        out.append(d)
+    if fused is None:
+        fused = fuse_flutter_predictions([], settings.rho, settings=fs)
+    if fused.reason:
+        notes.append(f"flutter prediction: {fused.reason}")
+    return out, notes, fused
 
 
 def _onset(results: list[SegmentResult]) -> tuple[float, tuple[float, float], float]:

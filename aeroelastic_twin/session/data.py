@@ -12,13 +12,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from aeroelastic_twin.errors import DataError
+from aeroelastic_twin.interface import ACCEL, PITCH, PLUNGE, SENSORS, SPEED
 
 #: Signals of a session: name -> (topic it comes from, value fields with their units).
 SIGNALS: dict[str, tuple[str, dict[str, str]]] = {
-    "pitch": ("encoder/pitch", {"alpha": "rad", "alpha_dot": "rad/s"}),
-    "plunge": ("plunge", {"h": "m", "h_dot": "m/s"}),
-    "accel": ("accelerometer/plunge", {"h_ddot": "m/s^2"}),
-    "airspeed": ("tunnel/airspeed", {"U": "m/s"}),
+    name: (topic, dict(SENSORS[topic].units))
+    for name, topic in (("pitch", PITCH), ("plunge", PLUNGE), ("accel", ACCEL), ("airspeed", SPEED))
 }
 
 
@@ -118,6 +117,8 @@ class SessionData:
     airspeed : tunnel/airspeed, field U (m/s).
     extra : further decoded topics (e.g. estimator outputs), topic -> Signal.
     source : where the data came from (bag path). notes : warnings raised while reading.
+    start_time_ns : the epoch of t = 0 (ns since 1970-01-01 UTC; 0 when the stamps are
+        simulation time from 0): a bag stamped in real time is read as t = stamp - this.
     """
 
     pitch: Signal
@@ -127,6 +128,7 @@ class SessionData:
     extra: dict[str, Signal] = field(default_factory=dict)
     source: str = ""
     notes: tuple[str, ...] = ()
+    start_time_ns: int = 0
 
     @classmethod
     def from_arrays(cls, *, pitch: tuple | None = None, plunge: tuple | None = None,
@@ -184,7 +186,7 @@ class SessionData:
         return SessionData(
             pitch=self.pitch.cleaned(), plunge=self.plunge.cleaned(), accel=self.accel.cleaned(),
             airspeed=self.airspeed.cleaned(), extra={k: v.cleaned() for k, v in self.extra.items()},
-            source=self.source, notes=self.notes,
+            source=self.source, notes=self.notes, start_time_ns=self.start_time_ns,
         )
 
     def require(self, *names: str) -> None:

@@ -1,5 +1,6 @@
-"""Visualisation at the edge: matplotlib plots (one Agg set-up), Rerun recordings and
-the diagnosis report.
+"""Visualisation at the edge: matplotlib plots (one Agg set-up), Rerun recordings, the
+diagnosis report and the live session's report.
 
-The only subpackage that imports matplotlib or rerun.
+The only subpackage that imports matplotlib (lazily, when a plot is made) or rerun; it
+may import the core and `bags`, never rclpy.
 """

@@ -85,7 +85,8 @@ def plot_session(series: dict[str, tuple[np.ndarray, np.ndarray]], estimates: di
     """Overview of a live session: speed, response, flutter prediction and LCO amplitude.
 
     ``series`` maps 'airspeed', 'alpha', 'h' to (t s, values SI); ``estimates`` holds the
-    estimator's rows by ESTIMATE_LAYOUT name (stamp_s, predicted_flutter_speed_mps, ...).
+    estimates as columns by Estimate field (interface.estimate_columns: stamp_s,
+    predicted_flutter_speed_mps, ...).
     """
     plt = _pyplot()
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
@@ -170,30 +171,22 @@ def plot_branch(points: list[BranchPoint], path, measured: list[dict] | None = N
     plt.close(fig)
 
 
-def plot_analysis(result: Any, out: Path, params: Any = None) -> dict[str, str]:
-    """modes.png (frequency and damping vs speed) and bifurcation.png; model overlaid if given."""
-    import matplotlib
+def _overlay_model_modes(ax_f, ax_z, params: Any, speeds: Sequence[float]) -> None:
+    """The model's frequencies (Hz) and damping ratios (-) from half the lowest to 1.2x
+    the highest measured speed (m/s), in grey."""
+    from aeroelastic_twin.physics.flutter import root_locus
+    from aeroelastic_twin.physics.model import AeroelasticModel
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    U = np.linspace(max(0.1, 0.5 * min(speeds)), 1.2 * max(speeds), 200)
+    loc = root_locus(AeroelasticModel(params), U)
+    for j in range(loc.frequencies_hz.shape[1]):
+        ax_f.plot(U, loc.frequencies_hz[:, j], "-", color="0.6", lw=1,
+                  label="model" if j == 0 else None)
+        ax_z.plot(U, loc.damping_ratios[:, j], "-", color="0.6", lw=1)
 
-    from aeroelastic_twin.session.analysis import bifurcation_table
 
-    files: dict[str, str] = {}
-    rows = [r for r in result.segments if r.modes is not None]
-    fig, (ax_f, ax_z) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
-    speeds_all = [r.segment.speed_mps for r in result.segments]
-    if params is not None:
-        from aeroelastic_twin.physics.flutter import root_locus
-        from aeroelastic_twin.physics.model import AeroelasticModel
-
-        U = np.linspace(max(0.1, 0.5 * min(speeds_all)), 1.2 * max(speeds_all), 200)
-        loc = root_locus(AeroelasticModel(params), U)
-        for j in range(loc.frequencies_hz.shape[1]):
-            ax_f.plot(U, loc.frequencies_hz[:, j], "-", color="0.6", lw=1,
-                      label="model" if j == 0 else None)
-            ax_z.plot(U, loc.damping_ratios[:, j], "-", color="0.6", lw=1)
+def _plot_identified_modes(ax_f, ax_z, rows: list) -> None:
+    """Identified frequency (Hz) and damping ratio (-) with their std, per mode and sweep."""
     for sweep, marker in (("up", "o"), ("down", "v")):
         sel = [r for r in rows if r.segment.direction == sweep]
         if not sel:
@@ -207,40 +200,68 @@ def plot_analysis(result: Any, out: Path, params: Any = None) -> dict[str, str]:
             ax_f.errorbar(u, f, yerr=np.nan_to_num(fs), fmt=marker, color=f"C{j}", ms=5,
                           label=f"mode {j + 1} ({sweep})")
             ax_z.errorbar(u, z, yerr=np.nan_to_num(zs), fmt=marker, color=f"C{j}", ms=5)
-    if math.isfinite(result.predicted_flutter_speed_mps):
+
+
+def _mark_predicted_flutter(ax_f, ax_z, speed_mps: float) -> None:
+    """A dashed line at the predicted flutter speed (m/s), if there is one."""
+    if math.isfinite(speed_mps):
         for ax in (ax_f, ax_z):
-            ax.axvline(result.predicted_flutter_speed_mps, color="C3", ls="--", lw=1)
-        ax_z.text(result.predicted_flutter_speed_mps, ax_z.get_ylim()[1], " predicted U_f",
-                  color="C3", va="top", fontsize=8)
+            ax.axvline(speed_mps, color="C3", ls="--", lw=1)
+        ax_z.text(speed_mps, ax_z.get_ylim()[1], " predicted U_f", color="C3", va="top", fontsize=8)
+
+
+def _save(plt, fig, path: Path) -> str:
+    """Lay out, write at 110 dpi and close the figure; the path as a string."""
+    fig.tight_layout()
+    fig.savefig(str(path), dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+def _plot_modes_vs_speed(plt, result: Any, out: Path, params: Any) -> str:
+    """modes.png: identified modes against speed, the model's overlaid if ``params``."""
+    rows = [r for r in result.segments if r.modes is not None]
+    fig, (ax_f, ax_z) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    if params is not None:
+        _overlay_model_modes(ax_f, ax_z, params, [r.segment.speed_mps for r in result.segments])
+    _plot_identified_modes(ax_f, ax_z, rows)
+    _mark_predicted_flutter(ax_f, ax_z, result.predicted_flutter_speed_mps)
     ax_z.axhline(0, color="k", lw=0.5)
     ax_f.set_ylabel("frequency (Hz)")
     ax_z.set_ylabel("damping ratio (-)")
     ax_z.set_xlabel("airspeed U (m/s)")
     ax_f.legend(fontsize=7)
     ax_f.set_title("identified modes vs speed")
-    fig.tight_layout()
-    files["modes_png"] = str(out / "modes.png")
-    fig.savefig(files["modes_png"], dpi=110)
-    plt.close(fig)
+    return _save(plt, fig, out / "modes.png")
+
+
+def _overlay_model_branch(ax_a, ax_h, params: Any) -> None:
+    """The model's LCO amplitude branch (rad, m) and Hopf speed, or why it is missing."""
+    try:
+        from aeroelastic_twin.nonlinear.continuation import amplitude_branch
+        from aeroelastic_twin.physics.model import AeroelasticModel
+
+        br = amplitude_branch(AeroelasticModel(params), np.linspace(1e-3, 0.2, 200))
+        for stable, ls in ((True, "-"), (False, "--")):
+            m = np.where(br.stable == stable, 1.0, np.nan)
+            ax_a.plot(br.speed_mps * m, br.pitch_amplitude_rad * m, ls, color="0.5", lw=1,
+                      label=f"model ({'stable' if stable else 'unstable'})")
+            ax_h.plot(br.speed_mps * m, br.plunge_amplitude_m * m, ls, color="0.5", lw=1)
+        for ax in (ax_a, ax_h):
+            ax.axvline(br.hopf_speed_mps, color="0.5", ls=":", lw=1)
+    except Exception as exc:  # noqa: BLE001 - the overlay is optional; say why it is missing
+        ax_a.text(0.02, 0.95, f"model branch unavailable: {exc}", transform=ax_a.transAxes,
+                  fontsize=7, va="top")
+
+
+def _plot_bifurcation(plt, result: Any, out: Path, params: Any) -> str:
+    """bifurcation.png: measured amplitudes per sweep, the model's branch if ``params``."""
+    from aeroelastic_twin.session.analysis import bifurcation_table
 
     table = bifurcation_table(result)
     fig, (ax_a, ax_h) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     if params is not None:
-        try:
-            from aeroelastic_twin.nonlinear.continuation import amplitude_branch
-            from aeroelastic_twin.physics.model import AeroelasticModel
-
-            br = amplitude_branch(AeroelasticModel(params), np.linspace(1e-3, 0.2, 200))
-            for stable, ls in ((True, "-"), (False, "--")):
-                m = np.where(br.stable == stable, 1.0, np.nan)
-                ax_a.plot(br.speed_mps * m, br.pitch_amplitude_rad * m, ls, color="0.5", lw=1,
-                          label=f"model ({'stable' if stable else 'unstable'})")
-                ax_h.plot(br.speed_mps * m, br.plunge_amplitude_m * m, ls, color="0.5", lw=1)
-            for ax in (ax_a, ax_h):
-                ax.axvline(br.hopf_speed_mps, color="0.5", ls=":", lw=1)
-        except Exception as exc:  # noqa: BLE001 - the overlay is optional; say why it is missing
-            ax_a.text(0.02, 0.95, f"model branch unavailable: {exc}", transform=ax_a.transAxes,
-                      fontsize=7, va="top")
+        _overlay_model_branch(ax_a, ax_h, params)
     for sweep, marker in (("up", "o"), ("down", "v")):
         sel = [r for r in table if r["direction"] == sweep]
         ax_a.plot([r["speed_mps"] for r in sel], [r["alpha_amplitude_rad"] for r in sel], marker,
@@ -251,8 +272,14 @@ def plot_analysis(result: Any, out: Path, params: Any = None) -> dict[str, str]:
     ax_h.set_xlabel("airspeed U (m/s)")
     ax_a.legend(fontsize=7)
     ax_a.set_title("bifurcation diagram (half peak-to-peak)")
-    fig.tight_layout()
-    files["bifurcation_png"] = str(out / "bifurcation.png")
-    fig.savefig(files["bifurcation_png"], dpi=110)
-    plt.close(fig)
-    return files
+    return _save(plt, fig, out / "bifurcation.png")
+
+
+def plot_analysis(result: Any, out: Path, params: Any = None) -> dict[str, str]:
+    """modes.png (frequency and damping vs speed) and bifurcation.png; model overlaid if given.
+
+    Returns {"modes_png": path, "bifurcation_png": path}.
+    """
+    plt = _pyplot()
+    return {"modes_png": _plot_modes_vs_speed(plt, result, out, params),
+            "bifurcation_png": _plot_bifurcation(plt, result, out, params)}

@@ -1,11 +1,13 @@
 """Report folder of a discrepancy diagnosis: JSON, Markdown, PNG plots, updated YAML.
 
-Computing is in discrepancy.py; this module only writes what a :class:`Diagnosis`
+Computing is in aeroelastic_twin/discrepancy/; this module only writes what a :class:`Diagnosis`
 holds. Plots use matplotlib's Agg backend (headless). Files written to ``out_dir``:
 
 - ``diagnosis.json``: ``Diagnosis.to_dict()`` plus ``updated_model`` (path) and ``files``;
-- ``report.md``: where the gap is, the ranking, the feature table before/after;
-- ``updated_model.yaml``: the baseline with the named effect added (or unchanged);
+- ``report.md``: verdict, the steps of the sequential discovery (table and staircase),
+  where the gap is, the ranking, the feature table before/after;
+- ``updated_model.yaml``: the baseline with every accepted step (or unchanged);
+- ``staircase.png``: the gap after each step, with the noise level (gap 1);
 - ``time_histories.png``: measured versus old and new model, per free segment;
 - ``damping_curves.png``: modal damping and frequency versus speed (measured, old, new);
 - ``bifurcation.png``: LCO / oscillation amplitude versus speed (measured, old, new).
@@ -20,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from aeroelastic_twin.discrepancy.features import MeasuredExperiment
-from aeroelastic_twin.discrepancy.workflow import Diagnosis
+from aeroelastic_twin.discrepancy.results import Diagnosis
 from aeroelastic_twin.jsonable import jsonable
 from aeroelastic_twin.physics.parameters import save_parameters
 
@@ -47,6 +49,7 @@ def write_report(diag: Diagnosis, exp: MeasuredExperiment, out_dir: str | Path, 
     yaml_path = save_parameters(diag.updated, out / "updated_model.yaml", overwrite=True)
     files = {"updated_model": str(yaml_path)}
     if plots:
+        files["staircase"] = str(plot_staircase(diag, out / "staircase.png"))
         files["time_histories"] = str(plot_time_histories(diag, exp, out / "time_histories.png"))
         files["damping_curves"] = str(plot_damping_curves(diag, out / "damping_curves.png"))
         files["bifurcation"] = str(plot_bifurcation(diag, exp, out / "bifurcation.png"))
@@ -57,8 +60,6 @@ def write_report(diag: Diagnosis, exp: MeasuredExperiment, out_dir: str | Path, 
     doc["experiment"] = {"name": exp.name, "source": exp.source, "segments": len(exp.segments),
                          "lco_points": len(exp.lco_points), "flutter_speed_mps": exp.flutter_speed_mps}
     doc["files"] = files
-    from aeroelastic_twin.jsonable import jsonable
-
     (out / "diagnosis.json").write_text(json.dumps(jsonable(doc), indent=2))
     (out / "report.md").write_text(markdown(diag, exp, files))
     files["json"] = str(out / "diagnosis.json")
@@ -80,22 +81,23 @@ def markdown(diag: Diagnosis, exp: MeasuredExperiment, files: dict[str, str]) ->
          f"Training speeds (m/s): {', '.join(f'{u:g}' for u in diag.train_speeds) or '-'}; "
          f"held-out speeds (m/s): {', '.join(f'{u:g}' for u in diag.holdout_speeds) or 'none (scored on training)'}.",
          "", "## Verdict", "",
-         f"**Missing effect: `{diag.missing_effect}`**. {diag.reason}.", ""]
+         f"**Missing effect: `{diag.missing_effect}`**.", "", "```", diag.reason, "```", ""]
     for eff, params in diag.parameters.items():
         for k, v in params.items():
             u = diag.uncertainty.get(eff, {}).get(k, math.nan)
             L.append(f"- {eff}.{k} = {v:.5g} +- {u:.2g} (1 sigma)")
-    L += ["", f"Gap (RMS of z = (model - measured)/sigma over held-out features; 1 = within noise): "
+    L += ["", f"Gap (RMS of z = (model - measured)/sigma over {diag.score_set} features; 1 = within noise): "
               f"**{diag.gap_before:.3g} -> {diag.gap_after:.3g}** (training {diag.gap_train_before:.3g} -> "
               f"{diag.gap_train_after:.3g}).", "",
-          "## Where the baseline disagrees (|z| > 3)", ""]
+          *_steps_table(diag), "## Where the baseline disagrees (|z| > 3)", ""]
     L += [f"- {w}" for w in diag.where] or ["- nowhere beyond noise"]
-    L += ["", "## Ranking", "", "| candidate | k | AIC | evidence ratio | train gap | held-out gap | parameters | note |",
-          "|---|---|---|---|---|---|---|---|"]
+    L += ["", "## Ranking", "",
+          "| candidate | k | AIC | evidence ratio | train gap | held-out gap | plausible | parameters | note |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for r in diag.ranking:
         ps = "; ".join(f"{k}={v:.4g}" for p in r.parameters.values() for k, v in p.items())
         L.append(f"| {r.name} | {r.n_params} | {r.aic:.1f} | {r.evidence_ratio:.3g} | {_fmt(r.gap_train)} | "
-                 f"{_fmt(r.gap_heldout)} | {ps} | {r.note} |")
+                 f"{_fmt(r.gap_heldout)} | {'yes' if r.plausible else 'no'} | {ps} | {r.note} |")
     L += ["", "## Signatures", "", "```", json.dumps(jsonable(diag.signatures), indent=1), "```", "",
           "## Features, before and after", "",
           "| feature | speed (m/s) | measured | sigma | old model | new model | z old | z new | held out |",
@@ -107,6 +109,78 @@ def markdown(diag: Diagnosis, exp: MeasuredExperiment, files: dict[str, str]) ->
         L.append(f"\n({len(diag.features) - 80} smaller gaps omitted; all are in diagnosis.json.)")
     L += ["", "## Files", ""] + [f"- {k}: `{Path(v).name}`" for k, v in files.items()]
     return "\n".join(L) + "\n"
+
+
+def _steps_table(diag: Diagnosis) -> list[str]:
+    """Markdown lines of the sequential-discovery table (the staircase in numbers)."""
+    L = ["## Steps (sequential discovery)", "",
+         f"| step | effect | parameters (1 sigma) | {diag.score_set} gap before | after | excess explained |",
+         "|---|---|---|---|---|---|"]
+    for i, st in enumerate(diag.steps, start=1):
+        ps = "; ".join(f"{e}.{k} = {v:.5g} +- {st.uncertainty.get(e, {}).get(k, math.nan):.2g}"
+                       for e, p in st.parameters.items() for k, v in p.items()) or "-"
+        L.append(f"| {i} | {st.effect} | {ps} | {st.gap_before:.3g} | {st.gap_after:.3g} | "
+                 f"{_fmt(100 * st.explained)} % |")
+    if not diag.steps:
+        L.append(f"| - | {diag.missing_effect} | - | {diag.gap_before:.3g} | {diag.gap_after:.3g} | - |")
+    return L + [""]
+
+
+def plot_staircase(diag: Diagnosis, path: Path) -> Path | None:
+    """The gap after each accepted step, from the baseline; gap 1 is the noise level."""
+    if not diag.steps:
+        return None
+    plt = _pyplot()
+    gaps = [diag.steps[0].gap_before] + [s.gap_after for s in diag.steps]
+    labels = ["baseline"] + [s.effect.replace("+", "+\n") for s in diag.steps]
+    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(gaps), 3.6))
+    x = np.arange(len(gaps))
+    ax.step(x, gaps, where="mid", color="tab:blue")
+    ax.plot(x, gaps, "o", color="tab:blue")
+    ax.axhline(1.0, color="0.4", ls=":", label="noise (gap 1)")
+    ax.set_xticks(x, labels, fontsize=7)
+    ax.set_yscale("log")
+    ax.set_ylabel(f"{diag.score_set} gap (RMS z)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_measured_bifurcation(points: list, hopf: Any, path: Path) -> Path | None:
+    """A campaign's measured amplitudes versus speed by branch, with the Hopf line fit.
+
+    ``points``: discrepancy.bifurcation.BifurcationPoint; ``hopf``: its HopfFit or None.
+    """
+    use_h = any(math.isfinite(p.plunge_amplitude_m) for p in points)
+    key, unit = ("plunge_amplitude_m", "m") if use_h else ("pitch_amplitude_rad", "rad")
+    rows = [p for p in points if math.isfinite(getattr(p, key))]
+    if not rows:
+        return None
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for branch, mk in (("stable", "o"), ("unstable", "s"), ("free", "^")):
+        sel = [p for p in rows if p.branch == branch]
+        if sel:
+            ax.plot([p.speed_mps for p in sel], [getattr(p, key) for p in sel], "k" + mk, mfc="none" if
+                    branch == "unstable" else "k", ls="none", label=f"measured ({branch})")
+    if hopf is not None and hopf.signal == ("h" if use_h else "alpha"):
+        un = [p.speed_mps for p in rows if p.branch == "unstable"]
+        U = np.linspace(min(un), hopf.hopf_speed_mps, 50)
+        A = np.sqrt(np.maximum(hopf.slope * (U - hopf.hopf_speed_mps), 0.0))
+        ax.plot(U, A, "tab:red", ls=":", label="A^2 linear in U (unstable)")
+        ax.errorbar([hopf.hopf_speed_mps], [0.0], xerr=[hopf.sigma_mps], fmt="rv",
+                    label=f"Hopf {hopf.hopf_speed_mps:.2f} +- {hopf.sigma_mps:.2f} m/s")
+    ax.set_xlabel("speed U (m/s)")
+    ax.set_ylabel(f"LCO amplitude ({unit})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
 
 
 def plot_time_histories(diag: Diagnosis, exp: MeasuredExperiment, path: Path) -> Path | None:

@@ -17,22 +17,111 @@ def _amplitude(x: np.ndarray) -> float:
     return float(0.5 * (hi - lo))
 
 
-def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
-    """Numbers of the session: truth from the model, estimates from the bag."""
-    from aeroelastic_twin.bags.bagio import iter_raw, read_session, typestore
+def _model_truth(params) -> dict:
+    """The rig model's linear flutter speed (m/s) and frequency (Hz); NaN if none."""
     from aeroelastic_twin.errors import NoFlutterError
-    from aeroelastic_twin.nodes.ros_common import ESTIMATE_LAYOUT
     from aeroelastic_twin.physics.flutter import flutter_speed
     from aeroelastic_twin.physics.model import AeroelasticModel
 
-    s: dict = {"output": str(out), "config": params.name, "schedule_speeds_mps": speeds,
-               "schedule_dwells_s": dwells, "time_factor": args.time_factor, "exit_codes": codes}
     try:
         fr = flutter_speed(AeroelasticModel(params))
-        s["actual_flutter_speed_mps"] = fr.flutter_speed_mps
-        s["actual_flutter_frequency_hz"] = fr.flutter_frequency_hz
+        return {"actual_flutter_speed_mps": fr.flutter_speed_mps,
+                "actual_flutter_frequency_hz": fr.flutter_frequency_hz}
     except NoFlutterError:
-        s["actual_flutter_speed_mps"] = float("nan")
+        return {"actual_flutter_speed_mps": float("nan")}
+
+
+def _measured_lco(data, speeds, dwells, times) -> dict:
+    """Pitch (rad) and plunge (m) amplitudes over the last dwell's last 10 s (or half
+    of the dwell if shorter): the LCO as measured."""
+    t_end = times[-1]
+    span = min(10.0, 0.5 * dwells[-1])
+    sel = data.pitch.t >= t_end - span
+    selh = data.plunge.t >= t_end - span
+    return {"measured_lco_speed_mps": speeds[-1],
+            "measured_lco_pitch_amplitude_rad": _amplitude(data.pitch.values["alpha"][sel]),
+            "measured_lco_plunge_amplitude_m": _amplitude(data.plunge.values["h"][selh])}
+
+
+def _recorded_estimates(bag: Path) -> list:
+    """The estimator's outputs as the recorder wrote them, in bag order."""
+    from aeroelastic_twin.bags.bagio import iter_raw, typestore
+    from aeroelastic_twin.interface import ESTIMATE, estimate_from_message
+
+    ts = typestore()
+    return [estimate_from_message(ts.deserialize_cdr(raw, msgtype))
+            for topic, msgtype, _, raw in iter_raw(bag) if topic.endswith(ESTIMATE)]
+
+
+def _last_finite(cols: dict, name: str, rows_ok: np.ndarray | None = None) -> float:
+    """Last finite value of column ``name`` (optionally among ``rows_ok``); NaN if none."""
+    col = cols[name]
+    ok = np.isfinite(col) if rows_ok is None else np.isfinite(col) & rows_ok
+    return float(col[ok][-1]) if ok.any() else float("nan")
+
+
+def _flutter_before_last_step(cols: dict, estimates: list, speeds) -> dict:
+    """Flutter predictions (m/s), each method's and the bifurcation forecast, as
+    published from the speeds below the last step, plus their final values."""
+    # The flutter prediction that matters is the one made before the last step,
+    # from the speeds below flutter only: what the engineer sees before stepping up.
+    # (not on the ramp to the last speed: a dwell of the estimator needs 20 s)
+    top = speeds[-2] if len(speeds) > 1 else speeds[-1]
+    below = cols["speed_mps"] <= top + 0.25
+    s = {"predicted_flutter_speed_from_speeds_up_to_mps":
+         float(np.nanmax(cols["speed_mps"][below])) if below.any() else float("nan")}
+    for key in ("predicted_flutter_speed_mps", "predicted_flutter_speed_low_mps",
+                "predicted_flutter_speed_high_mps"):
+        s[key] = _last_finite(cols, key, below)
+        s["final_" + key] = _last_finite(cols, key)
+    s["model_flutter_speed_mps"] = _last_finite(cols, "model_flutter_speed_mps")
+    # each method of the fusion and the bifurcation forecast, as the estimator
+    # published them from the speeds below flutter (estimation.fusion)
+    before = [e for e, ok in zip(estimates, below) if ok] or estimates
+    last = before[-1]
+    s["flutter_methods"] = [dict(m) for m in getattr(last, "flutter_methods", ())]
+    s["bifurcation_forecast"] = {"criticality": getattr(last, "forecast_criticality", "undetermined"),
+                                 "confidence": getattr(last, "forecast_confidence", 0.0),
+                                 "lco": [dict(r) for r in getattr(last, "forecast_lco", ())]}
+    return s
+
+
+def _lco_estimates(cols: dict) -> dict:
+    """The estimator's last LCO amplitudes (rad, m), onset time (s) and flutter margin."""
+    onset = cols["lco_onset"] > 0.5
+    return {
+        "predicted_lco_pitch_amplitude_rad": _last_finite(cols, "lco_predicted_pitch_amplitude_rad"),
+        "predicted_lco_plunge_amplitude_m": _last_finite(cols, "lco_predicted_plunge_amplitude_m"),
+        "estimator_measured_lco_pitch_amplitude_rad": _last_finite(cols, "lco_measured_pitch_amplitude_rad"),
+        "lco_onset_detected_at_s": float(cols["stamp_s"][onset][0]) if onset.any() else float("nan"),
+        "last_flutter_margin": float(cols["flutter_margin"][-1]),
+    }
+
+
+def _plot_overview(s: dict, data, cols: dict, out: Path) -> None:
+    """session.png (an overview a person reads faster than the table) into s["files"],
+    or the reason it failed as s["plot_error"]."""
+    try:
+        from aeroelastic_twin.viz.plotting import plot_session
+
+        series = {"airspeed": (data.airspeed.t, data.airspeed.values["U"]),
+                  "alpha": (data.pitch.t, data.pitch.values["alpha"]),
+                  "h": (data.plunge.t, data.plunge.values["h"])}
+        png = plot_session(series, cols, s.get("actual_flutter_speed_mps", float("nan")),
+                           out / "session.png")
+        s["files"]["plot"] = str(png)
+    except (KeyError, ValueError) as exc:
+        s["plot_error"] = str(exc)
+
+
+def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
+    """Numbers of the session: truth from the model, estimates from the bag."""
+    from aeroelastic_twin.bags.bagio import read_session
+    from aeroelastic_twin.interface import estimate_columns
+
+    s: dict = {"output": str(out), "config": params.name, "schedule_speeds_mps": speeds,
+               "schedule_dwells_s": dwells, "time_factor": args.time_factor, "exit_codes": codes}
+    s.update(_model_truth(params))
     bag = out / "bag"
     s["files"] = {"bag": str(bag), "rrd": str(out / "session.rrd"), "report": str(out / "report.md"),
                   "summary": str(out / "summary.json"), "logs": str(out / "logs")}
@@ -42,61 +131,15 @@ def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
     data = read_session(bag, require=(), show_progress=False)
     s["samples"] = {"pitch": int(data.pitch.t.size), "plunge": int(data.plunge.t.size),
                     "accel": int(data.accel.t.size), "airspeed": int(data.airspeed.t.size)}
-    # measured LCO at the last dwell: its last 10 s (or half of it if shorter)
-    t_end = times[-1]
-    span = min(10.0, 0.5 * dwells[-1])
-    sel = data.pitch.t >= t_end - span
-    s["measured_lco_speed_mps"] = speeds[-1]
-    s["measured_lco_pitch_amplitude_rad"] = _amplitude(data.pitch.values["alpha"][sel])
-    selh = data.plunge.t >= t_end - span
-    s["measured_lco_plunge_amplitude_m"] = _amplitude(data.plunge.values["h"][selh])
-    # estimator outputs as recorded
-    ts = typestore()
-    rows = []
-    for topic, msgtype, _, raw in iter_raw(bag):
-        if topic.endswith("estimator/state"):
-            rows.append(list(ts.deserialize_cdr(raw, msgtype).data))
-    s["estimates"] = len(rows)
-    if rows:
-        names = [n for n, _ in ESTIMATE_LAYOUT]
-        arr = np.array([r[:len(names)] for r in rows if len(r) >= len(names)], dtype=float)
-        last = {n: float(arr[-1, i]) for i, n in enumerate(names)}
-
-        def last_finite(name: str, rows_ok: np.ndarray | None = None) -> float:
-            col = arr[:, names.index(name)]
-            ok = np.isfinite(col) if rows_ok is None else np.isfinite(col) & rows_ok
-            return float(col[ok][-1]) if ok.any() else float("nan")
-
-        # The flutter prediction that matters is the one made before the last step,
-        # from the speeds below flutter only: what the engineer sees before stepping up.
-        # (not on the ramp to the last speed: a dwell of the estimator needs 20 s)
-        top = speeds[-2] if len(speeds) > 1 else speeds[-1]
-        below = arr[:, names.index("speed_mps")] <= top + 0.25
-        s["predicted_flutter_speed_from_speeds_up_to_mps"] = (
-            float(np.nanmax(arr[below, names.index("speed_mps")])) if below.any() else float("nan"))
-        for key in ("predicted_flutter_speed_mps", "predicted_flutter_speed_low_mps",
-                    "predicted_flutter_speed_high_mps"):
-            s[key] = last_finite(key, below)
-            s["final_" + key] = last_finite(key)
-        s["model_flutter_speed_mps"] = last_finite("model_flutter_speed_mps")
-        s["predicted_lco_pitch_amplitude_rad"] = last_finite("lco_predicted_pitch_amplitude_rad")
-        s["predicted_lco_plunge_amplitude_m"] = last_finite("lco_predicted_plunge_amplitude_m")
-        s["estimator_measured_lco_pitch_amplitude_rad"] = last_finite("lco_measured_pitch_amplitude_rad")
-        onset = arr[:, names.index("lco_onset")] > 0.5
-        s["lco_onset_detected_at_s"] = float(arr[onset, 0][0]) if onset.any() else float("nan")
-        s["last_flutter_margin"] = last["flutter_margin"]
-        try:  # an overview a person reads faster than the table
-            from aeroelastic_twin.viz.plotting import plot_session
-
-            series = {"airspeed": (data.airspeed.t, data.airspeed.values["U"]),
-                      "alpha": (data.pitch.t, data.pitch.values["alpha"]),
-                      "h": (data.plunge.t, data.plunge.values["h"])}
-            png = plot_session(series, {n: arr[:, i] for i, n in enumerate(names)},
-                               s.get("actual_flutter_speed_mps", float("nan")), out / "session.png")
-            s["files"]["plot"] = str(png)
-        except (KeyError, ValueError) as exc:
-            s["plot_error"] = str(exc)
-        s["last_level"] = ("OK", "WARN", "ERROR")[int(last["level"])] if math.isfinite(last["level"]) else "?"
+    s.update(_measured_lco(data, speeds, dwells, times))
+    estimates = _recorded_estimates(bag)
+    s["estimates"] = len(estimates)
+    if estimates:
+        cols = estimate_columns(estimates)
+        s.update(_flutter_before_last_step(cols, estimates, speeds))
+        s.update(_lco_estimates(cols))
+        _plot_overview(s, data, cols, out)
+        s["last_level"] = estimates[-1].level
     return s
 
 
@@ -123,6 +166,13 @@ def text_summary(s: dict) -> str:
         f"{g('estimates', 0)} estimates, samples {g('samples')}",
         "  files: " + ", ".join(f"{k} {v}" for k, v in (g("files") or {}).items()),
     ]
+    for m in g("flutter_methods") or []:
+        lines.insert(-1, f"    {m.get('method')}: {_fmt(m.get('flutter_speed_mps'), 'm/s')} "
+                         f"({'used' if m.get('used') else 'not used'}: {m.get('reason', '')})")
+    fc = g("bifurcation_forecast")
+    if fc:
+        lines.insert(-1, f"  bifurcation forecast: {fc.get('criticality')} "
+                         f"(confidence {fc.get('confidence', 0.0):.2f})")
     if g("error"):
         lines.append(f"  error: {g('error')}")
     return "\n".join(lines)

@@ -10,6 +10,6 @@ airspeed: {variable: Wind_sped}      # m/s, one scalar per file
 airspeed_rate_hz: 20.0
 channels:
   plunge: {variable: data, row: 0, scale: 0.18}   # heave volts -> m
-  pitch: {variable: data, row: 3}                 # rad
+  pitch: {variable: data, row: 3, angle: true}    # rad (encoder zero is not rest: ~0.71)
 derive_rates: true                   # h', alpha' by central differences (not measured)
 metadata: [Wind_sped, freq_actual, amplitude, mean_pos, success]

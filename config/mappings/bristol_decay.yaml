@@ -8,7 +8,7 @@ time: {rate_hz: 5000.0, start_s: 0.0}
 airspeed: {variable: Wind_sped}      # m/s (16.4)
 airspeed_rate_hz: 20.0
 channels:
-  pitch: {variable: data, row: 0}                 # rad
+  pitch: {variable: data, row: 0, angle: true}    # rad
   plunge: {variable: data, row: 1, scale: 0.18}   # heave volts * sen -> m
 derive_rates: true
 metadata: [Wind_sped, fs, sen, w_a, w_h]

@@ -1,0 +1,533 @@
+"""Invalid samples in measured records: detection, masking and their report (pure numpy).
+
+Real acquisition systems deliver faults that would otherwise go straight into the
+amplitudes and frequencies. Each rule below finds one kind and can be turned off
+(``QualityRules(spike=False)`` or ``QualityRules.without(["spike"])``):
+
+``nan``    non-finite samples.
+``wrap``   (channels declared as angles only) jumps of about 2*pi: the angle is brought
+           back within pi of its circular mean. A repair, not a mask.
+``stuck``  constant runs (``min_run`` or more equal samples) outside the robust range: the
+           range spans the record's central samples (quantiles ``range_quantile`` of the
+           samples not in constant runs) widened by ``range_margin`` of that span, and at
+           least ``range_k`` robust standard deviations (1.4826 MAD) about the median.
+           An encoder reporting its full-scale value or 0 in bursts is this.
+``rail``   saturation: the record's extreme value is held on more samples than lie in the
+           band ``rail_band`` of the spread just inside it (a sine dwells less there than
+           at its peak quantum; a clipped one more), on at least ``rail_min_count``, in
+           at least 3 separate runs (a rest at the extreme is one run).
+``spike``  samples further than ``spike_k`` robust standard deviations of the residual to
+           a 5-sample running median from it (and at least ``spike_floor`` of the spread).
+
+Masked samples are replaced by a cubic spline through the valid ones where the gap is at
+most ``max_fill_s`` long; longer gaps are removed, and the analysis uses the longest stretch
+without such a gap (``valid_span``). Counts, fractions and the time spans of what was
+masked are reported per channel (``ChannelQuality``); a clean record yields no warning.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from aeroelastic_twin.errors import ParameterError
+
+RULES = ("nan", "wrap", "stuck", "rail", "spike")
+#: Name of the sidecar file written into an imported bag folder.
+SIDECAR = "quality.yaml"
+
+
+@dataclass(frozen=True)
+class QualityRules:
+    """Which rules run and their thresholds (see the module docstring; units noted)."""
+
+    nan: bool = True
+    wrap: bool = True
+    stuck: bool = True
+    rail: bool = True
+    spike: bool = True
+    min_run: int = 3
+    range_quantile: float = 0.001
+    range_margin: float = 0.5
+    range_k: float = 8.0
+    rail_min_count: int = 10
+    rail_band: float = 0.05
+    spike_k: float = 8.0
+    spike_floor: float = 0.05
+    max_fill_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name in RULES:
+                if not isinstance(v, bool):
+                    raise ParameterError(f"quality.{f.name} = {v!r}: expected true or false")
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ParameterError(f"quality.{f.name} = {v!r}: expected a finite number >= 0")
+
+    @classmethod
+    def without(cls, names: Iterable[str]) -> QualityRules:
+        """Default rules with those in ``names`` turned off."""
+        names = list(names)
+        bad = [n for n in names if n not in RULES]
+        if bad:
+            raise ParameterError(f"quality rule {bad[0]!r} unknown; rules are {', '.join(RULES)}")
+        return cls(**{n: False for n in names})
+
+    @classmethod
+    def none(cls) -> QualityRules:
+        """Every rule off: the record is taken as it is."""
+        return cls.without(RULES)
+
+    def enabled(self) -> list[str]:
+        return [r for r in RULES if getattr(self, r)]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class ChannelQuality:
+    """What the rules found in one channel.
+
+    Attributes
+    ----------
+    channel : signal name ('pitch', 'plunge', ...). topic : its topic. unit : of its values.
+    samples : samples checked. counts : rule -> samples masked by it (wrap: repaired).
+    spans_s : (start, end) times of the masked runs (s), merged when closer than 0.1 s.
+    offset_removed : value subtracted from the channel (unit), None if none.
+    valid : (samples,) True where the sample is kept.
+    """
+
+    channel: str
+    topic: str
+    unit: str
+    samples: int
+    counts: dict[str, int]
+    spans_s: list[tuple[float, float]]
+    offset_removed: float | None = None
+    offset_kind: str = ""
+    valid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool), repr=False)
+
+    @property
+    def masked(self) -> int:
+        return int(sum(v for k, v in self.counts.items() if k != "wrap"))
+
+    @property
+    def fraction(self) -> float:
+        return self.masked / self.samples if self.samples else 0.0
+
+    def warning(self) -> str | None:
+        """One line naming what was found, or None for a clean channel."""
+        parts = []
+        if self.masked:
+            what = ", ".join(f"{k} {v}" for k, v in self.counts.items() if v and k != "wrap")
+            spans = ", ".join(f"{a:.3f}-{b:.3f}" for a, b in self.spans_s[:4])
+            more = f" and {len(self.spans_s) - 4} more" if len(self.spans_s) > 4 else ""
+            parts.append(f"{self.masked} of {self.samples} samples ({100 * self.fraction:.2f} %) "
+                         f"invalid ({what}) at t = {spans}{more} s")
+        if self.counts.get("wrap"):
+            parts.append(f"{self.counts['wrap']} samples wrapped at 2*pi (unwrapped)")
+        return f"{self.topic}: " + "; ".join(parts) if parts else None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"channel": self.channel, "topic": self.topic, "samples": self.samples,
+                "masked": self.masked, "fraction": self.fraction,
+                "counts": {k: int(v) for k, v in self.counts.items()},
+                "spans_s": [[float(a), float(b)] for a, b in self.spans_s],
+                "offset_removed": self.offset_removed, "offset_kind": self.offset_kind,
+                "unit": self.unit, "warning": self.warning()}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ChannelQuality:
+        return cls(str(d["channel"]), str(d["topic"]), str(d.get("unit", "")), int(d["samples"]),
+                   {str(k): int(v) for k, v in dict(d.get("counts", {})).items()},
+                   [(float(a), float(b)) for a, b in d.get("spans_s", [])],
+                   d.get("offset_removed"), str(d.get("offset_kind", "")))
+
+
+# ---------------------------------------------------------------- the rules
+
+
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (exclusive) indices of the True runs of ``mask``."""
+    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+
+
+def _constant_runs(x: np.ndarray, min_run: int) -> np.ndarray:
+    """True on samples inside runs of at least ``min_run`` equal values."""
+    same = np.r_[False, x[1:] == x[:-1]]  # equal to the previous sample
+    starts, ends = _runs(same)
+    long = ends - starts + 1 >= min_run
+    # +1 at each long run's first sample (s - 1), -1 after its last: cumsum marks the runs
+    edges = np.zeros(x.size + 1, np.int64)
+    np.add.at(edges, starts[long] - 1, 1)
+    np.add.at(edges, ends[long], -1)
+    return np.cumsum(edges[:-1]) > 0
+
+
+def unwrap_angle(x: np.ndarray) -> tuple[np.ndarray, int]:
+    """Angles (rad) brought within pi of their circular mean; returns them and how many moved."""
+    finite = np.isfinite(x)
+    if not finite.any() or np.all(np.abs(np.diff(x[finite])) <= math.pi):
+        return x, 0
+    c = math.atan2(np.mean(np.sin(x[finite])), np.mean(np.cos(x[finite])))
+    y = x.copy()
+    y[finite] = c + np.mod(x[finite] - c + math.pi, 2 * math.pi) - math.pi
+    moved = int(np.count_nonzero(np.abs(y[finite] - x[finite]) > 1.0))
+    return y, moved
+
+
+def _quantum(v: np.ndarray) -> float:
+    """Smallest step between distinct values (an ADC or encoder's resolution; 0 if constant)."""
+    u = np.unique(v)
+    return float(np.min(np.diff(u))) if u.size > 1 else 0.0
+
+
+def _stuck(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
+    """Samples in constant runs outside the robust range (see the module docstring)."""
+    runs = _constant_runs(x, rules.min_run) & valid
+    if not runs.any():
+        return runs
+    free = x[valid & ~runs]
+    if free.size < 10:
+        return np.zeros(x.size, bool)
+    lo, hi = np.quantile(free, [rules.range_quantile, 1 - rules.range_quantile])
+    med = float(np.median(free))
+    sigma = 1.4826 * float(np.median(np.abs(free - med)))
+    # a record at rest flickers by a count or two: never narrower than 10 counts
+    width = max(rules.range_margin * (hi - lo), 10.0 * _quantum(free))
+    lo, hi = min(lo - width, med - rules.range_k * sigma), max(hi + width, med + rules.range_k * sigma)
+    return runs & ((x < lo) | (x > hi))
+
+
+def _rail(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
+    """Samples held at the record's extreme value when that is a rail (module docstring)."""
+    out = np.zeros(x.size, bool)
+    v = x[valid]
+    if v.size < 10:
+        return out
+    lo, hi = float(v.min()), float(v.max())
+    band = rules.rail_band * (hi - lo)
+    if band < 3.0 * _quantum(v):  # a few counts of motion (a rest): no rail can be told apart
+        return out
+    for edge, inside in ((hi, (v < hi) & (v >= hi - band)), (lo, (v > lo) & (v <= lo + band))):
+        at = valid & (x == edge)
+        n_at = int(at.sum())
+        runs = _runs(at)[0].size  # a clipped oscillation meets the rail every cycle; a rest once
+        if n_at >= max(rules.rail_min_count, 1) and n_at > int(inside.sum()) and runs >= 3:
+            out |= at
+    return out
+
+
+def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
+    """Single samples far from the running median of their valid neighbours."""
+    from scipy.ndimage import median_filter
+
+    out = np.zeros(x.size, bool)
+    idx = np.flatnonzero(valid)
+    if idx.size < 10:
+        return out
+    v = x[idx]
+    r = v - median_filter(v, size=5, mode="nearest")
+    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    lo, hi = np.quantile(v, [0.01, 0.99])
+    limit = max(rules.spike_k * sigma, rules.spike_floor * float(hi - lo), 4.0 * _quantum(v))
+    if limit <= 0:
+        return out
+    out[idx[np.abs(r) > limit]] = True
+    return out
+
+
+def _spans(t: np.ndarray, bad: np.ndarray, merge_s: float = 0.1) -> list[tuple[float, float]]:
+    starts, ends = _runs(bad)
+    spans: list[tuple[float, float]] = []
+    for s, e in zip(starts, ends):
+        a, b = float(t[s]), float(t[e - 1])
+        if spans and a - spans[-1][1] <= merge_s:
+            spans[-1] = (spans[-1][0], b)
+        else:
+            spans.append((a, b))
+    return spans
+
+
+def check_channel(t: np.ndarray, x: np.ndarray, rules: QualityRules | None = None, *,
+                  angle: bool = False, channel: str = "", topic: str = "", unit: str = ""
+                  ) -> tuple[np.ndarray, ChannelQuality]:
+    """Run the rules on one channel.
+
+    Parameters
+    ----------
+    t : (N,) sample times (s), increasing. x : (N,) values (any unit; rad when ``angle``).
+    rules : QualityRules (defaults if None). angle : the channel is an angle (wrap rule).
+
+    Returns
+    -------
+    (x, report): x with wrap-around repaired (masked samples left as they are; use
+    ``report.valid``), and the ChannelQuality.
+    """
+    rules = rules or QualityRules()
+    t = np.asarray(t, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    counts = {r: 0 for r in rules.enabled() if r != "wrap" or angle}
+    finite = np.isfinite(x)
+    valid = finite.copy() if rules.nan else np.ones(x.size, bool)
+    if rules.nan:
+        counts["nan"] = int((~finite).sum())
+    work = valid & finite  # the other rules look at finite samples only
+    if angle and rules.wrap:
+        # full-scale bursts first, so that they are not taken for wrapped angles
+        hit = _stuck(x, work, rules) if rules.stuck else np.zeros(x.size, bool)
+        work &= ~hit
+        valid &= ~hit
+        y, counts["wrap"] = unwrap_angle(np.where(work, x, np.nan))
+        x = np.where(work, y, x)
+        if rules.stuck:
+            counts["stuck"] = int(hit.sum())
+    for name, rule in (("stuck", _stuck), ("rail", _rail), ("spike", _spikes)):
+        if getattr(rules, name):
+            hit = rule(x, work, rules)
+            counts[name] = counts.get(name, 0) + int(hit.sum())
+            work &= ~hit
+            valid &= ~hit
+    report = ChannelQuality(channel, topic, unit, int(x.size), counts, _spans(t, ~valid),
+                            valid=valid)
+    return x, report
+
+
+# ---------------------------------------------------------------- sessions
+
+
+def fill_gaps(t: np.ndarray, x: np.ndarray, valid: np.ndarray, max_fill_s: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Replace invalid samples by a cubic spline through the valid ones in gaps of at most
+    ``max_fill_s`` (s); returns (x filled, keep) where ``keep`` drops the longer gaps."""
+    from scipy.interpolate import CubicSpline
+
+    x = np.asarray(x, dtype=np.float64).copy()
+    keep = valid.copy()
+    if valid.all() or valid.sum() < 4:
+        return x, keep
+    starts, ends = _runs(~valid)
+    short = np.zeros(x.size, bool)
+    for s, e in zip(starts, ends):
+        inner = s > 0 and e < x.size
+        if inner and t[e] - t[s - 1] <= max_fill_s:
+            short[s:e] = True
+    if short.any():
+        x[short] = CubicSpline(t[valid], x[valid])(t[short])
+        keep |= short
+    return x, keep
+
+
+def valid_span(t: np.ndarray, t0: float, t1: float, max_gap_s: float) -> tuple[float, float]:
+    """The longest part of [t0, t1) (s) whose samples ``t`` have no gap over ``max_gap_s``."""
+    i0, i1 = np.searchsorted(t, [t0, t1])
+    w = t[i0:i1]
+    if w.size < 2:
+        return t0, t1
+    dt = np.diff(w)
+    limit = max(max_gap_s, 3.0 * float(np.median(dt)))
+    cuts = np.flatnonzero(dt > limit)
+    if not cuts.size:
+        return t0, t1
+    bounds = np.r_[0, cuts + 1, w.size]
+    k = int(np.argmax(np.diff(bounds)))
+    a, b = bounds[k], bounds[k + 1]
+    start = t0 if a == 0 else float(w[a])
+    end = t1 if b == w.size else float(w[b - 1]) + float(np.median(dt))
+    return start, end
+
+
+def valid_window(session: Any, t0: float, t1: float, max_gap_s: float = 0.1) -> tuple[float, float]:
+    """[t0, t1) narrowed to the longest stretch where neither pitch nor plunge has a gap
+    over ``max_gap_s`` (s), e.g. where a long NaN run was removed."""
+    for sig in (session.pitch, session.plunge):
+        if len(sig) > 1:
+            t0, t1 = valid_span(sig.t, t0, t1, max_gap_s)
+    return t0, t1
+
+
+MIN_CYCLES = 3.0
+
+
+def short_record_check(results: list, source: str, min_segment_s: float) -> list[str]:
+    """Warnings for segments shorter than ``min_segment_s`` (s) analysed whole; raises
+    DataError with the reason when none holds ``MIN_CYCLES`` cycles of its oscillation."""
+    from aeroelastic_twin.errors import DataError
+
+    notes, best = [], (0.0, math.nan, 0.0)
+    for r in results:
+        dur = float(r.window_s[1] - r.window_s[0])
+        best = best if best[2] >= dur else (best[0], best[1], dur) if best[0] == 0 else best
+        freqs = [c.get("frequency_hz", math.nan) for c in r.lco.values()]
+        freqs = [f for f in freqs if isinstance(f, float) and math.isfinite(f)]
+        f = freqs[0] if freqs else math.nan
+        cycles = dur * f if freqs else 0.0
+        if cycles > best[0]:
+            best = (cycles, f, dur)
+        if cycles >= MIN_CYCLES:
+            notes.append(f"short record: {dur:.2f} s at {r.segment.speed_mps:.3f} m/s "
+                         f"({cycles:.1f} cycles at {f:.3f} Hz) is shorter than {min_segment_s} s; "
+                         "analysed whole, without settling")
+    if not notes:
+        cycles, f, dur = best
+        what = (f"{cycles:.1f} cycles at {f:.3f} Hz" if math.isfinite(f)
+                else "no oscillation of 3 cycles found in it")
+        raise DataError(f"session {source or '(arrays)'}: record too short to analyse: "
+                        f"{max(dur, 0.0):.2f} s, {what}; at least {MIN_CYCLES:.0f} cycles are needed")
+    return notes
+
+
+def mask_session(session: Any, rules: QualityRules | None = None, *,
+                 angles: Iterable[str] = (), channels: Iterable[str] = ("pitch", "plunge", "accel")
+                 ) -> tuple[Any, dict[str, ChannelQuality]]:
+    """Apply the rules to the position channels of a SessionData.
+
+    Each topic's first field (alpha, h, h_ddot) is checked; a masked sample is masked in
+    every field of that topic, then filled or removed (``fill_gaps``). Returns the new
+    SessionData and the reports by topic. ``angles`` are the signal names that are angles.
+    """
+    from aeroelastic_twin.session.data import SIGNALS, Signal
+
+    rules = rules or QualityRules()
+    angles = set(angles)
+    reports: dict[str, ChannelQuality] = {}
+    new: dict[str, Signal] = {}
+    for name in channels:
+        sig = getattr(session, name)
+        if len(sig) < 10:
+            continue
+        topic, units = SIGNALS[name]
+        key = next(iter(units))
+        x, rep = check_channel(sig.t, sig[key], rules, angle=name in angles, channel=name,
+                               topic=topic, unit=units[key])
+        reports[topic] = rep
+        values = dict(sig.values)
+        values[key] = x
+        if rep.valid.all():
+            if rep.counts.get("wrap"):
+                new[name] = Signal(sig.topic, sig.t, values)
+            continue
+        values[key], keep = fill_gaps(sig.t, x, rep.valid, rules.max_fill_s)
+        for k, v in values.items():
+            ok = rep.valid & np.isfinite(v)
+            if k != key and ok.any():  # a rate field that was not recorded stays NaN
+                values[k] = fill_gaps(sig.t, v, ok, rules.max_fill_s)[0]
+        new[name] = Signal(sig.topic, sig.t[keep], {k: v[keep] for k, v in values.items()})
+    return replace(session, **new), reports
+
+
+def warnings_of(reports: Mapping[str, ChannelQuality]) -> list[str]:
+    """The one-line warnings of the channels that had findings."""
+    return [w for w in (r.warning() for r in reports.values()) if w]
+
+
+# ---------------------------------------------------------------- sidecar with a bag
+
+
+def write_sidecar(bag: str | Path, reports: Mapping[str, ChannelQuality], rules: QualityRules,
+                  angles: Iterable[str] = (), source: str = "") -> Path:
+    """Store the import's quality report next to the bag's data (``<bag>/quality.yaml``)."""
+    import yaml
+
+    path = Path(bag) / SIDECAR
+    doc = {"source": source, "rules": rules.to_dict(), "angles": sorted(angles),
+           "topics": {k: r.to_dict() for k, r in reports.items()}}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def read_sidecar(bag: str | Path) -> dict[str, Any] | None:
+    """The quality report stored with an imported bag, or None if it has none."""
+    import yaml
+
+    path = Path(bag) / SIDECAR
+    if not path.is_file():
+        return None
+    doc = yaml.safe_load(path.read_text()) or {}
+    return doc if isinstance(doc, dict) else None
+
+
+def session_quality(session: Any, rules: QualityRules | None = None
+                    ) -> tuple[Any, dict[str, dict[str, Any]], list[str]]:
+    """What every analysis calls: the import report of the bag (if any) merged with the
+    rules run on the samples read, the masked session, and the warnings.
+
+    Returns (masked session, data_quality by topic, warnings).
+    """
+    stored = read_sidecar(session.source) if session.source else None
+    angles = stored.get("angles", []) if stored else []
+    masked, reports = mask_session(session, rules, angles=angles)
+    quality: dict[str, dict[str, Any]] = {}
+    warnings: list[str] = []
+    for topic, d in (stored or {}).get("topics", {}).items():
+        quality[topic] = {"import": d}
+        if d.get("warning"):
+            warnings.append(f"at import: {d['warning']}")
+        if d.get("offset_removed") is not None:
+            warnings.append(f"at import: {topic}: offset {d['offset_removed']:.6g} {d.get('unit', '')} "
+                            f"removed ({d.get('offset_kind') or 'declared'})")
+    for topic, rep in reports.items():
+        quality.setdefault(topic, {})["analysis"] = rep.to_dict()
+        if rep.warning():
+            warnings.append(rep.warning())
+    return masked, quality, warnings
+
+
+# ---------------------------------------------------------------- live
+
+
+class StreamingChecker:
+    """Sample-by-sample checks for a live channel (the estimator's incoming samples).
+
+    Rejects non-finite samples, and samples outside median +- max(``range_k`` robust standard
+    deviations, ``min_width``) of the last ``window`` accepted ones once ``warmup`` have set
+    it. ``min_width`` (the channel's unit) must exceed any real motion from rest (a pluck,
+    the limit cycle): e.g. 0.5 rad for pitch, 0.1 m for plunge. Counts per rule for
+    /diagnostics.
+    """
+
+    def __init__(self, *, min_width: float, range_k: float = 12.0, warmup: int = 200,
+                 window: int = 2000) -> None:
+        if not (isinstance(min_width, (int, float)) and math.isfinite(min_width) and min_width > 0):
+            raise ParameterError(f"quality.min_width = {min_width!r}: expected a positive number "
+                                 "(the channel's unit)")
+        self.range_k, self.min_width, self.warmup, self.window = range_k, min_width, warmup, window
+        self._buf: list[float] = []
+        self._lo, self._hi = -math.inf, math.inf
+        self.counts = {"nan": 0, "range": 0}
+        self.total = 0
+
+    def accept(self, x: float) -> bool:
+        """True if ``x`` is a valid sample (and it joins the range estimate)."""
+        self.total += 1
+        if not math.isfinite(x):
+            self.counts["nan"] += 1
+            return False
+        if not (self._lo <= x <= self._hi):
+            self.counts["range"] += 1
+            return False
+        self._buf.append(x)
+        if len(self._buf) > self.window:
+            del self._buf[: len(self._buf) - self.window]
+        if len(self._buf) >= self.warmup and len(self._buf) % 50 == 0:
+            b = np.asarray(self._buf)
+            med = float(np.median(b))
+            half = max(self.range_k * 1.4826 * float(np.median(np.abs(b - med))), self.min_width)
+            self._lo, self._hi = med - half, med + half
+        return True
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.counts.values())
+
+    def status(self) -> dict[str, str]:
+        """Key/value pairs for a diagnostic_msgs KeyValue list."""
+        return {"samples": str(self.total), "rejected": str(self.rejected),
+                **{f"rejected_{k}": str(v) for k, v in self.counts.items()}}

@@ -1,0 +1,175 @@
+"""Flutter prediction on whole simulated sessions: the issue-12 cases, sessions of the
+validation campaign (bench/bench_campaign.py), one code path online and offline, and
+bad input.
+
+Truth: the linear flutter speed of the simulated rig (physics.flutter, the eigenvalue
+crossing of B(U), paper sect. 4): 10.902 m/s for abdelkefi2013 (MODEL.md).
+"""
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aeroelastic_twin.estimation.fusion import SpeedModes, fuse_flutter_predictions
+from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
+from aeroelastic_twin.physics.flutter import flutter_speed
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import load_parameters
+from aeroelastic_twin.rig.schedule import SpeedSchedule
+from aeroelastic_twin.rig.simulator import RigSimulator
+from aeroelastic_twin.session.analysis import analyse_session
+from aeroelastic_twin.session.data import SessionData
+
+_spec = importlib.util.spec_from_file_location(
+    "bench_campaign", Path(__file__).resolve().parents[1] / "bench" / "bench_campaign.py")
+bench_campaign = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench_campaign)
+
+
+def _issue_session(seed: int):
+    """The issue's first case: steps 8, 9, 9.5, 10, 10.4 m/s, 40 s each, 2 mm pluck each."""
+    params = load_parameters("abdelkefi2013.yaml")
+    schedule = SpeedSchedule.steps([8, 9, 9.5, 10, 10.4], 40.0)
+    plucks = [(start, 0.002) for _u, start, _e in schedule.dwells()]
+    b = RigSimulator(params, schedule=schedule, plucks=plucks, seed=seed).run(schedule.duration)
+    return params, b, SessionData.from_arrays(
+        pitch=(b.t, b.pitch, b.pitch_rate), plunge=(b.accel_t, b.plunge, b.plunge_rate),
+        accel=(b.accel_t, b.accel), airspeed=(b.airspeed_t, b.airspeed))
+
+
+@pytest.fixture(scope="module")
+def issue0():
+    """Seed 0 of the issue's case, simulated once for the tests of this module."""
+    return _issue_session(0)
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return flutter_speed(AeroelasticModel(load_parameters("abdelkefi2013.yaml"))).flutter_speed_mps
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_issue_case_is_within_3_percent_above_the_stable_speeds(seed, truth, issue0):
+    _, _, session = issue0 if seed == 0 else _issue_session(seed)
+    f = analyse_session(session, show_progress=False).fused  # no config: data-driven only
+    assert abs(f.flutter_speed_mps / truth - 1) < 0.03
+    assert f.low_mps <= truth <= f.high_mps
+    assert f.highest_stable_speed_mps == pytest.approx(10.4, abs=0.01)
+    assert f.low_mps >= 10.4 and f.flutter_speed_mps > 10.4  # the constraint
+    for m in f.methods:  # each method reported with why it was used or not
+        assert m.reason
+    zw = f.method("zimmerman-weissenburger")
+    assert not zw.used  # the heavily damped pitch mode is not identified consistently
+
+
+def test_online_estimator_fed_the_session_gives_the_offline_answer(truth, issue0):
+    params, b, session = issue0
+    analysis = analyse_session(session, params=params, show_progress=False)
+    offline = analysis.fused
+    est = OnlineEstimator(params, EstimatorConfig(update_period_s=20.0, window_s=60.0))
+    step = 0.5
+    for t0 in np.arange(0.0, b.t[-1], step):  # 0.5 s blocks, as a player would send
+        for t, v, add in ((b.t, b.pitch, est.add_pitch), (b.accel_t, b.plunge, est.add_plunge),
+                          (b.airspeed_t, b.airspeed, est.add_speed)):
+            sel = (t >= t0) & (t < t0 + step)
+            add(t[sel], v[sel])
+        est.update(t0 + step)
+    final = est.finish(float(b.t[-1]))
+    assert final.predicted_flutter_speed_mps == pytest.approx(offline.flutter_speed_mps, rel=0.005)
+    assert final.predicted_flutter_speed_low_mps == pytest.approx(offline.low_mps, rel=0.01)
+    assert final.predicted_flutter_speed_high_mps == pytest.approx(offline.high_mps, rel=0.01)
+    assert abs(final.predicted_flutter_speed_mps / truth - 1) < 0.03
+    assert {m["method"] for m in final.flutter_methods if m["used"]} == set(offline.used_methods)
+    assert not final.lco_onset
+    assert final.forecast_criticality == analysis.forecast.criticality
+    # the forecast is in analyse's JSON and the estimate alike
+    assert analysis.to_dict()["bifurcation_forecast"]["criticality"] == final.forecast_criticality
+
+
+# Report seeds of the campaign (thresholds were chosen on seeds 0-11): the first three.
+@pytest.mark.parametrize("seed", [1000, 1001, 1002])
+def test_campaign_session_keeps_the_constraint_and_raises_no_false_alarm(seed):
+    row = bench_campaign.run_session(bench_campaign.draw_spec(seed))
+    assert not row["violation"]
+    assert not row["false_onset"]  # every speed flown is below U_f: no LCO exists
+    if math.isfinite(row["predicted_mps"]):
+        assert row["predicted_mps"] > row["stable_mps"]
+    else:
+        assert row["reason"]  # a null always says why
+
+
+def test_one_speed_gives_null_with_a_reason():
+    lam = np.array([-0.1 + 15.7j, -15 + 47j])
+    row = SpeedModes(9.0, lam, np.full(2, 0.01), np.full(2, 0.01), np.full(2, 0.001), np.ones(2))
+    f = fuse_flutter_predictions([row], 1.2)
+    assert math.isnan(f.flutter_speed_mps) and "at least 2 distinct speeds" in f.reason
+
+
+def test_all_nan_channels_give_null_with_a_reason():
+    t = np.arange(0, 60, 0.001)
+    speed_t = np.arange(0, 60, 0.05)
+    U = np.where(speed_t < 30, 8.0, 9.0)
+    session = SessionData.from_arrays(pitch=(t, np.full(t.size, np.nan), np.full(t.size, np.nan)),
+                                      plunge=(t[::2], np.full(t[::2].size, np.nan), np.full(t[::2].size, np.nan)),
+                                      airspeed=(speed_t, U))
+    res = analyse_session(session, show_progress=False)
+    assert math.isnan(res.predicted_flutter_speed_mps)
+    assert "identified modes at 0 speed(s)" in res.fused.reason
+    assert res.to_dict()["flutter_prediction"]["flutter_speed_mps"] is None  # null in the JSON
+
+
+def test_no_decays_forecast_is_undetermined_with_a_reason():
+    from aeroelastic_twin.estimation.bifurcation_forecast import forecast_bifurcation
+
+    none = forecast_bifurcation([], math.nan)
+    assert none.criticality == "undetermined" and none.confidence == 0.0
+    assert "no pluck" in none.reason and none.lco == []
+
+
+def _decays(per_speed):
+    """Dwells whose two half-decays give the amplitude coefficient c_i +/- sd_i (1/(s rad^2))
+    at pitch amplitudes 0.02 and 0.01 rad: c = (b1 - b2) / (a1^2 - a2^2)."""
+    from types import SimpleNamespace
+
+    d = 0.02**2 - 0.01**2
+    rows = []
+    for U, c, sd in per_speed:
+        halves = ((0.5 + c * d, 2.5, [0.001, 0.02], sd * d / math.sqrt(2)),
+                  (0.5, 2.5, [0.0005, 0.01], sd * d / math.sqrt(2)))
+        rows.append((U, SimpleNamespace(amplitude_dependence=halves, eigenvalues=np.array([-0.5 + 15.7j]),
+                                        decay_rates=np.array([0.5]))))
+    return rows
+
+
+def test_forecast_is_undetermined_when_the_speeds_disagree_in_sign():
+    from aeroelastic_twin.estimation.bifurcation_forecast import forecast_bifurcation
+
+    # a straight line in U (so the Birge ratio does not object) whose sign flips between
+    # speeds, as on the tuning seeds: the extrapolated c is 140 +/- 16, yet undetermined
+    flip = forecast_bifurcation(_decays([(8.0, -40.0, 10.0), (9.0, 20.0, 10.0), (10.0, 80.0, 10.0)]), 11.0)
+    assert flip.coefficient_per_s_rad2 / flip.coefficient_std > 3
+    assert flip.criticality == "undetermined" and "disagree on the sign" in flip.reason
+    one = forecast_bifurcation(_decays([(8.0, 5.0, 10.0), (9.0, 15.0, 10.0), (10.0, 25.0, 1.0)]), 9.5)
+    assert one.criticality == "undetermined" and "at 1 speed(s)" in one.reason
+    agree = forecast_bifurcation(_decays([(8.0, 50.0, 10.0), (9.0, 60.0, 10.0), (10.0, 80.0, 10.0)]), 11.0)
+    assert agree.criticality == "supercritical" and agree.confidence > 0.99
+    assert [p[1] for p in agree.per_speed] == pytest.approx([50.0, 60.0, 80.0], rel=1e-6)
+
+
+def test_truncating_the_band_at_the_stable_speed_does_not_shrink_the_fused_sigma():
+    from aeroelastic_twin.estimation.fusion import Z95, MethodResult, _constrain, _fuse
+
+    m = MethodResult("model-based", 11.0, 10.0, 12.0, True, "")  # sigma 1 / Z95 m/s
+    cut = _constrain(m, 10.5)  # flown stable at 10.5 m/s: the band starts there
+    assert cut.low_mps == 10.5
+    f = _fuse([cut], 10.5, [], ())
+    assert f.high_mps == pytest.approx(12.0)  # sigma from the band before truncation
+    assert f.low_mps == 10.5 and f.flutter_speed_mps == pytest.approx(11.0)
+    # before the fix sigma came from 10.5-12.0: the band would have ended at 11.75 m/s
+    assert (f.high_mps - f.flutter_speed_mps) / Z95 == pytest.approx(1.0 / Z95)
+    # +1 m/s on 11 m/s is 9 % (> FusionSettings.narrow_half_width, 5 %): flagged
+    assert not f.narrow_band and any(w.startswith("wide band") for w in f.warnings)

@@ -1,0 +1,294 @@
+"""Invalid samples, offsets and short records (session.quality, lab_import, analysis).
+
+Each fault is injected into a shipped Bristol model-1 recording (CBC_stable_v16_5.mat,
+data/bristol-flutter-rig/README.md: heave volts row 0, pitch rad row 3, 5 kHz) and into a
+simulated session (abdelkefi2013 at 11.5 m/s, in its limit cycle, with Dryden turbulence and
+the rig's sensor noise). The reference is the same analysis of the clean record: after
+masking, LCO amplitude and frequency must stay within 2 % of it, the warning must name the
+rule that fired, and with the rules off the fault must move the amplitude by more than
+2 % (so that each case tests something). The rule thresholds were chosen on
+CBC_stable_v15_6 with injection seed 1 and simulation seed 1; the cases here use another
+file and other seeds. Rails are tested on the Bristol record only: on the simulated,
+turbulence-modulated limit cycle a rail clips only the largest cycles and masking does not
+bring the amplitude back within 2 % (docs/bags.md). A clean record must give no warning:
+all nine shipped files and clean simulated sessions (turbulence and noise, below and above
+flutter).
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from aeroelastic_twin.errors import DataError
+from aeroelastic_twin.session.analysis import analyse_session
+from aeroelastic_twin.session.data import SessionData
+from aeroelastic_twin.session.lab_import import import_recording, load_mapping
+from aeroelastic_twin.session.quality import QualityRules, StreamingChecker, check_channel, mask_session
+
+sys.path.insert(0, str(Path(__file__).parent))
+from estimation_data import dwell, seed_rig  # noqa: E402
+
+FILE = "CBC_stable_v16_5"
+FS = 5000.0  # Hz, the Bristol sample rate (README)
+SEED = 11
+
+
+# ---------------------------------------------------------------- injectors
+
+
+def bursts(x: np.ndarray, fraction: float, value: float, rng: np.random.Generator,
+           rate_hz: float = 5000.0) -> np.ndarray:
+    """Runs of 4-40 ms held at ``value`` until ``fraction`` of the record is covered."""
+    x = x.copy()
+    lo, hi = max(int(0.004 * rate_hz), 3), int(0.04 * rate_hz)
+    while np.count_nonzero(x == value) < fraction * x.size:
+        n = int(rng.integers(lo, hi))
+        i = int(rng.integers(0, x.size - n))
+        x[i:i + n] = value
+    return x
+
+
+def spikes(x: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Single samples pushed 1-10 peak-to-peak spreads up or down."""
+    x = x.copy()
+    i = rng.choice(x.size, count, replace=False)
+    x[i] += rng.choice([-1.0, 1.0], count) * rng.uniform(1.0, 10.0, count) * np.ptp(x)
+    return x
+
+
+def nan_stretches(x: np.ndarray, rate_hz: float, rng: np.random.Generator) -> np.ndarray:
+    """Three 0.3 s stretches and 20 single samples of NaN."""
+    x = x.copy()
+    n = int(0.3 * rate_hz)
+    for _ in range(3):
+        i = int(rng.integers(0, x.size - n))
+        x[i:i + n] = np.nan
+    x[rng.choice(x.size, 20, replace=False)] = np.nan
+    return x
+
+
+def rail(x: np.ndarray, level: float = 0.9) -> np.ndarray:
+    """Saturation at ``level`` of the excursion above the median."""
+    m = np.median(x)
+    return np.minimum(x, m + level * (np.max(x) - m))
+
+
+# ---------------------------------------------------------------- Bristol
+
+
+@pytest.fixture(scope="module")
+def mat(bristol_dir: Path) -> dict:
+    raw = scipy.io.loadmat(str(bristol_dir / "model1" / f"{FILE}.mat"))
+    return {k: v for k, v in raw.items() if not k.startswith("__")}
+
+
+def analyse_data(tmp: Path, mat: dict, data: np.ndarray, rules: QualityRules, mapping=None):
+    """Write ``data`` in place of the file's, import it and analyse it: (lco by signal, warnings)."""
+    path = tmp / "faulty.mat"
+    scipy.io.savemat(str(path), {**mat, "data": data})
+    m = replace(mapping or load_mapping("bristol_cbc"), quality=rules)
+    rec = import_recording(path, m)
+    result = analyse_session(rec.session, quality_rules=rules)
+    (seg,) = result.segments
+    return seg.lco, rec.warnings() + [n for n in result.notes if n.startswith("data quality")]
+
+
+@pytest.fixture(scope="module")
+def clean(mat: dict, tmp_path_factory: pytest.TempPathFactory) -> dict:
+    lco, warnings = analyse_data(tmp_path_factory.mktemp("clean"), mat, mat["data"], QualityRules())
+    assert warnings == []
+    return lco
+
+
+def _rel(a: dict, b: dict, sig: str, key: str) -> float:
+    return abs(a[sig][key] / b[sig][key] - 1.0)
+
+
+BRISTOL_FAULTS = {
+    # name: (injector on the data array, signal hit, word expected in the warning)
+    "pitch full-scale 1 %": (lambda d, r: _row(d, 3, bursts(d[3], 0.01, 2 * np.pi, r)), "alpha", "stuck"),
+    "pitch full-scale 15 %": (lambda d, r: _row(d, 3, bursts(d[3], 0.15, 2 * np.pi, r)), "alpha", "stuck"),
+    "heave at 0 V 5 %": (lambda d, r: _row(d, 0, bursts(d[0], 0.05, 0.0, r)), "h", "stuck"),
+    "heave at 0 V 15 %": (lambda d, r: _row(d, 0, bursts(d[0], 0.15, 0.0, r)), "h", "stuck"),
+    "pitch wrap at 2 pi": (lambda d, r: _row(d, 3, np.mod(d[3] - np.median(d[3]), 2 * np.pi)), "alpha",
+                           "wrapped at 2*pi"),
+    "heave spikes": (lambda d, r: _row(d, 0, spikes(d[0], 1000, r)), "h", "spike"),
+    "pitch spikes": (lambda d, r: _row(d, 3, spikes(d[3], 1000, r)), "alpha", "spike"),
+    "heave rail": (lambda d, r: _row(d, 0, rail(d[0])), "h", "rail"),
+    "pitch rail": (lambda d, r: _row(d, 3, rail(d[3])), "alpha", "rail"),
+}
+
+
+def _row(d: np.ndarray, i: int, x: np.ndarray) -> np.ndarray:
+    d = d.copy()
+    d[i] = x
+    return d
+
+
+@pytest.mark.parametrize("fault", list(BRISTOL_FAULTS))
+def test_bristol_fault_masked(fault: str, mat: dict, clean: dict, tmp_path: Path) -> None:
+    inject, sig, word = BRISTOL_FAULTS[fault]
+    data = inject(mat["data"], np.random.default_rng(SEED))
+    lco, warnings = analyse_data(tmp_path, mat, data, QualityRules())
+    assert _rel(lco, clean, sig, "amplitude") < 0.02, (fault, lco[sig]["amplitude"], clean[sig]["amplitude"])
+    assert _rel(lco, clean, sig, "frequency_hz") < 0.02, fault
+    topic = "encoder/pitch" if sig == "alpha" else "plunge"
+    assert any(topic in w and word in w for w in warnings), warnings
+    before, _ = analyse_data(tmp_path, mat, data, QualityRules.none())
+    assert _rel(before, clean, sig, "amplitude") > 0.02, fault  # the fault matters unmasked
+
+
+def test_bristol_nan_stretches(mat: dict, clean: dict, tmp_path: Path) -> None:
+    # Before: the importer refused the file. Now: masked, and the analysis keeps the
+    # longest stretch without a gap (a 0.3 s gap is not bridged).
+    d = mat["data"].copy()
+    rng = np.random.default_rng(SEED)
+    d[0], d[3] = nan_stretches(d[0], FS, rng), nan_stretches(d[3], FS, rng)
+    lco, warnings = analyse_data(tmp_path, mat, d, QualityRules())
+    for sig in ("alpha", "h"):
+        assert _rel(lco, clean, sig, "amplitude") < 0.02
+        assert _rel(lco, clean, sig, "frequency_hz") < 0.02
+    assert any("encoder/pitch" in w and "nan" in w for w in warnings)
+    assert any(w.startswith("plunge") and "nan" in w for w in warnings)
+
+
+def test_bristol_declared_offsets(mat: dict, clean: dict, tmp_path: Path) -> None:
+    # Heave is read in volts about ~3.37 V and the encoder zero is ~0.70 rad off rest:
+    # 'offset: mean' removes them; amplitudes and frequencies do not move.
+    m = load_mapping("bristol_cbc")
+    chans = {"plunge": replace(m.channels["plunge"], offset_mean=True),
+             "pitch": replace(m.channels["pitch"], offset=-0.7)}
+    lco, warnings = analyse_data(tmp_path, mat, mat["data"], QualityRules(), replace(m, channels=chans))
+    heave_mean = 0.18 * float(np.mean(mat["data"][0]))
+    (line,) = [w for w in warnings if w.startswith("plunge: offset")]
+    assert float(line.split()[2]) == pytest.approx(heave_mean, rel=1e-5) and line.endswith("m removed (mean)")
+    assert any("encoder/pitch: offset 0.7 rad removed (declared)" in w for w in warnings)
+    assert abs(lco["h"]["mean"]) < 1e-3 * heave_mean
+    assert lco["alpha"]["mean"] == pytest.approx(clean["alpha"]["mean"] - 0.7, abs=1e-9)
+    for sig in ("alpha", "h"):
+        assert _rel(lco, clean, sig, "amplitude") < 1e-6
+        assert _rel(lco, clean, sig, "frequency_hz") < 1e-6
+
+
+def test_bristol_short_records(mat: dict, tmp_path: Path) -> None:
+    # 2 s of the 2.4 Hz LCO (~4.9 cycles) is analysed with a warning; the reference is the
+    # clean analysis of the 10 s the cut comes from (the LCO amplitude drifts along the file).
+    ref, _ = analyse_data(tmp_path, mat, mat["data"][:, 40000:90000], QualityRules())
+    lco, warnings = analyse_data(tmp_path, mat, mat["data"][:, 50000:60000], QualityRules())
+    for sig in ("alpha", "h"):
+        assert _rel(lco, ref, sig, "amplitude") < 0.02
+        assert _rel(lco, ref, sig, "frequency_hz") < 0.02
+        assert lco[sig]["mean"] == pytest.approx(ref[sig]["mean"], rel=0.01)
+    assert any("short record: 2.00 s" in w and "cycles" in w for w in warnings), warnings
+    with pytest.raises(DataError, match=r"record too short to analyse: 1.00 s.*at least 3 cycles"):
+        analyse_data(tmp_path, mat, mat["data"][:, 50000:55000], QualityRules())
+
+
+def test_no_false_alarm_on_shipped_data(bristol_dir: Path) -> None:
+    files = sorted((bristol_dir / "model1").glob("*.mat"))
+    assert len(files) == 9
+    for f in files:
+        mapping = load_mapping("bristol_decay" if f.stem == "Measured_data" else "bristol_cbc")
+        rec = import_recording(f, mapping)
+        assert rec.warnings() == [], f.name
+
+
+# ---------------------------------------------------------------- simulated sessions
+
+
+@pytest.fixture(scope="module")
+def sim() -> dict:
+    _, model, _ = seed_rig()
+    return dwell(model, 11.5, 30.0, h0=0.0, alpha0=0.03, gust_mps=0.1, rate_hz=500.0, seed=3)
+
+
+def sim_lco(t: np.ndarray, alpha: np.ndarray, h: np.ndarray, rules: QualityRules,
+            angles: tuple[str, ...] = ()) -> tuple[dict, list[str]]:
+    session = SessionData.from_arrays(pitch=(t, alpha, np.gradient(alpha, t)), plunge=(t, h, np.gradient(h, t)),
+                                      airspeed=(t[::25], np.full(t[::25].size, 11.5)))
+    masked, reports = mask_session(session, rules, angles=angles)
+    result = analyse_session(masked, quality_rules=QualityRules.none())
+    (seg,) = result.segments
+    return seg.lco, [r.warning() for r in reports.values() if r.warning()]
+
+
+SIM_FAULTS = {
+    "pitch full-scale 10 %": (lambda a, h, r: (bursts(a, 0.10, 2 * np.pi, r, 500.0), h), "alpha", "stuck"),
+    "plunge at 0.5 m 5 %": (lambda a, h, r: (a, bursts(h, 0.05, 0.5, r, 500.0)), "h", "stuck"),
+    "pitch wrap at 2 pi": (lambda a, h, r: (np.mod(a, 2 * np.pi), h), "alpha", "wrapped at 2*pi"),
+    "pitch spikes": (lambda a, h, r: (spikes(a, 100, r), h), "alpha", "spike"),
+}
+
+
+@pytest.mark.parametrize("fault", list(SIM_FAULTS))
+def test_simulated_fault_masked(fault: str, sim: dict) -> None:
+    inject, sig, word = SIM_FAULTS[fault]
+    t = sim["t"]
+    ref, clean_warnings = sim_lco(t, sim["alpha"], sim["h"], QualityRules(), ("pitch",))
+    assert clean_warnings == []
+    alpha, h = inject(sim["alpha"], sim["h"], np.random.default_rng(SEED))
+    lco, warnings = sim_lco(t, alpha, h, QualityRules(), ("pitch",))
+    assert _rel(lco, ref, sig, "amplitude") < 0.02, (fault, lco[sig]["amplitude"], ref[sig]["amplitude"])
+    assert _rel(lco, ref, sig, "frequency_hz") < 0.02, fault
+    assert any(word in w for w in warnings), warnings
+    before, _ = sim_lco(t, alpha, h, QualityRules.none())
+    assert not _rel(before, ref, sig, "amplitude") < 0.02, fault
+
+
+@pytest.mark.parametrize("speed, seed", [(10.0, 4), (11.5, 5), (9.0, 6)])
+def test_no_false_alarm_on_clean_simulations(speed: float, seed: int) -> None:
+    _, model, _ = seed_rig()
+    d = dwell(model, speed, 30.0, h0=0.003, alpha0=0.0, gust_mps=0.2, rate_hz=1000.0, seed=seed)
+    for key, angle in (("alpha", True), ("h", False)):
+        _, rep = check_channel(d["t"], d[key], angle=angle)
+        assert rep.warning() is None, (speed, key, rep.counts)
+
+
+# ---------------------------------------------------------------- rules and the live checker
+
+
+def test_each_rule_can_be_turned_off() -> None:
+    t = np.arange(5000) / 1000.0
+    x = 0.01 * np.sin(2 * np.pi * 3 * t)
+    x[100:110] = 2 * np.pi
+    x[2000] = 0.5
+    x[3000:3010] = np.nan
+    _, on = check_channel(t, x, topic="encoder/pitch")
+    assert on.counts == {"nan": 10, "stuck": 10, "rail": 0, "spike": 1}
+    assert on.spans_s[0] == pytest.approx((0.100, 0.109))
+    _, no_stuck = check_channel(t, x, QualityRules.without(["stuck"]))
+    assert no_stuck.counts == {"nan": 10, "rail": 0, "spike": 1}  # the burst is kept
+    _, off = check_channel(t, x, QualityRules.without(["stuck", "rail", "spike"]), topic="encoder/pitch")
+    assert off.counts == {"nan": 10} and off.warning() == (
+        "encoder/pitch: 10 of 5000 samples (0.20 %) invalid (nan 10) at t = 3.000-3.009 s")
+    with pytest.raises(ValueError, match="quality rule 'spikes' unknown; rules are nan, wrap"):
+        QualityRules.without(["spikes"])
+
+
+def test_streaming_checker_counts() -> None:
+    chk = StreamingChecker(min_width=0.05)
+    x = 0.01 * np.sin(2 * np.pi * 3 * np.arange(3000) / 1000.0)
+    x[[1000, 1500]] = math.nan
+    x[2000:2005] = 2 * np.pi
+    ok = [chk.accept(float(v)) for v in x]
+    assert chk.counts == {"nan": 2, "range": 5}
+    assert sum(ok) == 3000 - 7
+    assert chk.status()["rejected"] == "7"
+
+
+def test_streaming_checker_keeps_a_pluck_from_rest() -> None:
+    # 1 s at rest (2e-5 m noise, the rig's plunge sensor) then a 3 mm pluck: real motion,
+    # not a glitch, as long as min_width exceeds it
+    rng = np.random.default_rng(SEED)
+    t = np.arange(3000) / 500.0
+    h = 2e-5 * rng.standard_normal(t.size) + np.where(t > 1.0, 0.003 * np.exp(-(t - 1.0)) *
+                                                      np.cos(2 * np.pi * 2.0 * (t - 1.0)), 0.0)
+    chk = StreamingChecker(min_width=0.1)
+    assert all(chk.accept(float(v)) for v in h) and chk.rejected == 0
+    assert not chk.accept(0.5) and chk.counts["range"] == 1  # a plunge sensor at full scale
