@@ -46,11 +46,16 @@ def config_dirs() -> list[Path]:
         is in the ament index, then ``<sys.prefix>/share/aeroelastic_twin/config``.
         The folders need not exist.
     """
-    dirs = [SOURCE_ROOT / "config"]
+    return _shipped_dirs("config")
+
+
+def _shipped_dirs(kind: str) -> list[Path]:
+    """<source tree>/kind, <ament share>/kind (when indexed), <sys.prefix>/share/<pkg>/kind."""
+    dirs = [SOURCE_ROOT / kind]
     share = _ament_share_dir()
     if share is not None:
-        dirs.append(share / "config")
-    dirs.append(Path(sys.prefix) / "share" / PACKAGE_NAME / "config")
+        dirs.append(share / kind)
+    dirs.append(Path(sys.prefix) / "share" / PACKAGE_NAME / kind)
     return dirs
 
 
@@ -92,12 +97,7 @@ def config_path(name: str | Path) -> Path:
 
 def data_dirs() -> list[Path]:
     """Folders searched for shipped data sets, in the order they are tried (as :func:`config_dirs`)."""
-    dirs = [SOURCE_ROOT / "data"]
-    share = _ament_share_dir()
-    if share is not None:
-        dirs.append(share / "data")
-    dirs.append(Path(sys.prefix) / "share" / PACKAGE_NAME / "data")
-    return dirs
+    return _shipped_dirs("data")
 
 
 def data_path(name: str | Path) -> Path:

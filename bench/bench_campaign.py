@@ -24,6 +24,11 @@ are reported on the others (default: seeds 1000-1035); ``--tune --sessions 40`` 
 tuning seeds 0-39 (the fused band's calibration factor was chosen there).
 
     .venv/bin/python bench/bench_campaign.py [--sessions N] [--workers 2] [--tune] [--json F]
+        [--rig bristol_model1] [--linear-truth] [--no-turbulence]
+
+The last three are diagnoses of a bias (docs/estimation.md, "The low bias on
+bristol_model1"): one rig's seeds only, the hidden rig without its nonlinear springs,
+no turbulence.
 """
 from __future__ import annotations
 
@@ -66,6 +71,8 @@ def hidden_rig(spec: dict):
 
     prior = load_parameters(spec["rig"])
     truth = prior.replace(**{k: getattr(prior, k) * f for k, f in spec["factors"].items()})
+    if spec.get("linear_truth"):  # diagnosis: the hidden rig without its nonlinear springs
+        truth = truth.replace(effects={})
     return prior, truth, flutter_speed(AeroelasticModel(truth)).flutter_speed_mps
 
 
@@ -102,6 +109,8 @@ def true_criticality(spec: dict) -> str:
     from aeroelastic_twin.physics.model import AeroelasticModel
 
     _prior, truth, U_f = hidden_rig(spec)
+    if not truth.effects:
+        return "none"  # a linear rig has no LCO: no criticality to forecast
     return hopf_normal_form(AeroelasticModel(truth), U_f).criticality
 
 
@@ -165,11 +174,18 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--tune", action="store_true", help="the tuning seeds 0-11 instead")
     ap.add_argument("--json", help="write the rows here")
+    ap.add_argument("--rig", choices=[r.split(".")[0] for r in RIGS], help="only this rig's seeds")
+    ap.add_argument("--linear-truth", action="store_true",
+                    help="diagnosis: simulate the hidden rig without its nonlinear springs")
+    ap.add_argument("--no-turbulence", action="store_true", help="diagnosis: turbulence 0 m/s")
     args = ap.parse_args(argv)
     # tuning seeds 0-11 (0..n-1 with --sessions n); report seeds from 1000
     n = args.sessions or (12 if args.tune else 36)
     seeds = range(n) if args.tune else range(1000, 1000 + n)
     specs = [draw_spec(s) for s in seeds]
+    specs = [dict(sp, linear_truth=args.linear_truth,
+                  turbulence_mps=0.0 if args.no_turbulence else sp["turbulence_mps"])
+             for sp in specs if args.rig is None or sp["rig"].startswith(args.rig)]
     t0 = time.perf_counter()
     with Pool(args.workers) as pool:
         rows = pool.map(run_session, specs, chunksize=1)

@@ -41,3 +41,17 @@ def model_modes(model: AeroelasticModel, speeds) -> np.ndarray:
     """The model's two oscillatory eigenvalues (1/s) at each speed, plunge-like first."""
     speeds = np.asarray(speeds, dtype=float)
     return root_locus(model, np.concatenate([[0.05], speeds])).eigenvalues[1:]
+
+
+def feed_live(est, block, step_s: float = 0.5):
+    """Feed a RigSimulator block (pitch, plunge, airspeed) to an OnlineEstimator in
+    ``step_s`` blocks, as the player sends them, then close its last dwell; the final
+    estimate (the live answer that must equal ``analyse``'s)."""
+    b = block
+    for t0 in np.arange(0.0, b.t[-1], step_s):
+        for t, v, add in ((b.t, b.pitch, est.add_pitch), (b.accel_t, b.plunge, est.add_plunge),
+                          (b.airspeed_t, b.airspeed, est.add_speed)):
+            sel = (t >= t0) & (t < t0 + step_s)
+            add(t[sel], v[sel])
+        est.update(t0 + step_s)
+    return est.finish(float(b.t[-1]))

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from estimation_data import feed_live
 
 from aeroelastic_twin.estimation.fusion import SpeedModes, fuse_flutter_predictions
 from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
@@ -71,14 +72,7 @@ def test_online_estimator_fed_the_session_gives_the_offline_answer(truth, issue0
     analysis = analyse_session(session, params=params, show_progress=False)
     offline = analysis.fused
     est = OnlineEstimator(params, EstimatorConfig(update_period_s=20.0, window_s=60.0))
-    step = 0.5
-    for t0 in np.arange(0.0, b.t[-1], step):  # 0.5 s blocks, as a player would send
-        for t, v, add in ((b.t, b.pitch, est.add_pitch), (b.accel_t, b.plunge, est.add_plunge),
-                          (b.airspeed_t, b.airspeed, est.add_speed)):
-            sel = (t >= t0) & (t < t0 + step)
-            add(t[sel], v[sel])
-        est.update(t0 + step)
-    final = est.finish(float(b.t[-1]))
+    final = feed_live(est, b)  # 0.5 s blocks, as the player sends them
     assert final.predicted_flutter_speed_mps == pytest.approx(offline.flutter_speed_mps, rel=0.005)
     assert final.predicted_flutter_speed_low_mps == pytest.approx(offline.low_mps, rel=0.01)
     assert final.predicted_flutter_speed_high_mps == pytest.approx(offline.high_mps, rel=0.01)
@@ -173,3 +167,19 @@ def test_truncating_the_band_at_the_stable_speed_does_not_shrink_the_fused_sigma
     assert (f.high_mps - f.flutter_speed_mps) / Z95 == pytest.approx(1.0 / Z95)
     # +1 m/s on 11 m/s is 9 % (> FusionSettings.narrow_half_width, 5 %): flagged
     assert not f.narrow_band and any(w.startswith("wide band") for w in f.warnings)
+
+
+def test_decay_tail_starts_where_the_envelope_has_fallen_to_the_ratio():
+    from aeroelastic_twin.estimation.dwell_id import tail_start
+
+    rate, beta, f = 200.0, 0.5, 2.5  # Hz, 1/s, Hz
+    t = np.arange(0, 20, 1 / rate)
+    x = np.exp(-beta * t) * np.cos(2 * np.pi * f * t)  # peak 1 at sample 0
+    period = int(rate / f)
+    k = tail_start(x, 1, t.size, 0.5, period, int(3 * rate))
+    # analytic: the envelope e^(-beta t) reaches 0.5 at ln 2 / beta = 1.386 s; the running
+    # maximum over one period lags it by at most a period (0.4 s)
+    assert math.log(2) / beta - 1 / f <= t[k] <= math.log(2) / beta + 1 / f
+    assert tail_start(x, 1, t.size, 1.0, period, int(3 * rate)) == 1  # ratio 1: from the peak
+    # fewer than min_len samples would remain after the tail's start: fall back to the peak
+    assert tail_start(x, 1, int(4 * rate), 0.5, period, int(3 * rate)) == 1

@@ -152,7 +152,46 @@ def test_without_model():
     ({"speed_tolerance_mps": 0.0}, "speed_tolerance_mps"),
     ({"block_rows": 1}, "block_rows"),
     ({"flutter_predictor": "guess"}, "flutter_predictor"),
+    ({"lco_min_growth_rate_per_s": -0.01}, "lco_min_growth_rate_per_s"),
+    ({"lco_max_damping": 1.5}, "lco_max_damping"),
 ])
 def test_config_rejects_bad_settings(kw, field):
     with pytest.raises(ParameterError, match=field):
         EstimatorConfig(**kw)
+
+
+def _dwell_estimates(speed_mps: float, duration_s: float, seed: int):
+    """Estimates of one simulated dwell of the seed rig (abdelkefi2013, U_f = 10.90 m/s):
+    3 mm plunge pluck at its start and 0.01 m/s Dryden gust, as in the live session."""
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.simulator import RigSimulator
+
+    params = load_parameters("abdelkefi2013.yaml")
+    b = RigSimulator(params, schedule=SpeedSchedule.steps([speed_mps], duration_s), plucks=[(0.0, 0.003)],
+                     turbulence_intensity_mps=0.01, seed=seed).run(duration_s)
+    est, out = OnlineEstimator(params), []
+    for t0 in np.arange(0.0, duration_s, 0.5):  # 0.5 s blocks, as the node receives them
+        for t, v, add in ((b.t, b.pitch, est.add_pitch), (b.accel_t, b.plunge, est.add_plunge),
+                          (b.airspeed_t, b.airspeed, est.add_speed)):
+            sel = (t >= t0) & (t < t0 + 0.5)
+            add(t[sel], v[sel])
+        e = est.update(t0 + 0.5)
+        if e is not None:
+            out.append(e)
+    return out
+
+
+def test_plucked_mode_below_flutter_is_no_lco_but_the_cycle_above_is():
+    """The live session's false alarm (seed 1, 'LCO onset at t = 139 s' in the 10.5 m/s
+    dwell, 0.963 U_f, where no LCO exists: MODEL.md, supercritical Hopf at 10.90 m/s): the
+    3 mm pluck of the lightly damped flutter mode decayed so slowly that its RMS looked
+    steady and the old rule (RMS decaying slower than 0.01 1/s) fired; with this seed it
+    fired in 7 of the dwell's estimates. Above U_f (11.5 m/s) the growing cycle must
+    still be reported."""
+    below = _dwell_estimates(10.5, 40.0, seed=1)
+    assert np.nanmax([e.lco_measured_pitch_amplitude_rad for e in below]) >= 0.01  # as large as an LCO
+    assert not any(e.lco_onset for e in below)
+    assert not any("lco_onset" in e.events for e in below)
+    above = _dwell_estimates(11.5, 30.0, seed=1)
+    assert any("lco_onset" in e.events for e in above)
+    assert above[-1].lco_onset and above[-1].level == "ERROR"

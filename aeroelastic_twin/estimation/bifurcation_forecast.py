@@ -9,7 +9,9 @@ supercritical Hopf: a stable LCO of amplitude a^2 = -beta0(U) / c grows from U_f
 is subcritical: an unstable LCO a^2 = beta0(U) / |c| exists below U_f, and a large
 enough disturbance there can jump to a large LCO before the linear flutter speed.
 
-Input: per speed, the free-decay fit's early and late halves (modal_id
+Input (``forecast_rows``: the up-sweep dwells before any limit cycle, up to the highest
+speed flown stable; the same rows in ``analyse`` and the live estimator): per speed, the
+free-decay fit's early and late halves (modal_id
 ``amplitude_dependence``: decay rate 1/s, frequency Hz, [plunge m, pitch rad]
 amplitudes, decay-rate std 1/s). c is estimated per speed from the two halves against
 the pitch amplitude squared (rad^2) and extrapolated to the predicted U_f by a weighted
@@ -55,6 +57,36 @@ class BifurcationForecast:
                 "per_speed": [{"speed_mps": u, "coefficient": c, "std": sd} for u, c, sd in self.per_speed]}
 
 
+def forecast_rows(dwells: Sequence[tuple[float, Any, bool]], highest_stable_speed_mps: float,
+                  tolerance_mps: float = 0.05) -> list[tuple[float, Any]]:
+    """The dwells the forecast may use: (speed m/s, modes) of the up-sweep in time order,
+    up to the first limit cycle, at speeds up to the highest speed flown stable.
+
+    The one selection of ``analyse`` and the live estimator. A dwell in limit cycle (or
+    after one: the rig may stay on the branch), a speed flown a second time on the way
+    down, or one above the highest stable speed (a dwell the fusion did not measure as
+    decaying) is no pre-flutter free decay.
+
+    Parameters
+    ----------
+    dwells : (speed m/s, ModalEstimate or None, in LCO) per dwell, in time order.
+    highest_stable_speed_mps : the fusion's highest speed measured stable (m/s; NaN: none,
+        so no row).
+    tolerance_mps : speeds within this of each other are one speed (m/s).
+    """
+    rows: list[tuple[float, Any]] = []
+    top = -math.inf
+    for U, modes, lco in dwells:
+        if lco:
+            break
+        if not math.isfinite(U) or U <= top + tolerance_mps:
+            continue  # not a new highest speed: a down-sweep or a repeated speed
+        top = U
+        if modes is not None and U <= highest_stable_speed_mps + tolerance_mps:
+            rows.append((float(U), modes))
+    return rows
+
+
 def _coefficient(halves: Sequence) -> tuple[float, float, float]:
     """(c 1/(s rad^2), its std, plunge/pitch amplitude ratio m/rad) from two halves."""
     (b1, _f1, a1, s1), (b2, _f2, a2, s2) = halves[:2]
@@ -74,7 +106,7 @@ def forecast_bifurcation(rows: Sequence[tuple[float, Any]], flutter_speed_mps: f
 
     Parameters
     ----------
-    rows : (speed m/s, modal_id.ModalEstimate) per dwell below flutter.
+    rows : (speed m/s, modal_id.ModalEstimate) per dwell, from ``forecast_rows``.
     flutter_speed_mps : predicted U_f (m/s; NaN: no LCO amplitudes forecast).
     z_decide : |c| / std needed to call the criticality. min_speeds : speeds with a decay
         needed (one speed cannot show that the dependence is not an artefact).
@@ -94,8 +126,8 @@ def forecast_bifurcation(rows: Sequence[tuple[float, Any]], flutter_speed_mps: f
     if len(coeffs) < min_speeds:
         return BifurcationForecast("undetermined", 0.0, speeds_mps=tuple(r[0] for r in coeffs),
                                    reason=f"free decays with an amplitude dependence at {len(coeffs)} "
-                                   f"speed(s) (< {min_speeds}): no pluck or hammer hit rang above the "
-                                   "response")
+                                   f"speed(s) (< {min_speeds}) of {len(rows)} usable: no pluck or hammer hit "
+                                   "rang above the response, or its late half could not be fitted")
     U = np.array([r[0] for r in coeffs])
     c = np.array([r[1] for r in coeffs])
     sig = np.array([r[2] for r in coeffs])

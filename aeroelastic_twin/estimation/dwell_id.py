@@ -8,7 +8,9 @@ estimator share (pure numpy/scipy).
    ``decay_min_ratio`` times the amplitude of the dwell's last third), the free decay
    is fitted by damped sinusoids (modal_id.identify_free_decay_checked, which also
    gives the decay's amplitude dependence) and combined with the SSI modes by inverse
-   variance (modal_id.combine_estimates).
+   variance (modal_id.combine_estimates). With ``decay_tail_ratio`` < 1 the fit starts
+   once the envelope has fallen below that fraction of the peak (off by default: see
+   docs/estimation.md, "The low bias on bristol_model1").
 """
 from __future__ import annotations
 
@@ -105,9 +107,10 @@ def _period_samples(modes: ModalEstimate, rate_hz: float) -> int:
 
 
 def tail_start(x: np.ndarray, k0: int, k_end: int, ratio: float, period: int, min_len: int) -> int:
-    """First sample in [k0, k_end) after which the envelope of ``x`` (its running maximum
-    of |x| over one ``period``, in samples) stays below ``ratio`` times the peak |x[k0-1]|;
-    k0 when ratio >= 1 or when fewer than ``min_len`` samples would remain."""
+    """First sample in [k0, k_end) where the envelope of ``x`` (the maximum of |x| over the
+    next ``period`` samples) has fallen below ``ratio`` times the peak |x[k0-1]| (-); k0
+    when ratio >= 1, when it never falls that far, or when fewer than ``min_len``
+    samples would remain."""
     if ratio >= 1.0 or k_end - k0 <= min_len:
         return k0
     a = np.abs(x[k0:k_end])

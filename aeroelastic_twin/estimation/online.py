@@ -88,6 +88,14 @@ class EstimatorConfig:
     lco_max_growth_rate_per_s : ... and whose RMS decays slower than this from the
         previous lco_window_s to the last (1/s) is self-sustained; one decaying faster is
         a disturbance dying out (a pluck near U_f decays at about 0.02 1/s).
+    lco_min_growth_rate_per_s : an oscillation whose RMS grows faster than this (1/s) from
+        the previous lco_window_s to the last is self-excited (a stable mode's plucked
+        response never grows: at 0.96 U_f it grew at most -0.001 1/s in 10 sessions, an
+        LCO's start at 1.055 U_f at +0.018 1/s or more).
+    lco_max_damping : ... or, one not growing that fast, is sustained only if the
+        least-damped mode identified in the current dwell has a damping ratio at most this
+        (-): a limit cycle identifies at about 0 (-0.0014 to +0.0002), the plucked flutter
+        mode at 0.96 U_f at +0.0008 to +0.0026.
     lco_calibration_max_growth_per_s : the normal form is calibrated on the measured
         amplitude only once the LCO is steady: its RMS changes by less than this (1/s)
         from the previous lco_window_s to the last, and no input dropped out. A cycle
@@ -118,13 +126,16 @@ class EstimatorConfig:
     lco_min_damping: float = 0.002
     final_identification: bool = True
     lco_calibration_max_growth_per_s: float = 0.005
+    lco_min_growth_rate_per_s: float = 0.005
+    lco_max_damping: float = 0.0004
 
     def __post_init__(self) -> None:
         positive = {"window_s": "s", "update_period_s": "s", "min_dwell_s": "s",
                     "dropout_timeout_s": "s", "speed_tolerance_mps": "m/s", "time_jump_s": "s",
                     "speed_window_s": "s", "analysis_rate_hz": "Hz", "lco_window_s": "s",
                     "lco_min_pitch_amplitude_rad": "rad", "lco_max_envelope_cv": "-",
-                    "lco_max_growth_rate_per_s": "1/s", "lco_calibration_max_growth_per_s": "1/s"}
+                    "lco_max_growth_rate_per_s": "1/s", "lco_calibration_max_growth_per_s": "1/s",
+                    "lco_min_growth_rate_per_s": "1/s"}
         for key, unit in positive.items():
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -136,6 +147,9 @@ class EstimatorConfig:
         if not self.error_margin < self.warn_margin:
             raise ParameterError(f"estimator.error_margin = {self.error_margin} must be below "
                                  f"warn_margin = {self.warn_margin} (dimensionless).")
+        v = self.lco_max_damping
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v < 1:
+            raise ParameterError(f"estimator.lco_max_damping = {v!r} (damping ratio): must be in [0, 1).")
         if self.min_dwell_s > self.window_s:
             raise ParameterError(f"estimator.min_dwell_s = {self.min_dwell_s} s must not exceed "
                                  f"window_s = {self.window_s} s.")
@@ -175,7 +189,8 @@ class Estimate:
         LCO amplitude at the current speed (rad, m); 0 below a supercritical U_f.
     lco_measured_pitch_amplitude_rad, lco_measured_plunge_amplitude_m : measured
         oscillation amplitude over the last lco_window_s (rad, m).
-    lco_onset : a sustained periodic oscillation is present.
+    lco_onset : a self-excited periodic oscillation is present (growing, or sustained with
+        the identified flutter mode at about zero damping: OnlineEstimator._lco_onset).
     level : 'OK' | 'WARN' | 'ERROR'. message : one line for the operator.
     events : what happened since the previous estimate (see module docstring).
     values : key numbers for /diagnostics (floats, SI units, names carry the unit).
@@ -562,7 +577,9 @@ class OnlineEstimator:
         lam = oscillatory_eigenvalues(np.linalg.eigvals(self.model.state_matrix(speed)))[0]
         if not np.all(np.isfinite(lam)):
             return None
-        return np.sort_complex(lam[np.argsort(lam.imag)])
+        # lower frequency first, as analyse's reference (sort_complex would order by Re:
+        # the heavily damped mode first, and the decay fit would start from two flutter poles)
+        return lam[np.argsort(lam.imag)]
 
     @property
     def _modal_settings(self) -> ModalIdSettings:
@@ -683,32 +700,62 @@ class OnlineEstimator:
                     pass
         return amps[0], amps[1], cv, growth
 
+    def _lco_onset(self, amplitude: float, cv: float, growth: float,
+                   modes: ModalEstimate | None) -> bool:
+        """A limit cycle: a pitch oscillation of ``amplitude`` (rad) or more, periodic
+        (envelope ``cv``, -), not decaying (RMS ``growth``, 1/s), and self-excited: growing,
+        or with the dwell's least-damped identified mode at about zero damping.
+
+        A plucked mode near U_f decays so slowly that its RMS over two 8 s windows can look
+        steady (live session, 0.96 U_f: -0.001 1/s); only growth or the identified damping
+        tell it from a cycle. Until the dwell is identified, only growth counts.
+        """
+        cfg = self.config
+        if not (np.isfinite(amplitude) and amplitude >= cfg.lco_min_pitch_amplitude_rad
+                and np.isfinite(cv) and cv <= cfg.lco_max_envelope_cv
+                and np.isfinite(growth) and growth >= -cfg.lco_max_growth_rate_per_s):
+            return False
+        modes = modes if modes is not None else self._current  # a failed update keeps the last
+        if modes is not None and clearly_damped(modes, cfg.lco_min_damping):
+            return False  # turbulence-driven response of a stable mode, not a limit cycle
+        if growth >= cfg.lco_min_growth_rate_per_s:
+            return True
+        return modes is not None and modes.damping_ratios.size > 0 \
+            and float(np.min(modes.damping_ratios)) <= cfg.lco_max_damping
+
     def _estimate(self, now: float, speed: float, modes: ModalEstimate | None,
                   dropouts: list[str], notes: list[str]) -> Estimate:
-        cfg = self.config
-        nan2 = np.full(2, np.nan)
-        freqs = modes.frequencies_hz if modes is not None else nan2
-        zetas = modes.damping_ratios if modes is not None else nan2
-        zstd = modes.damping_std if modes is not None else nan2
+        """One estimate: flutter prediction, margin, LCO state, level, then the record."""
         pred, by_speed = self._prediction(speed, modes)
-        U_pred = pred.flutter_speed_mps if pred is not None else NAN
-        lo = pred.low_mps if pred is not None else NAN
-        hi = pred.high_mps if pred is not None else NAN
         forecast = self._forecast(pred)
         warnings = list(pred.warnings) if pred is not None else []
         if self.lco_unavailable:
             warnings.append(self.lco_unavailable)
+        U_pred = pred.flutter_speed_mps if pred is not None else NAN
+        margin = self._flutter_margin(speed, U_pred)
+        lco = self._lco_state(speed, modes, dropouts, notes)
+        level, reasons = self._level(margin, lco, modes, forecast, speed, dropouts)
+        reasons += notes
+        if not reasons:
+            reasons.append("identifying" if modes is None else "nominal")
+        values = self._values(now, speed, modes, pred, by_speed, margin, lco)
+        events = tuple(self._events)
+        self._events = []
+        return self._record(now, speed, modes, pred, forecast, margin, lco, level,
+                            "; ".join(reasons), events, values, warnings)
+
+    def _flutter_margin(self, speed: float, U_pred: float) -> float:
+        """1 - (U/U_f)^2 (dimensionless) against the predicted, else the model's, U_f."""
         U_ref = U_pred if np.isfinite(U_pred) else self.model_flutter_speed_mps
-        margin = 1.0 - (speed / U_ref) ** 2 if np.isfinite(speed) and np.isfinite(U_ref) else NAN
-        zw_now = float(zw_margin(modes.eigenvalues)) if modes is not None else NAN
+        return 1.0 - (speed / U_ref) ** 2 if np.isfinite(speed) and np.isfinite(U_ref) else NAN
+
+    def _lco_state(self, speed: float, modes: ModalEstimate | None, dropouts: list[str],
+                   notes: list[str]) -> dict:
+        """Measured oscillation, onset (and its event), and the normal form's prediction at
+        ``speed`` (m/s), calibrated on a steady measured cycle."""
+        cfg = self.config
         a_meas, h_meas, cv, growth = self._measured_amplitudes()
-        # an LCO: large enough, periodic (steady envelope) and not decaying (a growing
-        # oscillation is the same self-excited motion on its way to the cycle)
-        onset = bool(np.isfinite(a_meas) and a_meas >= cfg.lco_min_pitch_amplitude_rad
-                     and np.isfinite(cv) and cv <= cfg.lco_max_envelope_cv
-                     and np.isfinite(growth) and growth >= -cfg.lco_max_growth_rate_per_s)
-        if onset and modes is not None and clearly_damped(modes, cfg.lco_min_damping):
-            onset = False  # turbulence-driven response of a stable mode, not a limit cycle
+        onset = self._lco_onset(a_meas, cv, growth, modes)
         a_pred, h_pred, fold = NAN, NAN, NAN
         subcritical = False
         if self._lco is not None and np.isfinite(speed):
@@ -724,7 +771,13 @@ class OnlineEstimator:
         if onset and not self._in_lco:
             self._event("lco_onset")
         self._in_lco = onset
-        # level
+        return {"a_meas": a_meas, "h_meas": h_meas, "cv": cv, "growth": growth, "onset": onset,
+                "a_pred": a_pred, "h_pred": h_pred, "fold": fold, "subcritical": subcritical}
+
+    def _level(self, margin: float, lco: dict, modes: ModalEstimate | None, forecast,
+               speed: float, dropouts: list[str]) -> tuple[str, list[str]]:
+        """OK / WARN / ERROR and the reasons, most severe condition first."""
+        cfg = self.config
         level, reasons = OK, []
         if np.isfinite(margin) and margin < cfg.error_margin:
             level = ERROR
@@ -732,9 +785,9 @@ class OnlineEstimator:
         elif np.isfinite(margin) and margin < cfg.warn_margin:
             level = WARN
             reasons.append(f"flutter margin {margin:.2f} < {cfg.warn_margin}")
-        if onset:
+        if lco["onset"]:
             level = ERROR
-            reasons.append(f"LCO, pitch amplitude {a_meas:.4f} rad")
+            reasons.append(f"LCO, pitch amplitude {lco['a_meas']:.4f} rad")
         if modes is not None and np.any(modes.damping_ratios < 0):
             level = ERROR
             reasons.append("a mode has negative damping")
@@ -742,54 +795,68 @@ class OnlineEstimator:
             level = WARN if level == OK else level
             reasons.append(f"bifurcation forecast: subcritical (confidence {forecast.confidence:.2f}): "
                            "an LCO may appear before the flutter speed")
-        if subcritical and np.isfinite(fold) and np.isfinite(speed) and speed >= fold:
+        fold = lco["fold"]
+        if lco["subcritical"] and np.isfinite(fold) and np.isfinite(speed) and speed >= fold:
             level = WARN if level == OK else level
             reasons.append(f"subcritical rig above the fold speed {fold:.2f} m/s: LCO possible")
         if dropouts and level == OK:
             level = WARN
         if dropouts:
             reasons.append("no data from " + ", ".join(dropouts))
-        reasons += notes
-        if not reasons:
-            reasons.append("identifying" if modes is None else "nominal")
-        dwell = now - self._dwell_start if np.isfinite(self._dwell_start) else NAN
+        return level, reasons
+
+    def _values(self, now: float, speed: float, modes: ModalEstimate | None, pred, by_speed: dict,
+                margin: float, lco: dict) -> dict[str, float]:
+        """The key numbers for /diagnostics (SI units in the names)."""
+        nan2 = np.full(2, np.nan)
+        freqs = modes.frequencies_hz if modes is not None else nan2
+        zetas = modes.damping_ratios if modes is not None else nan2
+        zstd = modes.damping_std if modes is not None else nan2
         values = {
             "speed_mps": speed,
-            "dwell_s": dwell,
+            "dwell_s": now - self._dwell_start if np.isfinite(self._dwell_start) else NAN,
             "flutter_margin": margin,
-            "zw_margin_per_s4": zw_now,
-            "predicted_flutter_speed_mps": U_pred,
-            "predicted_flutter_speed_low_mps": lo,
-            "predicted_flutter_speed_high_mps": hi,
+            "zw_margin_per_s4": float(zw_margin(modes.eigenvalues)) if modes is not None else NAN,
+            "predicted_flutter_speed_mps": pred.flutter_speed_mps if pred is not None else NAN,
+            "predicted_flutter_speed_low_mps": pred.low_mps if pred is not None else NAN,
+            "predicted_flutter_speed_high_mps": pred.high_mps if pred is not None else NAN,
             "model_flutter_speed_mps": self.model_flutter_speed_mps,
             "frequency_1_hz": float(freqs[0]), "frequency_2_hz": float(freqs[1]),
             "damping_ratio_1": float(zetas[0]), "damping_ratio_2": float(zetas[1]),
             "damping_std_1": float(zstd[0]), "damping_std_2": float(zstd[1]),
             "identified_speeds": float(len(by_speed)),
-            "lco_measured_pitch_amplitude_rad": a_meas,
-            "lco_measured_plunge_amplitude_m": h_meas,
-            "lco_predicted_pitch_amplitude_rad": a_pred,
-            "lco_predicted_plunge_amplitude_m": h_pred,
-            "pitch_envelope_cv": cv,
-            "pitch_amplitude_growth_rate_per_s": growth,
-            "fold_speed_mps": fold,
+            "lco_measured_pitch_amplitude_rad": lco["a_meas"],
+            "lco_measured_plunge_amplitude_m": lco["h_meas"],
+            "lco_predicted_pitch_amplitude_rad": lco["a_pred"],
+            "lco_predicted_plunge_amplitude_m": lco["h_pred"],
+            "pitch_envelope_cv": lco["cv"],
+            "pitch_amplitude_growth_rate_per_s": lco["growth"],
+            "fold_speed_mps": lco["fold"],
             "zw_flutter_speed_mps": self._pred_speed("zimmerman-weissenburger"),
             "damping_extrapolation_flutter_speed_mps": self._pred_speed("damping-extrapolation"),
             "model_based_flutter_speed_mps": self._pred_speed("model-based"),
             "highest_stable_speed_mps": pred.highest_stable_speed_mps if pred is not None else NAN,
         }
-        events = tuple(self._events)
-        self._events = []
+        return {k: float(v) for k, v in values.items()}
+
+    def _record(self, now: float, speed: float, modes: ModalEstimate | None, pred, forecast,
+                margin: float, lco: dict, level: str, message: str, events: tuple[str, ...],
+                values: dict[str, float], warnings: list[str]) -> Estimate:
+        """The Estimate of these results (NaN / defaults where unknown)."""
+        nan2 = np.full(2, np.nan)
         return Estimate(
-            stamp_s=now, speed_mps=speed, frequencies_hz=np.array(freqs, dtype=float),
-            damping_ratios=np.array(zetas, dtype=float), damping_std=np.array(zstd, dtype=float),
-            flutter_margin=margin, predicted_flutter_speed_mps=U_pred,
-            predicted_flutter_speed_low_mps=lo, predicted_flutter_speed_high_mps=hi,
+            stamp_s=now, speed_mps=speed,
+            frequencies_hz=np.array(modes.frequencies_hz if modes is not None else nan2, dtype=float),
+            damping_ratios=np.array(modes.damping_ratios if modes is not None else nan2, dtype=float),
+            damping_std=np.array(modes.damping_std if modes is not None else nan2, dtype=float),
+            flutter_margin=margin,
+            predicted_flutter_speed_mps=pred.flutter_speed_mps if pred is not None else NAN,
+            predicted_flutter_speed_low_mps=pred.low_mps if pred is not None else NAN,
+            predicted_flutter_speed_high_mps=pred.high_mps if pred is not None else NAN,
             model_flutter_speed_mps=self.model_flutter_speed_mps,
-            lco_predicted_pitch_amplitude_rad=a_pred, lco_predicted_plunge_amplitude_m=h_pred,
-            lco_measured_pitch_amplitude_rad=a_meas, lco_measured_plunge_amplitude_m=h_meas,
-            lco_onset=onset, level=level, message="; ".join(reasons), events=events,
-            values={k: float(v) for k, v in values.items()},
+            lco_predicted_pitch_amplitude_rad=lco["a_pred"], lco_predicted_plunge_amplitude_m=lco["h_pred"],
+            lco_measured_pitch_amplitude_rad=lco["a_meas"], lco_measured_plunge_amplitude_m=lco["h_meas"],
+            lco_onset=lco["onset"], level=level, message=message, events=events, values=values,
             flutter_methods=tuple(m.to_dict() for m in pred.methods) if pred is not None else (),
             highest_stable_speed_mps=pred.highest_stable_speed_mps if pred is not None else NAN,
             prediction_reason=pred.reason if pred is not None else "no model: no prediction",
@@ -800,10 +867,12 @@ class OnlineEstimator:
         )
 
     def _forecast(self, pred):
-        """Bifurcation forecast from the finished dwells' free decays (or None)."""
-        from aeroelastic_twin.estimation.bifurcation_forecast import forecast_bifurcation
+        """Bifurcation forecast from the finished dwells' free decays (or None), on the
+        rows ``analyse`` uses (bifurcation_forecast.forecast_rows)."""
+        from aeroelastic_twin.estimation.bifurcation_forecast import forecast_bifurcation, forecast_rows
 
-        rows = [(d.speed_mps, d.modes) for d in self.dwells if not d.lco]
+        stable = pred.highest_stable_speed_mps if pred is not None else NAN
+        rows = forecast_rows([(d.speed_mps, d.modes, d.lco) for d in self.dwells], stable)
         U_f = pred.flutter_speed_mps if pred is not None else NAN
         try:
             return forecast_bifurcation(rows, U_f)

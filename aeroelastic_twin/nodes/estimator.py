@@ -91,6 +91,10 @@ _CONFIG_DOC: dict[str, tuple[str, str, tuple[float, float] | None]] = {
     "final_identification": ("identify each finished dwell as analyse does (estimation.dwell_id)", "", None),
     "lco_calibration_max_growth_per_s": ("calibrate the normal form on the measured LCO only when its "
                                          "RMS changes slower than this (a steady cycle)", "1/s", (1e-9, 100.0)),
+    "lco_min_growth_rate_per_s": ("an oscillation whose RMS grows faster than this is self-excited "
+                                  "(LCO onset)", "1/s", (1e-9, 100.0)),
+    "lco_max_damping": ("one not growing is an LCO only if the dwell's least-damped identified mode "
+                        "has a damping ratio at most this", "1", (0.0, 0.999)),
 }
 #: String parameters and their allowed values.
 _CHOICES = {"flutter_predictor": ("auto", "zimmerman-weissenburger", "damping-extrapolation")}

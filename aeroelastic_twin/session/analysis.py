@@ -373,17 +373,12 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
 
 
 def _forecast(results: list[SegmentResult], fused: Any) -> Any:
-    """Bifurcation forecast from the up-sweep segments below onset (the estimator's rows)."""
-    from aeroelastic_twin.estimation.bifurcation_forecast import forecast_bifurcation
+    """Bifurcation forecast from the up-sweep segments below onset and the highest stable
+    speed: the estimator's rows (bifurcation_forecast.forecast_rows)."""
+    from aeroelastic_twin.estimation.bifurcation_forecast import forecast_bifurcation, forecast_rows
 
-    rows = []
-    for r in results:
-        if r.segment.direction != "up":
-            continue
-        if r.is_lco:
-            break
-        if r.modes is not None:
-            rows.append((r.segment.speed_mps, r.modes))
+    stable = fused.highest_stable_speed_mps if fused is not None else math.nan
+    rows = forecast_rows([(r.segment.speed_mps, r.modes, r.is_lco) for r in results], stable)
     return forecast_bifurcation(rows, fused.flutter_speed_mps if fused is not None else math.nan)
 
 

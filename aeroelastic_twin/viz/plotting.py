@@ -12,7 +12,8 @@ from aeroelastic_twin.nonlinear.continuation import BranchPoint
 from aeroelastic_twin.physics.flutter import FlutterResult, RootLocus
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the headless Agg backend: the one place viz/ sets it up."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -23,7 +24,7 @@ def _pyplot():
 
 def plot_root_locus(loci: Sequence[tuple[str, RootLocus, FlutterResult | None]], path: Path) -> Path:
     """Root locus (paper Fig. 3 style): Re vs Im of the tracked modes over speed."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 5))
     styles = ["-", "--", ":", "-."]
     for i, (label, locus, result) in enumerate(loci):
@@ -49,7 +50,7 @@ def plot_root_locus(loci: Sequence[tuple[str, RootLocus, FlutterResult | None]],
 
 def plot_damping(loci: Sequence[tuple[str, RootLocus, FlutterResult | None]], path: Path) -> Path:
     """Damping ratio and frequency vs speed (paper Fig. 4 style)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
     styles = ["-", "--", ":", "-."]
     for i, (label, locus, result) in enumerate(loci):
@@ -88,7 +89,7 @@ def plot_session(series: dict[str, tuple[np.ndarray, np.ndarray]], estimates: di
     estimates as columns by Estimate field (interface.estimate_columns: stamp_s,
     predicted_flutter_speed_mps, ...).
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     t, U = series["airspeed"]
     axes[0].plot(t, U, "k-", lw=1.2, label="tunnel speed")
@@ -137,10 +138,7 @@ def plot_branch(points: list[BranchPoint], path, measured: list[dict] | None = N
     """PNG of plunge and pitch amplitude versus speed: stable solid, unstable dashed,
     measured LCOs (dicts with speed_mps, plunge_amplitude_m, pitch_amplitude_rad?, branch)
     as markers."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     U = np.array([p.speed_mps for p in points])
     hA = np.array([p.plunge_amplitude_m for p in points]) * 1e3
@@ -280,6 +278,6 @@ def plot_analysis(result: Any, out: Path, params: Any = None) -> dict[str, str]:
 
     Returns {"modes_png": path, "bifurcation_png": path}.
     """
-    plt = _pyplot()
+    plt = pyplot()
     return {"modes_png": _plot_modes_vs_speed(plt, result, out, params),
             "bifurcation_png": _plot_bifurcation(plt, result, out, params)}

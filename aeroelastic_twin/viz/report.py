@@ -25,15 +25,7 @@ from aeroelastic_twin.discrepancy.features import MeasuredExperiment
 from aeroelastic_twin.discrepancy.results import Diagnosis
 from aeroelastic_twin.jsonable import jsonable
 from aeroelastic_twin.physics.parameters import save_parameters
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from aeroelastic_twin.viz.plotting import pyplot
 
 
 def write_report(diag: Diagnosis, exp: MeasuredExperiment, out_dir: str | Path, *,
@@ -130,7 +122,7 @@ def plot_staircase(diag: Diagnosis, path: Path) -> Path | None:
     """The gap after each accepted step, from the baseline; gap 1 is the noise level."""
     if not diag.steps:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     gaps = [diag.steps[0].gap_before] + [s.gap_after for s in diag.steps]
     labels = ["baseline"] + [s.effect.replace("+", "+\n") for s in diag.steps]
     fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(gaps), 3.6))
@@ -159,7 +151,7 @@ def plot_measured_bifurcation(points: list, hopf: Any, path: Path) -> Path | Non
     rows = [p for p in points if math.isfinite(getattr(p, key))]
     if not rows:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for branch, mk in (("stable", "o"), ("unstable", "s"), ("free", "^")):
         sel = [p for p in rows if p.branch == branch]
@@ -190,7 +182,7 @@ def plot_time_histories(diag: Diagnosis, exp: MeasuredExperiment, path: Path) ->
     new = diag.evaluations.get("updated")
     if not free or old is None or not old.replayed:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     n = len(free)
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.2 * n), sharex=True, squeeze=False)
     for ax, seg, ro in zip(axes[:, 0], free, old.replayed):
@@ -228,7 +220,7 @@ def plot_damping_curves(diag: Diagnosis, path: Path) -> Path | None:
     Uf, fm, fb, fa = _by_speed(diag, "frequency", "alpha")
     if U.size == 0 and Uf.size == 0:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.6))
     for ax, x, ys, ylabel in ((ax1, U, (m, b, a), "damping ratio (-)"),
                               (ax2, Uf, (fm, fb, fa), "frequency (Hz)")):
@@ -252,7 +244,7 @@ def plot_bifurcation(diag: Diagnosis, exp: MeasuredExperiment, path: Path) -> Pa
     Where the models have an LCO branch (harmonic balance), it is drawn (solid stable,
     dotted unstable).
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     drawn = False
     lco = [g for g in diag.features if g.kind == "lco_amplitude" and g.signal == "h"]
