@@ -186,6 +186,9 @@ def test_recorder_keeps_every_sample_and_replay_reproduces_the_estimator(ros_env
     bag1, bag2 = tmp_path / "live_bag", tmp_path / "replay_bag"
     rec = _start("recorder", env, tmp_path, f"output:={bag1}", "flush_period_s:=0.5")
     est = _start("estimator", env, tmp_path, *est_params)
+    # as for the replay below: the recorder must have matched the estimator's output before
+    # the first sample, or it misses the first (volatile) estimate (seen: 5 of 6 recorded)
+    _wait_for_endpoints("/estimator/estimate", publishers=1, subscribers=1, timeout=20)
     sim = _start("simulator", env, tmp_path, "stop_after_s:=6.0", "wait_for_subscribers:=2",
                  "schedule.speeds_mps:=[9.5]", "plucks.each_dwell_m:=0.005")
 

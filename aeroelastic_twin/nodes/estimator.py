@@ -236,6 +236,7 @@ class EstimatorNode(Node):
                         ACCEL: self.est.add_acceleration, SPEED: self.est.add_speed}
         self.lag = _Lag(self.time_factor)
         self._masked_seen: dict[tuple[str, str], int] = {}
+        self._first_arrival = math.inf  # wall time (monotonic s) of the first sample of any stream
         self.next_T: float | None = None
         self.last_estimate = None
         self.estimates = 0
@@ -295,12 +296,15 @@ class EstimatorNode(Node):
     def _on_sample(self, topic: str, st, value: float) -> None:
         t = stamp_ns(st) * 1e-9
         buf = self.buffers[topic]
+        if self._first_arrival == math.inf:
+            self._first_arrival = time.monotonic()
         if t < buf.latest - self.config.time_jump_s:
             # A new session or a replay from the start: begin again on the new time base.
             for b in self.buffers.values():
                 b.clear()
             self.next_T = None
             self.lag.reset()
+            self._first_arrival = time.monotonic()
         if not buf.add(t, value):
             return
         if topic == PITCH:
@@ -310,13 +314,21 @@ class EstimatorNode(Node):
         if self.next_T is not None and self.buffers[PITCH].latest >= self.next_T:
             self._maybe_update()
 
+    def _waited_for(self, b: _Buffer, T: float, now: float) -> bool:
+        """Stream ``b`` has all its samples up to T, or has been silent for max_wait_s (a
+        stream that has sent nothing yet counts as silent since the first sample of any
+        stream: DDS may deliver one topic's first messages after another's)."""
+        if b.ready(T):
+            return True
+        since = b.arrival if b.latest > -math.inf else self._first_arrival
+        return now - since > self.max_wait
+
     def _maybe_update(self) -> None:
         enc = self.buffers[PITCH]
         now = time.monotonic()
         while self.next_T is not None and enc.latest >= self.next_T:
             T = self.next_T
-            if not all(b.ready(T) or now - b.arrival > self.max_wait
-                       for b in self.buffers.values() if b.latest > -math.inf):
+            if not all(self._waited_for(b, T, now) for b in self.buffers.values()):
                 return  # wait for the slower streams (they arrive in their own order)
             self._work.put((T, {topic: b.take(T) for topic, b in self.buffers.items()}))
             self.queued += 1
