@@ -22,6 +22,15 @@ def pyplot():
     return plt
 
 
+def save_figure(fig, path, *, dpi: int) -> None:
+    """Lay out, write the PNG at ``dpi`` and close the figure (frees its memory)."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
 def plot_root_locus(loci: Sequence[tuple[str, RootLocus, FlutterResult | None]], path: Path) -> Path:
     """Root locus (paper Fig. 3 style): Re vs Im of the tracked modes over speed."""
     plt = pyplot()
@@ -42,9 +51,7 @@ def plot_root_locus(loci: Sequence[tuple[str, RootLocus, FlutterResult | None]],
     ax.set_title(f"Root locus, U = {loci[0][1].speeds[0]:.1f} to {loci[0][1].speeds[-1]:.1f} m/s")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
     return path
 
 
@@ -69,9 +76,7 @@ def plot_damping(loci: Sequence[tuple[str, RootLocus, FlutterResult | None]], pa
     ax2.set_xlabel("U (m/s)")
     ax2.set_ylabel("frequency (Hz)")
     ax2.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
     return path
 
 
@@ -127,9 +132,7 @@ def plot_session(series: dict[str, tuple[np.ndarray, np.ndarray]], estimates: di
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper left")
     axes[0].set_title("Twin session: speed schedule, response, flutter prediction, LCO")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
     return path
 
 
@@ -164,9 +167,7 @@ def plot_branch(points: list[BranchPoint], path, measured: list[dict] | None = N
     axes[1].set_xlabel("speed (m/s)")
     if title:
         axes[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
 
 
 def _overlay_model_modes(ax_f, ax_z, params: Any, speeds: Sequence[float]) -> None:
@@ -210,9 +211,7 @@ def _mark_predicted_flutter(ax_f, ax_z, speed_mps: float) -> None:
 
 def _save(plt, fig, path: Path) -> str:
     """Lay out, write at 110 dpi and close the figure; the path as a string."""
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=110)
-    plt.close(fig)
+    save_figure(fig, str(path), dpi=110)
     return str(path)
 
 

@@ -25,7 +25,7 @@ from aeroelastic_twin.discrepancy.features import MeasuredExperiment
 from aeroelastic_twin.discrepancy.results import Diagnosis
 from aeroelastic_twin.jsonable import jsonable
 from aeroelastic_twin.physics.parameters import save_parameters
-from aeroelastic_twin.viz.plotting import pyplot
+from aeroelastic_twin.viz.plotting import pyplot, save_figure
 
 
 def write_report(diag: Diagnosis, exp: MeasuredExperiment, out_dir: str | Path, *,
@@ -135,9 +135,7 @@ def plot_staircase(diag: Diagnosis, path: Path) -> Path | None:
     ax.set_ylabel(f"{diag.score_set} gap (RMS z)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi=90)
     return path
 
 
@@ -169,9 +167,7 @@ def plot_measured_bifurcation(points: list, hopf: Any, path: Path) -> Path | Non
     ax.set_ylabel(f"LCO amplitude ({unit})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi=90)
     return path
 
 
@@ -196,9 +192,7 @@ def plot_time_histories(diag: Diagnosis, exp: MeasuredExperiment, path: Path) ->
         ax.set_title(f"U = {seg.speed_mps:.3g} m/s{' (held out)' if held else ''}", fontsize=9)
     axes[0, 0].legend(fontsize=8, loc="upper right")
     axes[-1, 0].set_xlabel("time in segment (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi=90)
     return path
 
 
@@ -232,9 +226,7 @@ def plot_damping_curves(diag: Diagnosis, path: Path) -> Path | None:
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
     ax1.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi=90)
     return path
 
 
@@ -284,7 +276,5 @@ def plot_bifurcation(diag: Diagnosis, exp: MeasuredExperiment, path: Path) -> Pa
     ax.set_xlabel("speed U (m/s)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi=90)
     return path
