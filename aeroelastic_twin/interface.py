@@ -44,6 +44,11 @@ DATA_QOS = QosSpec(depth=2000)
 DATA_SUB_QOS = QosSpec(depth=10000)
 #: Commands (set speed, pluck), /diagnostics and /clock.
 CONTROL_QOS = QosSpec(depth=10)
+#: The estimate topic, publisher and subscriptions: transient local, so that a recorder or
+#: viewer whose subscription matches after the first estimates (DDS discovery between two
+#: processes finishes at its own pace) still receives them, as does one started late.
+ESTIMATE_QOS = QosSpec(depth=2000, durability=TRANSIENT_LOCAL)
+ESTIMATE_SUB_QOS = QosSpec(depth=10000, durability=TRANSIENT_LOCAL)
 
 
 # -- topics -------------------------------------------------------------------------
@@ -92,11 +97,21 @@ COMMANDS: dict[str, Topic] = {
     PLUCK: Topic(PLUCK, FLOAT64, CONTROL_QOS, {"h0": "m"}),
 }
 #: Estimator outputs: one stamped, self-describing estimate (see estimate_to_message).
-ESTIMATOR: dict[str, Topic] = {ESTIMATE: Topic(ESTIMATE, DIAGNOSTIC_ARRAY)}
+ESTIMATOR: dict[str, Topic] = {ESTIMATE: Topic(ESTIMATE, DIAGNOSTIC_ARRAY, ESTIMATE_QOS)}
 GLOBAL: dict[str, Topic] = {
     DIAGNOSTICS: Topic(DIAGNOSTICS, DIAGNOSTIC_ARRAY, CONTROL_QOS),
     CLOCK: Topic(CLOCK, CLOCK_TYPE, CONTROL_QOS),
 }
+
+
+
+def subscription_qos(name: str) -> QosSpec:
+    """The QoS a subscription to topic ``name`` (relative, as in ALL_TOPICS) asks for:
+    the estimate's own, deep history for the other data topics, CONTROL_QOS for the rest."""
+    if name == ESTIMATE:
+        return ESTIMATE_SUB_QOS
+    return DATA_SUB_QOS if ALL_TOPICS.get(name, SENSORS[PITCH]).qos == DATA_QOS else CONTROL_QOS
+
 
 #: Topic name -> ROS type name (what the recorder and the bag readers need).
 SENSOR_TOPICS: dict[str, str] = {n: t.type for n, t in SENSORS.items()}

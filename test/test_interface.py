@@ -11,6 +11,7 @@ import dataclasses
 import math
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -218,3 +219,49 @@ def test_qos_data_becomes_the_rclpy_profiles():
         assert profile.history == HistoryPolicy.KEEP_LAST and profile.durability == DurabilityPolicy.VOLATILE
     best = ros_common.qos_profile(interface.QosSpec(depth=5, reliability=interface.BEST_EFFORT))
     assert best.reliability == ReliabilityPolicy.BEST_EFFORT and best.depth == 5
+
+
+def test_a_late_estimate_subscription_still_receives_the_first_estimates(ros_domain_id: int) -> None:
+    """The estimate topic is transient local (interface.ESTIMATE_QOS): a subscription that
+    matches after estimates were published (a recorder whose discovery of the estimator
+    finishes late) still receives them, in order, over real DDS. A volatile publisher
+    (interface.DATA_QOS) would deliver none of them: that is checked too, so the test can fail."""
+    rclpy = pytest.importorskip("rclpy")
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from aeroelastic_twin.nodes import ros_common
+
+    def received_after_late_join(publisher_qos) -> list[float]:
+        pub_node = rclpy.create_node("late_join_pub")
+        sub_node = rclpy.create_node("late_join_sub")
+        try:
+            pub = pub_node.create_publisher(DiagnosticArray, interface.ESTIMATE, publisher_qos)
+            for k in range(3):
+                pub.publish(interface.estimate_to_message(_estimate(stamp_s=float(k + 1))))
+            got: list[float] = []
+            sub_node.create_subscription(DiagnosticArray, interface.ESTIMATE,
+                                         lambda m: got.append(interface.estimate_from_message(m).stamp_s),
+                                         ros_common.subscription_qos(interface.ESTIMATE))
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline and len(got) < 3:
+                rclpy.spin_once(pub_node, timeout_sec=0.01)
+                rclpy.spin_once(sub_node, timeout_sec=0.05)
+            if publisher_qos is ros_common.DATA_QOS:  # a volatile writer: give it the same time
+                end = time.monotonic() + 2.0
+                while time.monotonic() < end:
+                    rclpy.spin_once(sub_node, timeout_sec=0.05)
+            return got
+        finally:
+            pub_node.destroy_node()
+            sub_node.destroy_node()
+
+    rclpy.init()
+    try:
+        assert received_after_late_join(ros_common.ESTIMATE_QOS) == [1.0, 2.0, 3.0]
+        # A transient-local reader does not match a volatile writer (requested > offered).
+        assert received_after_late_join(ros_common.DATA_QOS) == []
+    finally:
+        rclpy.try_shutdown()
+    for name in interface.SENSORS:
+        assert interface.subscription_qos(name) == interface.DATA_SUB_QOS
+    assert interface.subscription_qos(interface.DIAGNOSTICS) == interface.CONTROL_QOS

@@ -42,8 +42,8 @@ from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
 from aeroelastic_twin.interface import ACCEL, ERROR, ESTIMATE, OK, PITCH, PLUNGE, SPEED, STALE, WARN
 from aeroelastic_twin.nodes.ros_common import (
     CONTROL_QOS,
-    DATA_QOS,
     DATA_SUB_QOS,
+    ESTIMATE_QOS,
     ParamSpec,
     accept,
     declare,
@@ -250,7 +250,7 @@ class EstimatorNode(Node):
         self._idle_logged = False
         self._closed = False
         self._worker = threading.Thread(target=self._work_loop, name="estimator-core", daemon=True)
-        self.pub_estimate = self.create_publisher(DiagnosticArray, ESTIMATE, DATA_QOS)
+        self.pub_estimate = self.create_publisher(DiagnosticArray, ESTIMATE, ESTIMATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, interface.DIAGNOSTICS, CONTROL_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_timer(float(v["diagnostics_period_s"]), self._on_timer)

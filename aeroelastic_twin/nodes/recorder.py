@@ -34,13 +34,13 @@ from aeroelastic_twin.errors import ParameterError
 from aeroelastic_twin.interface import ALL_TOPICS
 from aeroelastic_twin.nodes.ros_common import (
     CONTROL_QOS,
-    DATA_SUB_QOS,
     ParamSpec,
     declare,
     guarded_main,
     parse_cli,
     resolve_ros_type,
     run_node,
+    subscription_qos,
 )
 
 #: Topics recorded by default: the sensor interface, /clock, estimator outputs, diagnostics
@@ -118,7 +118,7 @@ class RecorderNode(Node):
         for rel in topics:
             msgtype = DEFAULT_TOPICS[rel]
             self.create_subscription(resolve_ros_type(msgtype), rel, self._writer_for(rel, msgtype),
-                                     DATA_SUB_QOS, raw=True)
+                                     subscription_qos(rel), raw=True)
         self.create_timer(float(v["flush_period_s"]), self._flush)
         self.create_timer(float(v["diagnostics_period_s"]), self._publish_diagnostics)
         self.get_logger().info(f"recording {len(topics)} topics to {output} ({v['storage']}, "

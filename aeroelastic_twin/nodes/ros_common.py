@@ -54,10 +54,16 @@ def qos_profile(spec: interface.QosSpec) -> QoSProfile:
                       depth=spec.depth, durability=_DURABILITY[spec.durability])
 
 
-#: rclpy forms of interface.DATA_QOS, DATA_SUB_QOS and CONTROL_QOS (see there why).
+#: rclpy forms of interface.DATA_QOS, DATA_SUB_QOS, CONTROL_QOS and ESTIMATE_QOS (see there why).
 DATA_QOS = qos_profile(interface.DATA_QOS)
 DATA_SUB_QOS = qos_profile(interface.DATA_SUB_QOS)
 CONTROL_QOS = qos_profile(interface.CONTROL_QOS)
+ESTIMATE_QOS = qos_profile(interface.ESTIMATE_QOS)
+
+
+def subscription_qos(name: str) -> QoSProfile:
+    """rclpy form of :func:`aeroelastic_twin.interface.subscription_qos`."""
+    return qos_profile(interface.subscription_qos(name))
 
 
 def resolve_ros_type(name: str) -> type:
