@@ -18,6 +18,17 @@ from pathlib import Path
 
 import pytest
 
+try:  # property tests: the same examples on every run unless asked to explore
+    from hypothesis import settings as _hypothesis_settings
+
+    # "repeatable" (default): a CI run cannot fail on an example the last run never drew;
+    # HYPOTHESIS_PROFILE=explore draws new examples each run (hunting for counterexamples).
+    _hypothesis_settings.register_profile("repeatable", derandomize=True, print_blob=True)
+    _hypothesis_settings.register_profile("explore", print_blob=True)
+    _hypothesis_settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
+except ImportError:  # hypothesis is a test dependency; without it those tests are skipped
+    pass
+
 #: Domain IDs handed out to tests: 1..101 keeps every Fast DDS port in range.
 DOMAIN_ID_RANGE = range(1, 102)
 
