@@ -167,7 +167,13 @@ def test_stopped_simulator_is_reported_within_a_second_and_recovers(ros_env, rep
         t_cont = time.monotonic()
         probe.spin_until(lambda: any(s[0] > t_cont and s[3].get("stale") == "false" for s in probe.statuses),
                          10, "a fresh status after SIGCONT")
+        # The simulator then publishes up to max_catchup_s of backlog at once; on a loaded
+        # machine the estimator may report a short stale spell while it works through it,
+        # but it must end fresh by itself.
         probe.spin(1.0)
+        probe.spin_until(lambda: probe.statuses[-1][0] > t_cont + 1.0
+                         and probe.statuses[-1][3].get("stale") == "false",
+                         15, "the newest status fresh again after the catch-up")
     finally:
         probe.close()
         os.kill(sim.pid, signal.SIGCONT)

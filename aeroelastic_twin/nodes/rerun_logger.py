@@ -26,13 +26,13 @@ from sensor_msgs.msg import Imu, JointState
 from aeroelastic_twin import interface
 from aeroelastic_twin.interface import ACCEL, ESTIMATE, PITCH, PLUNGE, SPEED
 from aeroelastic_twin.nodes.ros_common import (
+    DATA_SUB_QOS,
     ParamSpec,
     declare,
     guarded_main,
     parse_cli,
     run_node,
     stamp_ns,
-    subscription_qos,
 )
 from aeroelastic_twin.physics.flutter import eigenvalues
 from aeroelastic_twin.physics.model import AeroelasticModel
@@ -100,7 +100,9 @@ class RerunLoggerNode(Node):
                                           (Imu, ACCEL, self._on_accel),
                                           (TwistStamped, SPEED, self._on_speed),
                                           (DiagnosticArray, ESTIMATE, self._on_estimate)):
-            self.create_subscription(msg_type, topic, self._guard(callback), subscription_qos(topic))
+            # VOLATILE on every topic, the estimate too: a viewer takes any publisher's live
+            # stream (a TRANSIENT_LOCAL subscription would not match a volatile one).
+            self.create_subscription(msg_type, topic, self._guard(callback), DATA_SUB_QOS)
         self.create_timer(0.5, self._flush)
         self.get_logger().info(f"logging to {out or v['connect_url'] or v['serve_address']}")
 
