@@ -84,6 +84,34 @@ def test_bulk_decoding_matches_rosbags_with_mixed_layouts() -> None:
     assert sorted([*batch.index.tolist(), *batch.misfits]) == list(range(6))
 
 
+
+def test_field_reader_reads_what_rosbags_deserialises_and_refuses_broken_messages() -> None:
+    """cdr.FieldReader (the live estimator's raw subscriptions) against rosbags'
+    deserialize_cdr: the same stamp and value for messages of changing shape (frame_id
+    length, same-length other bytes, several joints), a one-line CdrLayoutError for a
+    truncated message, one without a position and one that is not CDR."""
+    reader = cdr.FieldReader("sensor_msgs/msg/JointState", "position")
+    msgs = [_jointstate(10**9 + 1, "", ["pitch"], [0.1], [1.0]),
+            _jointstate(2 * 10**9 + 7, "abc", ["pitch"], [0.2], [2.0]),
+            _jointstate(3 * 10**9 + 9, "abd", ["pitch"], [-0.3], [3.0]),  # same length, other bytes
+            _jointstate(4 * 10**9, "", ["pitch", "plunge"], [0.4, 9.0], [4.0, 9.0]),
+            _jointstate(5 * 10**9 + 5, "", ["pitch"], [0.5], [5.0])]
+    for m in msgs:
+        data = bytes(TS.serialize_cdr(m, "sensor_msgs/msg/JointState"))
+        ref = TS.deserialize_cdr(data, "sensor_msgs/msg/JointState")
+        assert reader.read(data) == (ref.header.stamp.sec * 10**9 + ref.header.stamp.nanosec, ref.position[0])
+    imu = bagio.imu_cdr(np.array([1.25, 1.5]), np.array([-9.5, 3.25]), frame_id="aeroelastic_rig")
+    accel = cdr.FieldReader("sensor_msgs/msg/Imu", "linear_acceleration.z")
+    assert [accel.read(d) for d in imu] == [(1_250_000_000, -9.5), (1_500_000_000, 3.25)]
+    tw = bagio.twist_stamped_cdr(np.array([0.05]), np.array([10.5]))
+    assert cdr.FieldReader("geometry_msgs/msg/TwistStamped", "twist.linear.x").read(tw[0]) == (50_000_000, 10.5)
+    good = bytes(TS.serialize_cdr(msgs[0], "sensor_msgs/msg/JointState"))
+    empty = bytes(TS.serialize_cdr(_jointstate(10**9, "", ["pitch"], [], []), "sensor_msgs/msg/JointState"))
+    for bad in (good[:-12], empty, b"\x01\x00" + good[2:], b""):
+        with pytest.raises(cdr.CdrLayoutError):
+            reader.read(bad)
+    assert reader.read(good) == (10**9 + 1, 0.1)  # and it reads good messages after them
+
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_round_trip(tmp_path: Path, storage: str) -> None:
     s = _session()

@@ -17,6 +17,7 @@ Only little-endian plain CDR (encapsulation ``00 01``) takes the fast path.
 """
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -29,6 +30,10 @@ FIXED_LAYOUT_TYPES = (
     "geometry_msgs/msg/TwistStamped",
     "rosgraph_msgs/msg/Clock",
 )
+
+
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time: sec, nanosec
+_F64 = struct.Struct("<d")
 
 
 class CdrLayoutError(ValueError):
@@ -338,3 +343,48 @@ def encode_batch(template: bytes | memoryview, msgtype: str, stamps_ns: np.ndarr
     big = rows.tobytes()
     size = layout.size
     return [big[i:i + size] for i in range(0, n * size, size)]
+
+
+class FieldReader:
+    """Header stamp and one numeric field of single messages of one fixed-layout type.
+
+    For a live subscriber (``raw=True``) that needs two numbers of each message: the layout
+    is walked once per message shape and reused while a message's structural bytes match
+    (the same check as ``decode_rows``), so a message costs two ``struct`` reads instead of
+    a full deserialisation into Python objects.
+
+    Parameters
+    ----------
+    msgtype : one of FIXED_LAYOUT_TYPES.
+    field : a field name as in ``decode_batch`` (e.g. ``"position"``, ``"twist.linear.x"``).
+    joint : JointState joint to read (default: the first).
+    """
+
+    def __init__(self, msgtype: str, field: str, joint: str | None = None) -> None:
+        self.msgtype, self.field, self.joint = msgtype, field, joint
+        self._shape: tuple[int, list[tuple[int, int]], bytes] | None = None  # size, ranges, bytes
+        self._offsets = (0, 0)  # (stamp offset, value offset)
+
+    def read(self, data: bytes | memoryview) -> tuple[int, float]:
+        """(stamp ns, value) of one serialised message.
+
+        Raises
+        ------
+        CdrLayoutError
+            If the bytes are not a message of this type carrying the field.
+        """
+        data = bytes(data)
+        if not self._fits(data):
+            layout = walk(data, self.msgtype)
+            value_off = _resolve_fields(layout, self.msgtype, [self.field], self.joint)[self.field][0]
+            self._shape = (layout.size, layout.structural, data)
+            self._offsets = (layout.scalars["stamp.sec"][0], value_off)
+        stamp_off, value_off = self._offsets
+        sec, nsec = _STAMP.unpack_from(data, stamp_off)
+        return sec * 1_000_000_000 + nsec, _F64.unpack_from(data, value_off)[0]
+
+    def _fits(self, data: bytes) -> bool:
+        if self._shape is None or len(data) != self._shape[0]:
+            return False
+        template = self._shape[2]
+        return all(data[a:b] == template[a:b] for a, b in self._shape[1])

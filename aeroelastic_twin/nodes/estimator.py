@@ -3,7 +3,8 @@
 
 Samples are buffered per topic and handed to the estimator in sample-time order: at each
 boundary T = n * update_period_s, once every sensor stream has delivered its samples up
-to T (a stream silent for ``max_wait_s`` of wall time is not waited for), the
+to T (a stream silent for ``max_wait_s`` of wall time, while the encoder ran on past it
+by ``max_wait_s x time_factor`` of sample time, is not waited for), the
 samples with stamps <= T are added and ``update(T)`` is called. So the outputs depend on
 the samples only, not on when they arrived: a replayed bag gives the live run's outputs.
 The core runs in one worker thread fed in that order, so that a slow update (hundreds of
@@ -32,11 +33,10 @@ from bisect import bisect_right
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
-from sensor_msgs.msg import Imu, JointState
 
 from aeroelastic_twin import interface
+from aeroelastic_twin.bags.cdr import CdrLayoutError, FieldReader
 from aeroelastic_twin.errors import ParameterError
 from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
 from aeroelastic_twin.interface import ACCEL, ERROR, ESTIMATE, OK, PITCH, PLUNGE, SPEED, STALE, WARN
@@ -50,8 +50,8 @@ from aeroelastic_twin.nodes.ros_common import (
     guarded_main,
     parse_cli,
     refuse,
+    resolve_ros_type,
     run_node,
-    stamp_ns,
 )
 from aeroelastic_twin.physics.parameters import load_parameters
 from aeroelastic_twin.session.quality import StreamingChecker
@@ -116,7 +116,8 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("rig_config", "abdelkefi2013.yaml", "rig model for the model-based margin and "
               "the LCO prediction: a path or a file name in config/; empty: data only"),
     ParamSpec("max_wait_s", 1.0, "an update does not wait for a stream that has been silent "
-              "this long (wall time), so a dead sensor cannot stall the estimator", "s", (0.0, 60.0)),
+              "this long (wall time) while the encoder ran on as long (x time_factor, sample time), so a "
+              "dead sensor cannot stall the estimator", "s", (0.0, 60.0)),
     ParamSpec("diagnostics_period_s", 0.25, "republish /diagnostics this often (wall time)",
               "s", (0.01, 0.5)),
     ParamSpec("time_factor", 1.0, "simulated seconds per wall second of the data source "
@@ -237,6 +238,7 @@ class EstimatorNode(Node):
         self.lag = _Lag(self.time_factor)
         self._masked_seen: dict[tuple[str, str], int] = {}
         self._first_arrival = math.inf  # wall time (monotonic s) of the first sample of any stream
+        self._first_stamp = math.inf  # its stamp (sample s)
         self.next_T: float | None = None
         self.last_estimate = None
         self.estimates = 0
@@ -261,22 +263,23 @@ class EstimatorNode(Node):
                                f"(>= {self.stale_min:g} s wall), ERROR after {self.stale_error:g} s")
 
     def _subscribe(self) -> None:
-        """One subscription per sensor topic, each reading the value the estimator uses."""
-        readers = {PITCH: (JointState, lambda m: m.position[0]),
-                   PLUNGE: (JointState, lambda m: m.position[0]),
-                   ACCEL: (Imu, lambda m: m.linear_acceleration.z),
-                   SPEED: (TwistStamped, lambda m: m.twist.linear.x)}
-        for topic, (msg_type, read) in readers.items():
-            self.create_subscription(msg_type, topic, self._reader(topic, read), DATA_SUB_QOS)
+        """One raw subscription per sensor topic: the stamp and the one value the estimator
+        uses are read straight from the CDR bytes (bags.cdr.FieldReader), at a fraction of
+        the cost of deserialising each 1 kHz message into Python objects."""
+        for topic, field in {PITCH: "position", PLUNGE: "position", ACCEL: "linear_acceleration.z",
+                             SPEED: "twist.linear.x"}.items():
+            msgtype = interface.SENSORS[topic].type
+            self.create_subscription(resolve_ros_type(msgtype), topic,
+                                     self._reader(topic, FieldReader(msgtype, field)), DATA_SUB_QOS, raw=True)
 
-    def _reader(self, topic: str, read):
-        def callback(msg) -> None:
+    def _reader(self, topic: str, reader: FieldReader):
+        def callback(data: bytes) -> None:
             try:
-                value = float(read(msg))
-            except (IndexError, TypeError, ValueError):  # a hostile or broken publisher
+                t_ns, value = reader.read(data)
+            except CdrLayoutError:  # a hostile or broken publisher
                 self.buffers[topic].rejected["malformed"] += 1
                 return
-            self._on_sample(topic, msg.header.stamp, value)
+            self._on_sample(topic, t_ns * 1e-9, value)
         return callback
 
     # -- parameters -----------------------------------------------------------------
@@ -293,18 +296,17 @@ class EstimatorNode(Node):
         return accept()
 
     # -- data -----------------------------------------------------------------------
-    def _on_sample(self, topic: str, st, value: float) -> None:
-        t = stamp_ns(st) * 1e-9
+    def _on_sample(self, topic: str, t: float, value: float) -> None:
         buf = self.buffers[topic]
         if self._first_arrival == math.inf:
-            self._first_arrival = time.monotonic()
+            self._first_arrival, self._first_stamp = time.monotonic(), t
         if t < buf.latest - self.config.time_jump_s:
             # A new session or a replay from the start: begin again on the new time base.
             for b in self.buffers.values():
                 b.clear()
             self.next_T = None
             self.lag.reset()
-            self._first_arrival = time.monotonic()
+            self._first_arrival, self._first_stamp = time.monotonic(), t
         if not buf.add(t, value):
             return
         if topic == PITCH:
@@ -315,13 +317,18 @@ class EstimatorNode(Node):
             self._maybe_update()
 
     def _waited_for(self, b: _Buffer, T: float, now: float) -> bool:
-        """Stream ``b`` has all its samples up to T, or has been silent for max_wait_s (a
-        stream that has sent nothing yet counts as silent since the first sample of any
-        stream: DDS may deliver one topic's first messages after another's)."""
+        """Stream ``b`` has all its samples up to T, or it has gone silent: no sample for
+        max_wait_s of wall time AND the encoder has run max_wait_s x time_factor of sample
+        time past it (a stream that has sent nothing yet counts from the first sample of
+        any stream: DDS may deliver one topic's first messages after another's). The
+        sample-time half matters when this node itself was stalled (a busy machine, a long
+        update holding the GIL): then every stream looks silent by the wall clock, but the
+        messages are queued and arrive in step with the encoder's once it runs again."""
         if b.ready(T):
             return True
         since = b.arrival if b.latest > -math.inf else self._first_arrival
-        return now - since > self.max_wait
+        ahead = self.buffers[PITCH].latest - (b.latest if b.latest > -math.inf else self._first_stamp)
+        return now - since > self.max_wait and ahead > self.max_wait * self.time_factor
 
     def _maybe_update(self) -> None:
         enc = self.buffers[PITCH]

@@ -27,6 +27,7 @@ masked are reported per channel (``ChannelQuality``); a clean record yields no w
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -499,7 +500,8 @@ class StreamingChecker:
             raise ParameterError(f"quality.min_width = {min_width!r}: expected a positive number "
                                  "(the channel's unit)")
         self.range_k, self.min_width, self.warmup, self.window = range_k, min_width, warmup, window
-        self._buf: list[float] = []
+        self._buf: deque[float] = deque(maxlen=window)
+        self._accepted = 0
         self._lo, self._hi = -math.inf, math.inf
         self.counts = {"nan": 0, "range": 0}
         self.total = 0
@@ -513,10 +515,11 @@ class StreamingChecker:
         if not (self._lo <= x <= self._hi):
             self.counts["range"] += 1
             return False
-        self._buf.append(x)
-        if len(self._buf) > self.window:
-            del self._buf[: len(self._buf) - self.window]
-        if len(self._buf) >= self.warmup and len(self._buf) % 50 == 0:
+        self._buf.append(x)  # a deque of at most `window` samples
+        self._accepted += 1
+        # The range is refreshed every 50 accepted samples (a median of the window costs
+        # ~0.1 ms: once a sample would be more than the 1 kHz encoder's budget).
+        if len(self._buf) >= self.warmup and self._accepted % 50 == 0:
             b = np.asarray(self._buf)
             med = float(np.median(b))
             half = max(self.range_k * 1.4826 * float(np.median(np.abs(b - med))), self.min_width)
