@@ -326,3 +326,71 @@ def test_taken_port_is_an_error_naming_it(ros_env, repo_root, tmp_path):
     assert code == 1 and len(errors) == 1, text
     assert f"serve_port = {port}" in errors[0] and "already in use" in errors[0]
     assert "Traceback" not in text
+
+
+def test_a_stalled_estimator_catches_up_without_cutting_updates_short(ros_env, repo_root, tmp_path):
+    """The estimator itself stopped (SIGSTOP) for 2.5 s while the simulator runs on: its
+    queued messages arrive after SIGCONT, all streams in step. No update may go ahead
+    without a stream that merely has not been read yet (the wall clock says every stream
+    was silent for 2.5 s; the sample times say none fell behind the encoder; DDS repairs
+    the reliable streams' lost packets a second or more later): no sensor_dropout event,
+    and the estimates end at the last sample. With max_wait_s = 1 s this failed (airspeed
+    dropout at t = 6 s); a live session under load showed where that leads: dropouts on
+    every stream, a dwell at the wrong speed, a flutter prediction of 8.28 m/s for a
+    10.9 m/s rig."""
+    env = _env(ros_env, repo_root)
+    est = _start("estimator", env, tmp_path / "est.log", "min_dwell_s:=5.0", "stale_error_s:=30.0")
+    _wait_for_text(tmp_path / "est.log", "ready", 60, est)
+    sim = _start("simulator", env, tmp_path / "sim.log", "stop_after_s:=16.0", "wait_for_subscribers:=1",
+                 "schedule.speeds_mps:=[8.0]")
+    try:
+        _wait_for_text(tmp_path / "sim.log", "starting", 60, sim)
+        time.sleep(5.0)
+        os.kill(est.pid, signal.SIGSTOP)
+        time.sleep(2.5)
+        os.kill(est.pid, signal.SIGCONT)
+        assert sim.wait(timeout=60) == 0
+        _wait_for_text(tmp_path / "est.log", "idle", 60, est)
+    finally:
+        os.kill(est.pid, signal.SIGCONT)
+        codes = _stop(sim), _stop(est)
+    log = (tmp_path / "est.log").read_text()
+    assert "sensor_dropout" not in log, log[-3000:]
+    assert "up to t = 15.999 s" in log, log[-2000:]
+    assert codes == (0, 0), log[-2000:]
+
+
+def test_a_sensor_that_stops_is_reported_and_the_estimator_goes_on(ros_env, repo_root, tmp_path):
+    """Plunge and accelerometer stop at t = 4 s of a 10 s replay (the player, at real time)
+    while the encoder and airspeed go on: the estimator stops waiting for them after
+    max_wait_s (3 s wall, and the encoder 3 s of sample time ahead), names the dead streams
+    (sensor_dropout events in its log), keeps estimating to the last
+    encoder sample and exits cleanly."""
+    import numpy as np
+
+    from aeroelastic_twin.bags import bagio
+    from aeroelastic_twin.session.data import SessionData
+
+    t = np.arange(10_000) * 1e-3
+    alpha = 0.02 * np.exp(-0.05 * t) * np.sin(2 * np.pi * 2.5 * t)
+    h = -0.002 * np.exp(-0.05 * t) * np.sin(2 * np.pi * 2.5 * t + 0.3)
+    early = t[::2] < 4.0
+    th = t[::2][early]
+    session = SessionData.from_arrays(pitch=(t, alpha, np.gradient(alpha, t)),
+                                      plunge=(th, h[::2][early], np.gradient(h[::2][early], th)),
+                                      accel=(th, np.zeros(th.size)), airspeed=(t[::50], np.full(200, 8.0)))
+    bag = tmp_path / "dead_plunge"
+    bagio.write_session(bag, session)
+    env = _env(ros_env, repo_root)
+    est = _start("estimator", env, tmp_path / "est.log", "min_dwell_s:=3.0", "stale_error_s:=30.0")
+    _wait_for_text(tmp_path / "est.log", "ready", 60, est)
+    play = _start("player", env, tmp_path / "play.log", f"bag:={bag}", "rate:=1.0", "wait_for_subscribers:=1")
+    try:
+        assert play.wait(timeout=60) == 0, (tmp_path / "play.log").read_text()[-2000:]
+        _wait_for_text(tmp_path / "est.log", "idle", 60, est)
+    finally:
+        codes = _stop(play), _stop(est)
+    log = (tmp_path / "est.log").read_text()
+    assert "event sensor_dropout:plunge" in log and "event sensor_dropout:accelerometer/plunge" in log, log[-3000:]
+    assert "up to t = 9.999 s" in log, log[-2000:]
+    assert codes == (0, 0), log[-2000:]

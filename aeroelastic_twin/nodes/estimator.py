@@ -115,7 +115,9 @@ def _config_specs() -> tuple[ParamSpec, ...]:
 SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("rig_config", "abdelkefi2013.yaml", "rig model for the model-based margin and "
               "the LCO prediction: a path or a file name in config/; empty: data only"),
-    ParamSpec("max_wait_s", 1.0, "an update does not wait for a stream that has been silent "
+    # 3 s: after a stall of this node (SIGSTOP, swap), Fast DDS repairs a reliable stream's
+    # lost packets only at the writer's next heartbeat, seconds later (1 s was too short).
+    ParamSpec("max_wait_s", 3.0, "an update does not wait for a stream that has been silent "
               "this long (wall time) while the encoder ran on as long (x time_factor, sample time), so a "
               "dead sensor cannot stall the estimator", "s", (0.0, 60.0)),
     ParamSpec("diagnostics_period_s", 0.25, "republish /diagnostics this often (wall time)",
