@@ -77,9 +77,15 @@ class SensorConfig:
 class SensorSuite:
     """Stateful sensor models (the encoder differentiator keeps its last reading)."""
 
-    def __init__(self, config: SensorConfig, seed: int | None = 0):
+    def __init__(self, config: SensorConfig, seed: int | np.random.SeedSequence | None = 0):
         self.config = config
-        self.rng = np.random.default_rng(seed)
+        # One generator per noisy sensor, each drawn sample by sample in time order, so the
+        # data do not depend on the batch sizes a caller advances by (a live node's batches
+        # follow the wall clock): same seed, same data.
+        root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        accel_seed, plunge_seed = root.spawn(2)
+        self._rng_accel = np.random.default_rng(accel_seed)
+        self._rng_plunge = np.random.default_rng(plunge_seed)
         self._last_alpha: float | None = None
 
     def encoder(self, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -96,12 +102,13 @@ class SensorSuite:
         """Measured plunge acceleration (m/s^2)."""
         h_ddot = np.atleast_1d(np.asarray(h_ddot, dtype=float))
         c = self.config
-        return h_ddot + c.accel_bias + c.accel_noise_std * self.rng.standard_normal(h_ddot.shape)
+        return h_ddot + c.accel_bias + c.accel_noise_std * self._rng_accel.standard_normal(h_ddot.shape)
 
     def plunge(self, h: np.ndarray, h_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Measured plunge (m) and plunge rate (m/s)."""
         h = np.atleast_1d(np.asarray(h, dtype=float))
         h_dot = np.atleast_1d(np.asarray(h_dot, dtype=float))
         c = self.config
-        return (h + c.plunge_noise_std * self.rng.standard_normal(h.shape),
-                h_dot + c.plunge_velocity_noise_std * self.rng.standard_normal(h_dot.shape))
+        z = self._rng_plunge.standard_normal((h.size, 2))  # (h, h_dot) noise of each sample in turn
+        return (h + c.plunge_noise_std * z[:, 0].reshape(h.shape),
+                h_dot + c.plunge_velocity_noise_std * z[:, 1].reshape(h_dot.shape))
