@@ -21,7 +21,9 @@ methods used.
 
 Thresholds of the fusion were chosen on the tuning seeds (``--tune``: seeds 0-11) and
 are reported on the others (default: seeds 1000-1035); ``--tune --sessions 40`` runs
-tuning seeds 0-39 (the fused band's calibration factor was chosen there).
+tuning seeds 0-39 (the fused band's calibration factor, the damping extrapolation's band
+factor and the free-decay background std were chosen there: docs/estimation.md, "Which
+identified quantity is wrong").
 
     .venv/bin/python bench/bench_campaign.py [--sessions N] [--workers 2] [--tune] [--json F]
         [--rig bristol_model1] [--linear-truth] [--no-turbulence]
@@ -73,6 +75,8 @@ def hidden_rig(spec: dict):
     truth = prior.replace(**{k: getattr(prior, k) * f for k, f in spec["factors"].items()})
     if spec.get("linear_truth"):  # diagnosis: the hidden rig without its nonlinear springs
         truth = truth.replace(effects={})
+    if spec.get("effects") is not None:  # bench_forecast: hidden nonlinear springs
+        truth = truth.replace(effects=spec["effects"])
     return prior, truth, flutter_speed(AeroelasticModel(truth)).flutter_speed_mps
 
 

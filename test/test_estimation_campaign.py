@@ -124,34 +124,8 @@ def test_no_decays_forecast_is_undetermined_with_a_reason():
     assert "no pluck" in none.reason and none.lco == []
 
 
-def _decays(per_speed):
-    """Dwells whose two half-decays give the amplitude coefficient c_i +/- sd_i (1/(s rad^2))
-    at pitch amplitudes 0.02 and 0.01 rad: c = (b1 - b2) / (a1^2 - a2^2)."""
-    from types import SimpleNamespace
-
-    d = 0.02**2 - 0.01**2
-    rows = []
-    for U, c, sd in per_speed:
-        halves = ((0.5 + c * d, 2.5, [0.001, 0.02], sd * d / math.sqrt(2)),
-                  (0.5, 2.5, [0.0005, 0.01], sd * d / math.sqrt(2)))
-        rows.append((U, SimpleNamespace(amplitude_dependence=halves, eigenvalues=np.array([-0.5 + 15.7j]),
-                                        decay_rates=np.array([0.5]))))
-    return rows
-
-
-def test_forecast_is_undetermined_when_the_speeds_disagree_in_sign():
-    from aeroelastic_twin.estimation.bifurcation_forecast import forecast_bifurcation
-
-    # a straight line in U (so the Birge ratio does not object) whose sign flips between
-    # speeds, as on the tuning seeds: the extrapolated c is 140 +/- 16, yet undetermined
-    flip = forecast_bifurcation(_decays([(8.0, -40.0, 10.0), (9.0, 20.0, 10.0), (10.0, 80.0, 10.0)]), 11.0)
-    assert flip.coefficient_per_s_rad2 / flip.coefficient_std > 3
-    assert flip.criticality == "undetermined" and "disagree on the sign" in flip.reason
-    one = forecast_bifurcation(_decays([(8.0, 5.0, 10.0), (9.0, 15.0, 10.0), (10.0, 25.0, 1.0)]), 9.5)
-    assert one.criticality == "undetermined" and "at 1 speed(s)" in one.reason
-    agree = forecast_bifurcation(_decays([(8.0, 50.0, 10.0), (9.0, 60.0, 10.0), (10.0, 80.0, 10.0)]), 11.0)
-    assert agree.criticality == "supercritical" and agree.confidence > 0.99
-    assert [p[1] for p in agree.per_speed] == pytest.approx([50.0, 60.0, 80.0], rel=1e-6)
+# the forecast's decision rule (sign agreement between speeds, significance) is tested in
+# test_bifurcation_forecast.py on the per-dwell decay fits it now uses
 
 
 def test_truncating_the_band_at_the_stable_speed_does_not_shrink_the_fused_sigma():

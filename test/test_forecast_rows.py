@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from estimation_data import feed_live
 
-from aeroelastic_twin.estimation.bifurcation_forecast import forecast_rows
+from aeroelastic_twin.estimation.bifurcation_forecast import fit_decay, forecast_rows
 from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
 from aeroelastic_twin.physics.parameters import load_parameters
 from aeroelastic_twin.rig.schedule import SpeedSchedule
@@ -54,9 +55,19 @@ def test_live_and_offline_forecast_agree_and_do_not_call_a_supercritical_rig_sub
     offline = analyse_session(session, params=params, show_progress=False)
     est = OnlineEstimator(params, EstimatorConfig(update_period_s=20.0))
     final = feed_live(est, b)  # 0.5 s blocks, as the player sends them
-    # the same free-decay halves per dwell, so the same forecast
-    live_dep = [bool(d.modes.amplitude_dependence) for d in est.dwells]
-    off_dep = [bool(r.modes.amplitude_dependence) for r in offline.segments]
-    assert live_dep == off_dep
+    # the same pluck envelope per dwell (one measurement, dwell_id.with_free_decay), so
+    # the same decay fits and the same forecast
+    live = [d.modes.pluck_decay for d in est.dwells]
+    off = [r.modes.pluck_decay for r in offline.segments]
+    assert [d is None for d in live] == [d is None for d in off]
+    assert any(d is not None for d in off)  # 3 mm plucks ring above the background
+    for a, b in zip(live, off):
+        if a is not None:
+            n = min(a.t_s.size, b.t_s.size)
+            assert np.allclose(a.amplitude_rad[:n], b.amplitude_rad[:n], rtol=0.02)
     assert final.forecast_criticality == offline.forecast.criticality
     assert final.forecast_criticality != "subcritical"  # the rig is supercritical (MODEL.md)
+    for a, b in zip(live, off):
+        if a is not None and fit_decay(b, 8.0) is not None:
+            fa, fb = fit_decay(a, 8.0), fit_decay(b, 8.0)
+            assert fa.beta == pytest.approx(fb.beta, abs=0.2 * fb.beta_std)

@@ -1,43 +1,126 @@
-"""Bifurcation forecast before flutter, from the amplitude dependence of free decays.
+"""Bifurcation forecast before flutter, from the amplitude dependence of pluck decays.
 
-Near a Hopf bifurcation the amplitude a of the flutter mode obeys the normal form
-da/dt = -beta(U, a) a with beta(U, a) = beta0(U) + c a^2 + ..., so the decay rate of a
-pluck's decay depends on its amplitude (Ghadami & Epureanu 2016, J. Comput. Nonlinear
-Dynam. 11(6) 061009: the recovery rate after a perturbation, measured before flutter,
-gives the post-flutter behaviour). c > 0 (decay faster at large amplitude) is a
-supercritical Hopf: a stable LCO of amplitude a^2 = -beta0(U) / c grows from U_f. c < 0
-is subcritical: an unstable LCO a^2 = beta0(U) / |c| exists below U_f, and a large
-enough disturbance there can jump to a large LCO before the linear flutter speed.
+Near a Hopf bifurcation the flutter mode's amplitude A obeys, to cubic order, the normal
+form dA/dt = -sigma(A) A with sigma(A) = sigma0(U) + beta(U) A^2 (Ghadami & Epureanu
+2016, J. Comput. Nonlinear Dynam. 11(6) 061009: the recovery rate after a perturbation,
+measured before flutter, gives the post-flutter behaviour). With A the pitch amplitude
+(rad) of the mode and z' = lambda z + c1 |z|^2 z (nonlinear.normal_form), beta =
+-Re c1 / (4 |q_alpha|^2) 1/(s rad^2). beta > 0 (decay faster at large amplitude) is a
+supercritical Hopf: a stable LCO of amplitude A^2 = -sigma0(U) / beta grows from U_f.
+beta < 0 is subcritical: an unstable LCO A^2 = sigma0(U) / |beta| exists below U_f, and
+a large enough disturbance there can jump to a large LCO before the linear flutter speed.
 
-Input (``forecast_rows``: the up-sweep dwells before any limit cycle, up to the highest
-speed flown stable; the same rows in ``analyse`` and the live estimator): per speed, the
-free-decay fit's early and late halves (modal_id
-``amplitude_dependence``: decay rate 1/s, frequency Hz, [plunge m, pitch rad]
-amplitudes, decay-rate std 1/s). c is estimated per speed from the two halves against
-the pitch amplitude squared (rad^2) and extrapolated to the predicted U_f by a weighted
-straight line in U (it changes with speed; the Hopf's is the one at U_f); the
-criticality is decided when |c| exceeds ``z_decide`` (3) standard deviations, with
-decays at ``min_speeds`` (2) speeds or more, and the speeds agree: at least
-``min_significant`` (2) speeds show |c_i| >= ``z_speed`` (2) std_i on their own and all
-of those have the sign of the extrapolated c; else it is ``undetermined``.
-Confidence: erf(|z| / sqrt 2), the two-sided normal probability. The LCO forecast
-uses beta0(U) linear from the least decay rate at the highest speed to zero at the
-predicted U_f.
+Per dwell (``measure_pluck_decay``, called by estimation.dwell_id for ``analyse`` and
+the live estimator alike): the pitch signal after the pluck is bandpassed around the
+flutter mode, its envelope A(t) is kept while it rings ``k_background`` (4) times
+above the background (the RMS envelope of the dwell's quiet last quarter, the
+turbulence-driven response), and ``fit_decay`` fits ln A(t) = c - sigma0 t - beta
+int A^2 dt by generalised least squares. The covariance of ln A is that of a stationary
+response of the same mode (B^2 / 2 / (A_i A_j) exp(-sigma0 |t_i - t_j|)), so the std
+of beta allows for the slowly varying turbulence response that biases the decay.
+
+Across speeds (``forecast_bifurcation``): beta of the dwells at or above
+``near_fraction`` of U_f (those nearest the Hopf, whose beta is the one that counts)
+is combined by inverse variance; the criticality is decided when |beta| exceeds
+``z_decide`` std and no dwell shows the opposite sign by ``z_conflict`` std; otherwise
+``undetermined`` with the reason. LCO amplitude versus speed: A = sqrt(-sigma0(U) /
+beta) with sigma0 linear from the top speed's fitted value to zero at the predicted U_f.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
+from scipy.linalg import solve_triangular
+from scipy.ndimage import uniform_filter1d
+from scipy.signal import butter, sosfiltfilt
+
+#: independent error of each ln A sample (-): envelope ripple and model error beyond the
+#: turbulence response (1 %)
+FLOOR_LN = 0.01
+
+
+@dataclass(frozen=True)
+class ForecastSettings:
+    """Settings of the decay measurement and the decision (SI units).
+
+    Attributes
+    ----------
+    band_ratio : bandpass from f0 / band_ratio to f0 * band_ratio around the flutter
+        mode's frequency f0 (-), narrowed to stop short of the other mode.
+    envelope_rate_hz : rate of the envelope samples fitted (Hz; about the band's width:
+        the period-averaged envelope varies no faster, and the fit is O(n^3)).
+    skip_s : skipped after the pluck (s): filter transient and the other mode's ring.
+    quiet_fraction : last fraction of the dwell whose envelope is the background (-).
+    k_background : the envelope must exceed this times the background RMS envelope (-).
+    min_cycles : fewest cycles of the flutter mode above the background for a fit (-).
+    near_fraction : dwells at or above this fraction of U_f are combined (-).
+    z_decide : |beta| / std needed to decide. z_conflict : a dwell whose beta has the
+        opposite sign by this many of its own std makes the answer undetermined.
+    min_speeds : fitted dwells needed in the combination (one speed cannot show that the
+        dependence is not an artefact of that decay).
+    """
+
+    band_ratio: float = 1.3
+    envelope_rate_hz: float = 2.0
+    skip_s: float = 3.0
+    quiet_fraction: float = 0.25
+    k_background: float = 4.0
+    min_cycles: float = 6.0
+    near_fraction: float = 0.75
+    z_decide: float = 3.0
+    z_conflict: float = 2.0
+    min_speeds: int = 2
+
+
+@dataclass(frozen=True)
+class PluckDecay:
+    """The flutter mode's pitch envelope after one pluck.
+
+    Attributes
+    ----------
+    t_s : (n,) times from the pluck (s), from ``skip_s`` to the dwell's end.
+    amplitude_rad : (n,) envelope (rad). plunge_m : (n,) the plunge's envelope (m).
+    quiet_from_s : start of the dwell's quiet end (s; its last ``quiet_fraction``).
+    background_rad : RMS envelope of the quiet end (rad), pluck included if it still rings.
+    frequency_hz : centre of the band (Hz).
+    fit : its ``fit_decay`` (made once, at the dwell's end, not at every live update).
+    """
+
+    t_s: np.ndarray
+    amplitude_rad: np.ndarray
+    plunge_m: np.ndarray
+    quiet_from_s: float
+    background_rad: float
+    frequency_hz: float
+    fit: Any = None  # fit_decay's DecayFit with the measuring settings (speed NaN), or None
+
+
+@dataclass(frozen=True)
+class DecayFit:
+    """sigma(A) = sigma0 + beta A^2 of one decay at one speed.
+
+    speed_mps (m/s); sigma0 (1/s) and its std; beta (1/(s rad^2)) and its std;
+    amplitude range fitted (rad); plunge/pitch ratio (m/rad).
+    """
+
+    speed_mps: float
+    sigma0: float
+    sigma0_std: float
+    beta: float
+    beta_std: float
+    amplitude_max_rad: float
+    amplitude_min_rad: float
+    plunge_per_pitch_m_rad: float = math.nan
 
 
 @dataclass(frozen=True)
 class BifurcationForecast:
     """Criticality ('supercritical' | 'subcritical' | 'undetermined'), confidence (0-1),
     the forecast LCO [{speed_mps, pitch_amplitude_rad, plunge_amplitude_m, stable}],
-    the combined amplitude coefficient c (1/(s rad^2)) and its std, and a reason."""
+    the combined amplitude coefficient beta (1/(s rad^2)) and its std, and a reason."""
 
     criticality: str
     confidence: float
@@ -46,7 +129,7 @@ class BifurcationForecast:
     coefficient_std: float = math.nan
     speeds_mps: tuple[float, ...] = ()
     reason: str = ""
-    per_speed: tuple[tuple[float, float, float], ...] = ()  # (U m/s, c, std) of each decay
+    per_speed: tuple[tuple[float, float, float], ...] = ()  # (U m/s, beta, std) of each decay
 
     def to_dict(self) -> dict[str, Any]:
         c, cs = self.coefficient_per_s_rad2, self.coefficient_std
@@ -87,126 +170,254 @@ def forecast_rows(dwells: Sequence[tuple[float, Any, bool]], highest_stable_spee
     return rows
 
 
-def _coefficient(halves: Sequence) -> tuple[float, float, float]:
-    """(c 1/(s rad^2), its std, plunge/pitch amplitude ratio m/rad) from two halves."""
-    (b1, _f1, a1, s1), (b2, _f2, a2, s2) = halves[:2]
-    p1, p2 = float(a1[-1]), float(a2[-1])  # pitch amplitudes (rad): the last channel
-    d = p1**2 - p2**2
-    if not (d > 0 and math.isfinite(b1) and math.isfinite(b2)):
-        return math.nan, math.nan, math.nan
-    ratio = float(a1[0]) / p1 if len(a1) > 1 and p1 > 0 else math.nan
-    return (b1 - b2) / d, math.hypot(s1, s2) / d, ratio
+# --- one dwell: the envelope of the pluck decay -------------------------------------------
+
+def _band(frequencies_hz: np.ndarray, k: int, ratio: float) -> tuple[float, float]:
+    """(low, high) Hz around mode k, stopping halfway (geometrically) to any other mode."""
+    f0 = float(frequencies_hz[k])
+    lo, hi = f0 / ratio, f0 * ratio
+    for j, f in enumerate(frequencies_hz):
+        if j != k and np.isfinite(f) and f > 0:
+            mid = math.sqrt(f0 * float(f))
+            lo, hi = (max(lo, mid), hi) if f < f0 else (lo, min(hi, mid))
+    return lo, hi
 
 
-def forecast_bifurcation(rows: Sequence[tuple[float, Any]], flutter_speed_mps: float, *,
-                         z_decide: float = 3.0, min_speeds: int = 2, z_speed: float = 2.0,
-                         min_significant: int = 2,
+def _envelope(x: np.ndarray, rate_hz: float, band: tuple[float, float], f0_hz: float) -> np.ndarray:
+    """Envelope sqrt(x^2 + (x' / w0)^2) of x bandpassed to ``band`` (Hz), zero phase.
+
+    Local in time, unlike a Hilbert transform, whose 1/t kernel spreads the jump at the
+    record's start (a pluck's peak) over many seconds and bends the decay's logarithm.
+    """
+    sos = butter(2, band, btype="bandpass", fs=rate_hz, output="sos")
+    xb = sosfiltfilt(sos, x - np.mean(x))
+    a2 = xb**2 + (np.gradient(xb) * rate_hz / (2 * np.pi * f0_hz)) ** 2
+    # mean over one period: removes the ripple at twice the frequency that the
+    # quadrature leaves when the mode's frequency is not exactly f0
+    n = max(int(round(rate_hz / f0_hz)), 1)
+    return np.sqrt(np.maximum(uniform_filter1d(a2, n, mode="nearest"), 0.0))
+
+
+def measure_pluck_decay(y: np.ndarray, rate_hz: float, k0: int, frequencies_hz: np.ndarray,
+                        decay_rates: np.ndarray,
+                        settings: ForecastSettings | None = None) -> tuple[PluckDecay | None, str]:
+    """The flutter mode's pitch envelope after a pluck, or None and why.
+
+    Parameters
+    ----------
+    y : (N, 2) [h m, alpha rad] from the dwell's start at ``rate_hz`` (Hz).
+    k0 : sample of the pluck's peak.
+    frequencies_hz, decay_rates : the dwell's identified modes (Hz, 1/s); the least
+        damped one is the flutter mode.
+    """
+    s = settings or ForecastSettings()
+    if y.ndim != 2 or y.shape[1] < 2 or not frequencies_hz.size:
+        return None, "no pitch channel or no identified mode"
+    k = int(np.argmin(decay_rates))
+    f0 = float(frequencies_hz[k])
+    lo, hi = _band(np.asarray(frequencies_hz, dtype=float), k, s.band_ratio)
+    if not (0 < lo < f0 < hi < 0.45 * rate_hz):
+        return None, f"flutter mode at {f0:.3g} Hz has no clear band"
+    part = y[k0:]
+    n_quiet = int(s.quiet_fraction * part.shape[0])
+    if part.shape[0] < 4 * rate_hz or n_quiet < rate_hz / lo:
+        return None, "dwell too short after the pluck"
+    env_a = _envelope(part[:, 1], rate_hz, (lo, hi), f0)
+    env_h = _envelope(part[:, 0], rate_hz, (lo, hi), f0)
+    background = float(np.sqrt(np.mean(env_a[-n_quiet:] ** 2)))
+    start = int(s.skip_s * rate_hz)
+    if env_a[start] < s.k_background * background:
+        return None, f"pluck rings at most {env_a[start] / background:.1f}x the background"
+    idx = np.arange(start, part.shape[0], max(int(round(rate_hz / s.envelope_rate_hz)), 1))
+    rec = PluckDecay(t_s=idx / rate_hz, amplitude_rad=env_a[idx], plunge_m=env_h[idx],
+                     quiet_from_s=(part.shape[0] - n_quiet) / rate_hz, background_rad=background,
+                     frequency_hz=f0)
+    return replace(rec, fit=fit_decay(rec, math.nan, s)), ""
+
+
+def _gls(X: np.ndarray, y: np.ndarray, t: np.ndarray, A: np.ndarray, B: float, corr_rate: float):
+    """Generalised least squares of y = X coef with the covariance of ln A under a
+    stationary response of RMS envelope B (rad) correlated at ``corr_rate`` (1/s):
+    (coef, whitened X, whitened y), or None when the covariance is not positive."""
+    C = 0.5 * B**2 / np.outer(A, A) * np.exp(-corr_rate * np.abs(t[:, None] - t[None, :]))
+    C += np.diag(np.full(t.size, FLOOR_LN**2))
+    try:
+        L = np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        return None
+    Xw, yw = solve_triangular(L, X, lower=True), solve_triangular(L, y, lower=True)
+    return np.linalg.lstsq(Xw, yw, rcond=None)[0], Xw, yw
+
+
+def _decay_range(d: PluckDecay, B: float, s: ForecastSettings) -> int:
+    """Samples from the start while the envelope exceeds k_background x B (contiguous:
+    the decay ends where it first falls to the background)."""
+    above = d.amplitude_rad > s.k_background * B
+    return int(np.argmin(above)) if not above.all() else above.size
+
+
+def _fit_range(d: PluckDecay, n: int, B: float) -> tuple[float, DecayFit] | None:
+    """GLS fit of the first n envelope samples with background B (rad): (the fitted
+    ln A at the last sample, fit)."""
+    t, A = d.t_s[:n], d.amplitude_rad[:n]
+    a2 = np.maximum(A**2 - B**2, 0.0)
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (a2[1:] + a2[:-1]) * np.diff(t))])
+    X = np.column_stack([np.ones_like(t), -t, -integral])
+    y = np.log(A)
+    coef = np.linalg.lstsq(X, y, rcond=None)[0]
+    B_eff = B
+    for _ in range(3):  # the covariance depends on sigma0 and on B: refine both
+        sol = _gls(X, y, t, A, B_eff, max(float(coef[1]), 0.02))
+        if sol is None:
+            return None
+        coef, Xw, yw = sol
+        in_phase = (y - X @ coef) * A  # the residual as an additive response (rad)
+        B_eff = max(B, math.sqrt(2.0 * float(np.mean(in_phase**2))))
+    XtX = Xw.T @ Xw
+    if np.linalg.cond(XtX) > 1e14:
+        return None
+    cov = np.linalg.inv(XtX) * max(1.0, float(np.sum((yw - Xw @ coef) ** 2)) / (t.size - 3))
+    ratio = float(np.median(d.plunge_m[:n] / A))
+    return float(X[-1] @ coef), DecayFit(speed_mps=math.nan, sigma0=float(coef[1]), sigma0_std=math.sqrt(cov[1, 1]),
+                          beta=float(coef[2]), beta_std=math.sqrt(cov[2, 2]),
+                          amplitude_max_rad=float(A.max()), amplitude_min_rad=float(A.min()),
+                          plunge_per_pitch_m_rad=ratio)
+
+
+def fit_decay(d: PluckDecay, speed_mps: float, settings: ForecastSettings | None = None) -> DecayFit | None:
+    """sigma(A) = sigma0 + beta A^2 of one envelope by generalised least squares.
+
+    Model: ln A(t) = c - sigma0 t - beta int_0^t (A^2 - B^2) dt (the measured envelope
+    squared exceeds the mode's by the background's B^2 on average; ln A itself is
+    unbiased while A > B), fitted while A > k_background B. Error covariance: the
+    stationary response of the same mode, B^2 / (2 A_i A_j) exp(-sigma0 |t_i - t_j|),
+    with B the larger of the background's and the one the fit's own residuals show (a
+    quiet end of a few correlation times may happen to be quiet); the std is scaled up
+    by the whitened residuals when chi^2 / dof > 1. A slow decay still rings in the
+    quiet end, so B is refined once: the quiet end's power less the fitted decay's
+    there (at least a quarter of the first B). None when too short or singular.
+    """
+    s = settings or ForecastSettings()
+    B = d.background_rad
+    if not B > 0:
+        return None
+    quiet = d.t_s >= d.quiet_from_s
+    out = None
+    for _ in range(2):
+        n = _decay_range(d, B, s)
+        if n < 6 or d.t_s[n - 1] - d.t_s[0] < s.min_cycles / d.frequency_hz:
+            return out  # the last good fit, if any
+        sol = _fit_range(d, n, B)
+        if sol is None:
+            return out
+        ln_end, fit = sol
+        out = replace(fit, speed_mps=float(speed_mps))
+        if not fit.sigma0 > 0:
+            break
+        # the decay's own power in the quiet end: from the fit's last sample at sigma0
+        # (small there, so its amplitude dependence is spent)
+        ln_pred = ln_end - fit.sigma0 * (d.t_s[quiet] - d.t_s[n - 1])
+        pred2 = float(np.mean(np.exp(2 * ln_pred)))
+        B = math.sqrt(max(d.background_rad**2 - pred2, (0.25 * d.background_rad) ** 2))
+    return out
+
+
+def decay_fits(rows: Sequence[tuple[float, Any]], settings: ForecastSettings | None = None) -> list[DecayFit]:
+    """The decay fit of every row whose modes carry a ``pluck_decay`` (the one made when
+    it was measured, unless other ``settings`` are given)."""
+    fits = []
+    for U, m in rows:
+        d = getattr(m, "pluck_decay", None) if m is not None else None
+        if d is None:
+            continue
+        f = d.fit if settings is None else fit_decay(d, U, settings)
+        f = replace(f, speed_mps=float(U)) if f is not None else None
+        if f is not None and math.isfinite(f.beta_std) and f.beta_std > 0:
+            fits.append(f)
+    return fits
+
+
+# --- all speeds: the decision ---------------------------------------------------------------
+
+def forecast_bifurcation(rows: Sequence[tuple[float, Any]], flutter_speed_mps: float,
+                         settings: ForecastSettings | None = None,
                          fractions: Sequence[float] = (0.9, 0.95, 1.02, 1.05, 1.1)) -> BifurcationForecast:
     """Forecast the Hopf's criticality and LCO branch from pre-flutter pluck decays.
 
     Parameters
     ----------
     rows : (speed m/s, modal_id.ModalEstimate) per dwell, from ``forecast_rows``.
-    flutter_speed_mps : predicted U_f (m/s; NaN: no LCO amplitudes forecast).
-    z_decide : |c| / std needed to call the criticality. min_speeds : speeds with a decay
-        needed (one speed cannot show that the dependence is not an artefact).
-    z_speed, min_significant : at least ``min_significant`` speeds must show |c_i| /
-        std_i >= ``z_speed`` and all such speeds must agree in sign with c at U_f.
+    flutter_speed_mps : predicted U_f (m/s; NaN: the top speed flown stands in for the
+        selection of near dwells, and no LCO amplitudes are forecast).
     fractions : speeds of the LCO forecast, as fractions of U_f.
     """
-    coeffs, beta0 = [], []
-    for U, m in rows:
-        dep = getattr(m, "amplitude_dependence", ()) if m is not None else ()
-        if len(dep) >= 2:
-            c, cs, ratio = _coefficient(dep)
-            if math.isfinite(c) and math.isfinite(cs) and cs > 0:
-                coeffs.append((float(U), c, cs, ratio))
-        if m is not None and m.eigenvalues.size:
-            beta0.append((float(U), float(np.min(m.decay_rates))))
-    if len(coeffs) < min_speeds:
-        return BifurcationForecast("undetermined", 0.0, speeds_mps=tuple(r[0] for r in coeffs),
-                                   reason=f"free decays with an amplitude dependence at {len(coeffs)} "
-                                   f"speed(s) (< {min_speeds}) of {len(rows)} usable: no pluck or hammer hit "
-                                   "rang above the response, or its late half could not be fitted")
-    U = np.array([r[0] for r in coeffs])
-    c = np.array([r[1] for r in coeffs])
-    sig = np.array([r[2] for r in coeffs])
-    per_speed = tuple((float(u), float(ci), float(si)) for u, ci, si in zip(U, c, sig))
-    U_eval = flutter_speed_mps if math.isfinite(flutter_speed_mps) else float(U.max())
-    c_mean, c_std = _at_flutter(U, c, sig, U_eval)
-    z = c_mean / c_std
+    return decide(decay_fits(rows, settings), len(rows), flutter_speed_mps, settings, fractions)
+
+
+def decide(fits: Sequence[DecayFit], n_rows: int, flutter_speed_mps: float,
+           settings: ForecastSettings | None = None,
+           fractions: Sequence[float] = (0.9, 0.95, 1.02, 1.05, 1.1)) -> BifurcationForecast:
+    """The forecast from the per-dwell decay fits (see the module docstring)."""
+    s = settings or ForecastSettings()
+    per_speed = tuple((f.speed_mps, f.beta, f.beta_std) for f in fits)
+    speeds = tuple(f.speed_mps for f in fits)
+    if not fits:
+        return BifurcationForecast("undetermined", 0.0, speeds_mps=speeds,
+                                   reason=f"free decays ringing above the background at 0 speed(s) of "
+                                   f"{n_rows} usable: no pluck or hammer hit rang "
+                                   f"{s.k_background:g}x above the turbulence response")
+    U_ref = flutter_speed_mps if math.isfinite(flutter_speed_mps) else max(speeds)
+    near = [f for f in fits if f.speed_mps >= s.near_fraction * U_ref]
+    if len(near) < s.min_speeds:
+        return BifurcationForecast("undetermined", 0.0, speeds_mps=speeds, per_speed=per_speed,
+                                   reason=f"decays at {len(near)} speed(s) at or above "
+                                   f"{s.near_fraction:g} U_f (< {s.min_speeds})")
+    beta, std = _combined(near)
+    z = beta / std
     confidence = float(math.erf(abs(z) / math.sqrt(2)))
-    if abs(z) < z_decide:
-        return BifurcationForecast("undetermined", confidence, [], c_mean, c_std, tuple(U.tolist()),
-                                   f"amplitude dependence of the decay rate {c_mean:.3g} +/- {c_std:.2g} "
-                                   f"1/(s rad^2) is within {z_decide} std of zero", per_speed)
-    disagree = _inconsistency(c, sig, c_mean, z_speed, min_significant)
-    if disagree:
-        return BifurcationForecast("undetermined", confidence, [], c_mean, c_std, tuple(U.tolist()),
-                                   disagree, per_speed)
-    crit = "supercritical" if c_mean > 0 else "subcritical"
-    lco = _lco_branch(beta0, c_mean, flutter_speed_mps, fractions,
-                      float(np.nanmedian([r[3] for r in coeffs])), crit)
-    return BifurcationForecast(crit, confidence, lco, c_mean, c_std, tuple(U.tolist()),
-                               "decay rate " + ("grows" if c_mean > 0 else "falls")
-                               + " with amplitude", per_speed)
+    out = dict(coefficient_per_s_rad2=beta, coefficient_std=std, speeds_mps=speeds, per_speed=per_speed)
+    if abs(z) < s.z_decide:
+        return BifurcationForecast("undetermined", confidence, [], reason=(
+            f"amplitude dependence of the decay rate {beta:.3g} +/- {std:.2g} 1/(s rad^2) is within "
+            f"{s.z_decide:g} std of zero"), **out)
+    against = [f for f in near if np.sign(f.beta) != np.sign(beta) and abs(f.beta) >= s.z_conflict * f.beta_std]
+    if against:
+        return BifurcationForecast("undetermined", confidence, [], reason=(
+            "the speeds disagree on the sign of the amplitude dependence: "
+            + ", ".join(f"{f.speed_mps:.2f} m/s {f.beta:.3g} +/- {f.beta_std:.2g}" for f in against)
+            + f" against {beta:.3g} +/- {std:.2g} combined"), **out)
+    crit = "supercritical" if beta > 0 else "subcritical"
+    lco = _lco_branch(fits, beta, flutter_speed_mps, fractions, crit)
+    return BifurcationForecast(crit, confidence, lco, reason=(
+        "decay rate " + ("grows" if beta > 0 else "falls") + f" with amplitude: beta {beta:.3g} +/- "
+        f"{std:.2g} 1/(s rad^2) from {len(near)} speed(s)"), **out)
 
 
-def _inconsistency(c: np.ndarray, sig: np.ndarray, c_mean: float, z_speed: float,
-                   min_significant: int) -> str:
-    """'' when the speeds agree on the sign of c, else why not: the speeds whose own
-    |c| / std is at least z_speed must number min_significant or more and all share the
-    sign of the extrapolated c (on the tuning seeds of bench_campaign the half-decay
-    estimates flipped sign between adjacent speeds, so one significant speed is noise)."""
-    z = c / sig
-    strong = z[np.abs(z) >= z_speed]
-    if strong.size < min_significant:
-        return (f"amplitude dependence significant (|c| >= {z_speed} std) at {strong.size} speed(s) "
-                f"(< {min_significant}): the decays do not show it consistently")
-    if np.any(np.sign(strong) != np.sign(c_mean)):
-        return (f"the speeds disagree on the sign of the amplitude dependence ({int(np.sum(strong > 0))} "
-                f"growing, {int(np.sum(strong < 0))} falling beyond {z_speed} std)")
-    return ""
+def _combined(fits: Sequence[DecayFit]) -> tuple[float, float]:
+    """Inverse-variance mean of beta (1/(s rad^2)) and its std."""
+    w = np.array([1.0 / f.beta_std**2 for f in fits])
+    b = np.array([f.beta for f in fits])
+    return float(np.sum(w * b) / np.sum(w)), float(1.0 / math.sqrt(np.sum(w)))
 
 
-def _at_flutter(U: np.ndarray, c: np.ndarray, sig: np.ndarray, U_f: float) -> tuple[float, float]:
-    """c(U) at U_f (1/(s rad^2)) and its std: the amplitude dependence changes with speed
-    (noise-free abdelkefi2013 decays: -0.2, 3.1, 8.3, 15 at 0.6-0.9 U_f), and the Hopf's
-    is the one at U_f, so a weighted straight line in U is extrapolated there (the
-    weighted mean with one distinct speed); widened by the Birge ratio of the fit."""
-    w = 1.0 / sig**2
-    if np.unique(np.round(U, 3)).size < 2:
-        mean = float(np.sum(w * c) / np.sum(w))
-        return mean, float(1.0 / math.sqrt(np.sum(w)))
-    A = np.column_stack([np.ones_like(U), U - U_f])
-    cov = np.linalg.inv(A.T @ (A * w[:, None]))
-    coef = cov @ (A.T @ (w * c))
-    sd = math.sqrt(cov[0, 0])
-    dof = U.size - 2
-    if dof > 0:
-        birge = math.sqrt(float(np.sum(w * (A @ coef - c) ** 2)) / dof)
-        sd *= max(1.0, birge)
-    return float(coef[0]), sd
-
-
-def _lco_branch(beta0, c: float, U_f: float, fractions, ratio: float, crit: str) -> list[dict[str, Any]]:
-    """LCO amplitudes a^2 = -beta0(U) / c where positive (stable if supercritical)."""
-    if not math.isfinite(U_f) or len(beta0) < 1:
+def _lco_branch(fits: Sequence[DecayFit], beta: float, U_f: float, fractions,
+                crit: str) -> list[dict[str, Any]]:
+    """LCO amplitudes A^2 = -sigma0(U) / beta where positive (stable if supercritical),
+    sigma0 linear from the top speed's fitted value to zero at U_f."""
+    if not math.isfinite(U_f):
         return []
-    beta0 = sorted(beta0)
-    U_top, b_top = beta0[-1]
-    if U_f <= U_top:
+    top = max(fits, key=lambda f: f.speed_mps)
+    if U_f <= top.speed_mps or not top.sigma0 > 0:
         return []
-    slope = -b_top / (U_f - U_top)  # beta0 linear to zero at U_f, through the top speed
+    slope = -top.sigma0 / (U_f - top.speed_mps)
+    ratio = top.plunge_per_pitch_m_rad
     out = []
-    for f in fractions:
-        u = f * U_f
-        b = slope * (u - U_f)
-        a2 = -b / c
+    for frac in fractions:
+        u = frac * U_f
+        a2 = -slope * (u - U_f) / beta
         if a2 > 0:
             a = math.sqrt(a2)
             out.append({"speed_mps": u, "pitch_amplitude_rad": a,
                         "plunge_amplitude_m": a * ratio if math.isfinite(ratio) else None,
                         "stable": crit == "supercritical"})
     return out
-

@@ -19,9 +19,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from aeroelastic_twin.errors import DataError, SolverError
+from aeroelastic_twin.estimation.bifurcation_forecast import measure_pluck_decay
 from aeroelastic_twin.estimation.modal_id import (
     ModalEstimate,
     ModalIdSettings,
+    background_injection_std,
     combine_estimates,
     identify_free_decay_checked,
     identify_modes,
@@ -46,6 +48,10 @@ class DwellIdSettings:
         the linear mode's damping, which the model update and the damping
         extrapolation need.
     decay_tail_min_s : shortest tail fitted (s); a shorter one falls back to the peak.
+    decay_background_draws : re-fits of the decay with windows of the dwell's stationary
+        last third added (modal_id.background_injection_std); the fit's stds are raised to
+        their spread (0: off). The turbulence-driven response is narrow-band at the mode's
+        frequency, so the Gauss-Newton std alone was 4x too small on the campaign.
     """
 
     rate_hz: float = 100.0
@@ -58,6 +64,7 @@ class DwellIdSettings:
     decay_max_s: float = 30.0
     decay_tail_ratio: float = 1.0
     decay_tail_min_s: float = 3.0
+    decay_background_draws: int = 6
 
 
 def dwell_input(t_h: np.ndarray, h: np.ndarray, t_a: np.ndarray, alpha: np.ndarray,
@@ -126,6 +133,19 @@ def tail_start(x: np.ndarray, k0: int, k_end: int, ratio: float, period: int, mi
     return k0 + int(below[0])
 
 
+def _with_background_std(fit: ModalEstimate, part: np.ndarray, background: np.ndarray, rate: float,
+                         n_draws: int) -> ModalEstimate:
+    """``fit`` with its decay-rate and frequency stds raised to those of re-fits against the
+    measured background (modal_id.background_injection_std); unchanged when n_draws is 0."""
+    if n_draws <= 0:
+        return fit
+    b_std, f_std = background_injection_std(fit, part, background, rate, n_draws)
+    dstd = np.maximum(fit.decay_rate_std, b_std)
+    fstd = np.maximum(fit.frequency_std_hz, f_std)
+    lam = fit.eigenvalues
+    return replace(fit, decay_rate_std=dstd, frequency_std_hz=fstd, damping_std=dstd / np.abs(lam))
+
+
 def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
                     reference: np.ndarray | None) -> tuple[ModalEstimate, str]:
     """``modes`` combined with the free-decay fit of ``y`` ([h, alpha] at s.decay_rate_hz
@@ -139,6 +159,9 @@ def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
     if head.max() < s.decay_min_ratio * np.sqrt(2) * tail.std():
         return modes, ""  # no hit: nothing rings above the stationary response
     k0 = int(np.argmax(head)) + 1
+    # the forecast's envelope, whether or not the damped-sinusoid fit below converges
+    pluck, _ = measure_pluck_decay(y, rate, k0, modes.frequencies_hz, modes.decay_rates)
+    modes = replace(modes, pluck_decay=pluck)
     rates = modes.decay_rates
     beta = float(np.min(rates[rates > 0])) if np.any(rates > 0) else 0.1
     n = int(min(y.shape[0] - k0, rate * min(max(4.0 / beta, 3.0), s.decay_max_s)))
@@ -158,7 +181,9 @@ def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
             except DataError as exc:
                 last = str(exc)
                 continue
-            combined = replace(combine_estimates(modes, fit), amplitude_dependence=fit.amplitude_dependence)
+            fit = _with_background_std(fit, part, y[-y.shape[0] // 3:], rate, s.decay_background_draws)
+            combined = replace(combine_estimates(modes, fit), amplitude_dependence=fit.amplitude_dependence,
+                               pluck_decay=pluck)
             return combined, f"free decay fitted over {n / rate:.1f} s"
     return modes, f"free-decay fit failed: {last}"
 

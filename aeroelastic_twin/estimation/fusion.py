@@ -16,8 +16,9 @@ Steps
 3. *Methods*: damping extrapolation of the flutter-mode track
    (flutter_prediction.predict_flutter); Zimmerman-Weissenburger when a second track
    passes the checks at the same speeds; the model-based margin (model_margin) when a
-   rig model is given. A method is used only if its band is bounded, its estimate finite
-   and above the highest stable speed flown.
+   rig model is given. A method is used only if its band is bounded and at most
+   ``max_band_rel`` of its estimate wide, its estimate finite and above the highest
+   stable speed flown.
 4. *Fusion*: inverse-variance mean of the used methods, sigma_i = (high - low) / 3.92;
    the fused sigma is widened by the Birge ratio of the methods about the mean (they
    share data, so disagreement means model-form error, not luck).
@@ -57,6 +58,16 @@ class FusionSettings:
     extrapolation_rel_std : model-form allowance of the damping extrapolation: 1-sigma
         error as a fraction of the extrapolated distance U_f - U_max (the fitted
         polynomial's form is a guess beyond the data); added in quadrature to the band.
+        The distance is to the band's top, hi - U_max (see _widen).
+    extrapolation_band_factor : factor on the Monte Carlo half-widths of the damping
+        extrapolation and ZW (-), a calibration on tuning seeds 0-39: the damping
+        extrapolation was used (band bounded, narrower than max_band_rel) in 4 sessions,
+        3 of them 9-15 % low with the truth outside a band 1/3 as wide as the error: the
+        method is used when noise makes the damping trend look steep, so its band is too
+        narrow exactly then. With 3 it is used only where it held (seed 3, -1.8 %).
+    max_band_rel : a method whose 95 % band is wider than this fraction of its estimate
+        is not used (the model-based margin's own check uses the same 30 %): on tuning
+        seeds 0-39 the damping extrapolation used with a 38 % band was 13 % low.
     model_based : also compute the model-based margin when a model is given.
     model_decay_floor_per_s, model_decay_floor_rel : floor of the decay-rate std in the
         model update, abs (1/s) + rel |Re lambda|: the model-form allowance (a nonlinear
@@ -64,12 +75,12 @@ class FusionSettings:
     n_draws : Monte Carlo draws of the data-driven bands. seed : their seed.
     band_calibration : factor on the fused sigma: the 95th percentile of
         |U_true - U_fused| / sigma over 1.96 on the tuning seeds 0-39 of
-        bench/bench_campaign.py was 1.99 / 1.96 with the model-update floors above, so 1
-        (report seeds 1000+ are not used for it).
+        bench/bench_campaign.py (report seeds 1000+ are not used for it). 1.99 / 1.96
+        before the free-decay stds were made honest (issue 12, third pass), 1.66 / 1.96
+        after, so 0.85.
     narrow_half_width : the headline has a ``narrow_band`` when its upper 95 % half-width
         is at most this fraction of U_f; wider gets a 'wide band' warning. On tuning
-        seeds 0-39 the sessions at or under 5 % had |error| <= 2.9 %, but on report seeds
-        1000-1035 up to 5.6 % (bristol_model1's low bias): not a guarantee.
+        seeds 0-39 the 11 sessions at or under 5 % had |error| <= 4.1 %: not a guarantee.
     """
 
     max_frequency_jump: float = 0.08
@@ -78,12 +89,14 @@ class FusionSettings:
     min_stability: float = 0.5
     min_speeds: int = 2
     extrapolation_rel_std: float = 0.1
+    extrapolation_band_factor: float = 3.0
     model_based: bool = True
     model_decay_floor_per_s: float = 0.01
     model_decay_floor_rel: float = 0.2
+    max_band_rel: float = 0.3
     n_draws: int = 1000
     seed: int = 0
-    band_calibration: float = 1.0
+    band_calibration: float = 0.85
     narrow_half_width: float = 0.05
 
 
@@ -287,7 +300,7 @@ def fuse_flutter_predictions(rows: Sequence[SpeedModes], rho: float, *, params: 
         methods.append(model_based)
     elif params is not None and s.model_based:
         methods.append(model_based_method(rows, params, s))
-    methods = [_constrain(m, U_s) for m in methods]
+    methods = [_constrain(m, U_s, s.max_band_rel) for m in methods]
     return _fuse(methods, U_s, notes, track_info, s.band_calibration, s.narrow_half_width)
 
 
@@ -306,17 +319,24 @@ def _damping_extrapolation(rows, good: dict[int, int], rho: float, s: FusionSett
         p = predict_flutter(U, lam, sd, fd, rho, method=name, n_draws=s.n_draws, seed=s.seed)
     except (DataError, ParameterError, np.linalg.LinAlgError) as exc:
         return MethodResult(name, reason=f"fit failed: {exc}", speeds_mps=tuple(U))
-    lo, hi = _widen(p.flutter_speed_mps, p.low_mps, p.high_mps, float(U.max()), s.extrapolation_rel_std)
+    lo, hi = _widen(p.flutter_speed_mps, p.low_mps, p.high_mps, float(U.max()), s.extrapolation_rel_std,
+                    s.extrapolation_band_factor)
     return MethodResult(name, p.flutter_speed_mps, lo, hi, True, "",
                         tuple(U.tolist()), {"failed_fraction": p.failed_fraction,
                                             "birge_ratio": p.birge_ratio})
 
 
-def _widen(U_f: float, lo: float, hi: float, U_max: float, rel: float) -> tuple[float, float]:
-    """Band (lo, hi) m/s widened in quadrature by rel x (U_f - U_max), the extrapolation."""
+def _widen(U_f: float, lo: float, hi: float, U_max: float, rel: float, factor: float = 1.0
+           ) -> tuple[float, float]:
+    """Band (lo, hi) m/s widened in quadrature by rel x (hi - U_max), the extrapolation's
+    reach to the band's top: not to the estimate, which is near U_max exactly when noise
+    made the damping trend look steep (then the allowance vanished and the method was
+    used with too narrow a band: tuning seeds 24, 27, 39, 9-15 % low). The Monte Carlo
+    half-widths are first multiplied by ``factor`` (-, a calibration)."""
     if not (math.isfinite(U_f) and math.isfinite(lo) and math.isfinite(hi)):
         return lo, hi
-    extra = Z95 * rel * max(U_f - U_max, 0.0)
+    lo, hi = U_f - factor * (U_f - lo), U_f + factor * (hi - U_f)
+    extra = Z95 * rel * max(hi - U_max, 0.0)
     return U_f - math.hypot(U_f - lo, extra), U_f + math.hypot(hi - U_f, extra)
 
 
@@ -351,7 +371,8 @@ def _zimmerman_weissenburger(rows, good, others, rho: float, s: FusionSettings) 
         p = predict_flutter(U, lam, sd, fd, rho, method=name, n_draws=s.n_draws, seed=s.seed)
     except (DataError, ParameterError, np.linalg.LinAlgError) as exc:
         return MethodResult(name, reason=f"fit failed: {exc}", speeds_mps=tuple(U))
-    lo, hi = _widen(p.flutter_speed_mps, p.low_mps, p.high_mps, float(U.max()), s.extrapolation_rel_std)
+    lo, hi = _widen(p.flutter_speed_mps, p.low_mps, p.high_mps, float(U.max()), s.extrapolation_rel_std,
+                    s.extrapolation_band_factor)
     return MethodResult(name, p.flutter_speed_mps, lo, hi, True, "", tuple(U.tolist()),
                         {"failed_fraction": p.failed_fraction, "birge_ratio": p.birge_ratio})
 
@@ -403,8 +424,9 @@ def _arr(a: np.ndarray, ks: list[int]) -> np.ndarray:
     return np.array([a[k] if a.size > k else np.nan for k in ks], dtype=float)
 
 
-def _constrain(m: MethodResult, U_s: float) -> MethodResult:
-    """Apply the bounded-band rule and the stable-speed constraint to one method."""
+def _constrain(m: MethodResult, U_s: float, max_band_rel: float = math.inf) -> MethodResult:
+    """Apply the bounded-band rule, the band-width limit (``max_band_rel`` of the
+    estimate, -) and the stable-speed constraint to one method."""
     from dataclasses import replace
 
     if not m.used:
@@ -414,6 +436,10 @@ def _constrain(m: MethodResult, U_s: float) -> MethodResult:
     if not (math.isfinite(m.low_mps) and math.isfinite(m.high_mps)):
         return replace(m, used=False, reason="95 % band unbounded (too many Monte Carlo draws "
                                               "predict no flutter)")
+    width = (m.high_mps - m.low_mps) / m.flutter_speed_mps
+    if width > max_band_rel:
+        return replace(m, used=False, reason=f"95 % band {width:.0%} of the estimate wide "
+                                              f"(> {max_band_rel:.0%}): the data constrain U_f weakly")
     if math.isfinite(U_s) and m.flutter_speed_mps <= U_s:
         return replace(m, used=False, reason=f"estimate {m.flutter_speed_mps:.2f} m/s is not above "
                                               f"the highest speed flown stable, {U_s:.2f} m/s")

@@ -108,6 +108,8 @@ class ModalEstimate:
     #: fitted on the early (larger) and late (smaller amplitude) halves of the decay,
     #: with that mode's pitch and plunge amplitudes at each half's middle (rad, m).
     amplitude_dependence: tuple = ()
+    #: the pluck's flutter-mode pitch envelope (bifurcation_forecast.PluckDecay) or None
+    pluck_decay: object = None
 
     @property
     def decay_rates(self) -> np.ndarray:
@@ -387,21 +389,39 @@ def _decay_basis(t: np.ndarray, lam: np.ndarray) -> np.ndarray:
     return np.column_stack(cols)
 
 
-def _effective_fraction(r: np.ndarray, max_lag: int = 400) -> float:
-    """n_eff / n of a correlated residual series: 1 / (1 + 2 sum rho_k), summed up to the
-    first negative autocorrelation (Bartlett); the Jacobian covariance of a fit to
-    coloured residuals is too small by this factor."""
-    r = r - r.mean()
-    v = float(np.dot(r, r))
-    if v <= 0:
-        return 1.0
-    s = 0.0
-    for k in range(1, min(max_lag, r.size // 4)):
-        rho = float(np.dot(r[:-k], r[k:])) / v
-        if rho <= 0:
-            break
-        s += rho
-    return 1.0 / (1.0 + 2.0 * s)
+def _residual_autocorrelation(r: np.ndarray, n_channels: int, max_lag: int) -> np.ndarray:
+    """Autocorrelation rho_0..rho_max_lag (-) of the fit's residuals, averaged over the
+    channels (``r`` holds them one after another); by FFT, zero-padded (no wrap-around)."""
+    R = r.reshape(n_channels, -1)
+    R = R - R.mean(axis=1, keepdims=True)
+    n = R.shape[1]
+    spec = np.fft.rfft(R, 2 * n, axis=1)
+    acov = np.fft.irfft(np.abs(spec) ** 2, 2 * n, axis=1)[:, : max_lag + 1]
+    var = acov[:, :1]
+    ok = var[:, 0] > 0
+    if not ok.any():
+        return np.r_[1.0, np.zeros(max_lag)]
+    return (acov[ok] / var[ok]).mean(axis=0)
+
+
+def _spectral_inflation(r: np.ndarray, n_channels: int, omegas: np.ndarray, dt: float) -> np.ndarray:
+    """Per pole: the residuals' power spectral density at the pole's frequency over that
+    of white noise of the same variance (-, at least 1).
+
+    The Gauss-Newton covariance assumes white residuals. A damped sinusoid fitted in
+    coloured residuals (the turbulence-driven response after a pluck is narrow-band,
+    at the mode's own frequency) has its parameter variances scaled by S(omega) / S_white
+    instead, the residuals' normalised PSD at omega (a regression on a sinusoid sees the
+    noise through its spectrum there). Estimated by 1 + 2 sum_k w_k rho_k cos(omega k dt)
+    with a Bartlett lag window w_k over a quarter of the record.
+    """
+    n = r.size // n_channels
+    m = max(n // 4, 1)
+    rho = _residual_autocorrelation(r, n_channels, m)
+    k = np.arange(1, m + 1)
+    w = 1.0 - k / (m + 1.0)
+    f = 1.0 + 2.0 * np.cos(np.outer(np.abs(omegas), k * dt)) @ (w * rho[1:])
+    return np.maximum(f, 1.0)
 
 
 def _free_decay_input(y: np.ndarray, initial: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -439,16 +459,16 @@ def _fit_decay_poles(t: np.ndarray, y: np.ndarray, lam0: np.ndarray):
         raise DataError(f"free-decay fit failed: {exc}") from exc
 
 
-def _pole_std(sol, lam: np.ndarray, n_samples: int, n_channels: int):
+def _pole_std(sol, lam: np.ndarray, n_samples: int, n_channels: int, dt: float):
     """Standard deviations of the decay rates (1/s), frequencies (Hz) and damping
-    ratios (-) from the Gauss-Newton covariance, scaled by the residual variance and by
-    the residuals' correlation."""
+    ratios (-) from the Gauss-Newton covariance, scaled by the residual variance and, per
+    pole, by the residuals' spectral density at its frequency (_spectral_inflation)."""
     r = sol.fun
     dof = max(r.size - sol.x.size - n_channels * (1 + 2 * lam.size), 1)
     s2 = float(r @ r) / dof
-    frac = min(_effective_fraction(r[:n_samples]), 1.0)
+    g = np.sqrt(np.repeat(_spectral_inflation(r, n_channels, lam.imag, dt), 2))
     try:
-        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2 / frac
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2 * np.outer(g, g)
     except np.linalg.LinAlgError as exc:
         raise DataError(f"free-decay fit: singular Jacobian ({exc})") from exc
     sd = np.sqrt(np.abs(np.diag(cov)))
@@ -498,7 +518,7 @@ def identify_free_decay(y: np.ndarray, sample_rate_hz: float, initial: np.ndarra
     t = np.arange(y.shape[0]) / sample_rate_hz
     sol = _fit_decay_poles(t, y, lam0)
     lam = _poles_of(sol.x)
-    decay_std, f_std, z_std = _pole_std(sol, lam, y.shape[0], y.shape[1])
+    decay_std, f_std, z_std = _pole_std(sol, lam, y.shape[0], y.shape[1], 1.0 / sample_rate_hz)
     ok = np.isfinite(lam) & (lam.real < 0) & (lam.imag > 0)
     if not np.all(ok) or not sol.success:
         raise DataError("free-decay fit did not converge to decaying oscillatory poles.")
@@ -616,3 +636,43 @@ def identify_free_decay_checked(y: np.ndarray, sample_rate_hz: float, initial: n
     return _replace(full, eigenvalues=lam, damping_ratios=-lam.real / np.abs(lam),
                     decay_rate_std=dstd, frequency_std_hz=fstd, damping_std=zstd,
                     amplitude_dependence=tuple(halves))
+
+
+def background_injection_std(fit: ModalEstimate, y: np.ndarray, background: np.ndarray,
+                             sample_rate_hz: float, n_draws: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Std of a free-decay fit's decay rates (1/s) and frequencies (Hz) against the
+    measured background response, by re-fitting synthetic decays.
+
+    A pluck under turbulence is the free decay plus the stationary forced response, which
+    is narrow-band at the mode's own frequency: the fit absorbs part of it, so neither
+    its residuals nor the Gauss-Newton covariance show how far it moves the poles. Here
+    the fitted (noise-free) decay of ``y`` (N, l) has ``n_draws`` windows of the measured
+    stationary response ``background`` (M, l) added (evenly spaced circular offsets, mean
+    removed), each is re-fitted from the fitted poles, and the rms deviation of the
+    re-fitted poles from the fitted ones is returned (inf where fewer than half the
+    re-fits converge).
+    """
+    y = np.asarray(y, dtype=float).reshape(len(y), -1)
+    bg = np.asarray(background, dtype=float).reshape(len(background), -1)
+    lam = np.asarray(fit.eigenvalues, dtype=complex)
+    bad = np.full(lam.size, np.inf)
+    if bg.shape[0] < 50 or bg.shape[1] != y.shape[1] or not np.all(np.isfinite(bg)):
+        return bad, bad.copy()
+    t = np.arange(y.shape[0]) / sample_rate_hz
+    B = _decay_basis(t, lam)
+    clean = B @ np.linalg.lstsq(B, y, rcond=None)[0]
+    bg = bg - bg.mean(axis=0)
+    idx = np.arange(y.shape[0])
+    d_beta, d_f = [], []
+    for k in range(n_draws):
+        noise = bg[(idx + k * bg.shape[0] // n_draws) % bg.shape[0]]
+        try:
+            re = identify_free_decay(clean + noise, sample_rate_hz, lam)
+        except DataError:
+            continue
+        j = [int(np.argmin(np.abs(re.eigenvalues - v))) for v in lam]
+        d_beta.append(re.decay_rates[j] + lam.real)
+        d_f.append(re.frequencies_hz[j] - lam.imag / (2 * np.pi))
+    if len(d_beta) < max(n_draws // 2, 2):
+        return bad, bad.copy()
+    return (np.sqrt(np.mean(np.square(d_beta), axis=0)), np.sqrt(np.mean(np.square(d_f), axis=0)))

@@ -718,10 +718,27 @@ class OnlineEstimator:
         modes = modes if modes is not None else self._current  # a failed update keeps the last
         if modes is not None and clearly_damped(modes, cfg.lco_min_damping):
             return False  # turbulence-driven response of a stable mode, not a limit cycle
-        if growth >= cfg.lco_min_growth_rate_per_s:
+        if growth >= cfg.lco_min_growth_rate_per_s and self._pitch_trend() >= -cfg.lco_max_growth_rate_per_s:
             return True
         return modes is not None and modes.damping_ratios.size > 0 \
             and float(np.min(modes.damping_ratios)) <= cfg.lco_max_damping
+
+    def _pitch_trend(self) -> float:
+        """Growth rate (1/s) of the pitch RMS from the first to the second half of the last
+        lco_window_s; NaN without data.
+
+        The window-to-window growth alone mistakes a pluck a few seconds into a dwell for
+        growth (the previous window holds the quiet response before it): independent
+        bench seed 102, a 3 mm pluck 3.3 s into a 0.54 U_f dwell, growth +0.14 1/s and
+        lco_onset raised; within the window that decay falls (a real onset does not).
+        """
+        ch = self._channels[PITCH]
+        x = ch.v[ch.t >= ch.t[-1] - self.config.lco_window_s] if ch.t.size else ch.v
+        half = x.size // 2
+        if half < 16:
+            return NAN
+        a, b = float(np.std(x[:half])), float(np.std(x[half:]))
+        return float(np.log(b / a) / (0.5 * self.config.lco_window_s)) if a > 0 and b > 0 else NAN
 
     def _estimate(self, now: float, speed: float, modes: ModalEstimate | None,
                   dropouts: list[str], notes: list[str]) -> Estimate:

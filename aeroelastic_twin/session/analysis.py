@@ -1,6 +1,8 @@
 """Offline analysis of a recorded session (pure numpy/scipy; plotting is separate).
 
-For each constant-speed segment of a ``SessionData`` (``SessionData.segments``):
+For each constant-speed segment of a ``SessionData`` (``SessionData.segments`` of the
+airspeed's 1 s running median, adjacent segments at the same speed joined:
+``smoothed_airspeed``, ``merge_split_dwells``):
 
 1. the first ``settle_s`` seconds are skipped (the transient after a speed change);
 2. pitch and plunge are characterised as oscillations (``lco.characterize``: half
@@ -9,9 +11,8 @@ For each constant-speed segment of a ``SessionData`` (``SessionData.segments``):
    decaying; otherwise its modes are identified output-only by SSI-cov
    (``modal_id.identify_modes``) on [h, alpha] bin-averaged to ``id_rate_hz``;
 4. as the speed rises (up-sweep segments without LCO, in time order) the flutter speed is
-   predicted from the identified modes (``flutter_prediction.predict_flutter``,
-   Zimmerman-Weissenburger margin by default), once per new speed, like the live
-   estimator would;
+   predicted from the identified modes (``fusion.fuse_flutter_predictions``, the live
+   estimator's code path), once per new speed;
 5. the LCO onset speed is the first up-sweep segment speed showing an LCO; up and down
    sweeps are kept apart (the down sweep may keep an LCO below onset: hysteresis).
 
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from aeroelastic_twin.errors import DataError, ParameterError, SolverError
-from aeroelastic_twin.session.data import Segment, SessionData
+from aeroelastic_twin.session.data import Segment, SessionData, Signal
 
 
 @dataclass(frozen=True)
@@ -196,29 +197,19 @@ def identification_input(session: SessionData, t0: float, t1: float, rate_hz: fl
                          ) -> tuple[np.ndarray, list[str]]:
     """The [h, alpha] record (columns present) bin-averaged to ``rate_hz`` over [t0, t1).
 
-    This is exactly what ``analyse_session`` identifies; exposed so that identification
-    can be reproduced from raw arrays.
+    This is exactly what ``analyse_session`` identifies, and what the live estimator
+    identifies (``dwell_id.dwell_input``, the leading run of finite rows: a channel ending
+    a few ms before the other leaves only its last bins empty); exposed so that
+    identification can be reproduced from raw arrays.
     """
-    from aeroelastic_twin.estimation.modal_id import resample_uniform
+    from aeroelastic_twin.estimation.dwell_id import dwell_input
 
-    n = int(math.floor((t1 - t0) * rate_hz))
-    cols, names = [], []
-    for sig, key, name in ((session.plunge, "h", "h"), (session.pitch, "alpha", "alpha")):
-        if len(sig):
-            w = sig.window(t0, t1)
-            if len(w) < 2:
-                continue
-            x = resample_uniform(w.t, w[key], t0, rate_hz, n)
-            cols.append(x)
-            names.append(name)
-    if not cols:
+    names = [name for sig, name in ((session.plunge, "h"), (session.pitch, "alpha"))
+             if len(sig) and len(sig.window(t0, t1)) >= 2]
+    if not names:
         return np.zeros((0, 0)), names
-    y = np.column_stack(cols)
-    ok = np.all(np.isfinite(y), axis=1)
-    # trailing bins beyond the data are NaN: keep the leading finite run
-    if not ok.all():
-        first_bad = int(np.argmin(ok)) if not ok[0] else 0
-        y = y[:first_bad] if ok[0] else y[:0]
+    y = dwell_input(session.plunge.t, session.plunge["h"], session.pitch.t, session.pitch["alpha"],
+                    t0, t1, rate_hz)
     return y, names
 
 
@@ -340,13 +331,14 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
     session.require("pitch", "airspeed")
     masked, data_quality, quality_notes = session_quality(session, quality_rules)
     clean = masked.cleaned()
-    segs = [s for s in clean.segments(tolerance_mps=settings.speed_tolerance_mps,
-                                      relative_tolerance=settings.speed_relative_tolerance,
-                                      min_duration_s=settings.min_segment_s)]
+    steady = smoothed_airspeed(clean)
+    segs = merge_split_dwells(steady.segments(tolerance_mps=settings.speed_tolerance_mps,
+                                              relative_tolerance=settings.speed_relative_tolerance,
+                                              min_duration_s=settings.min_segment_s), settings)
     seg_settings = settings
     if not segs:  # a short record: analysed whole (no settling) if it holds >= 3 cycles
-        segs = clean.segments(tolerance_mps=settings.speed_tolerance_mps,
-                              relative_tolerance=settings.speed_relative_tolerance, min_duration_s=0.5)
+        segs = steady.segments(tolerance_mps=settings.speed_tolerance_mps,
+                               relative_tolerance=settings.speed_relative_tolerance, min_duration_s=0.5)
         seg_settings = replace(settings, settle_s=0.0, id_settle_s=0.0)
         if not segs:
             raise DataError(f"session {session.source or '(arrays)'}: no constant-speed segment of at "
@@ -370,6 +362,57 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
                            settings, session.source, model_info,
                            tuple(notes) + tuple(session.notes) + tuple(f"data quality: {w}" for w in quality_notes),
                            fused, data_quality, forecast)
+
+
+def smoothed_airspeed(session: SessionData, window_s: float = 1.0) -> SessionData:
+    """The session with its airspeed replaced by a running median over ``window_s`` (s),
+    for splitting into segments only.
+
+    The segmenter compares each airspeed sample with its run's first one, so a pitot's
+    noise alone splits a dwell: 0.012 m/s rms at 10 m/s (0.12 %) cut a 60 s dwell into
+    four parts and dropped 7 s of it (test_estimation_independent). The median over 1 s
+    (about what the live estimator's speed is, ``EstimatorConfig.speed_window_s``) cuts
+    that noise about five-fold and keeps steps and ramps.
+    """
+    from scipy.ndimage import median_filter
+
+    a = session.airspeed
+    if len(a) < 3:
+        return session
+    dt = float(np.median(np.diff(a.t))) if len(a) > 1 else 0.0
+    k = int(round(window_s / dt)) if dt > 0 else 1
+    k += 1 - k % 2  # odd: a centred window
+    if k < 3:
+        return session
+    u = median_filter(a["U"], size=k, mode="nearest")
+    return replace(session, airspeed=Signal(a.topic, a.t, {**a.values, "U": u}))
+
+
+def merge_split_dwells(segs: list[Segment], settings: AnalysisSettings, max_gap_s: float = 1.0
+                       ) -> list[Segment]:
+    """Adjacent segments (at most ``max_gap_s`` apart, s) whose speeds differ by less than
+    the segment tolerance (m/s), as one segment; directions and indices renumbered.
+
+    ``SessionData.segments`` anchors a run at its first airspeed sample; a dwell reached
+    by a ramp starts its run on the ramp's tail, and airspeed noise later moves a sample
+    past that anchor's tolerance: the dwell splits in two (bench_independent seed 107: a
+    68 s dwell at 19.06 m/s split at 26 s, the LCO amplitude read on the first part).
+    """
+    merged: list[Segment] = []
+    for seg in segs:
+        last = merged[-1] if merged else None
+        tol = settings.speed_tolerance_mps + settings.speed_relative_tolerance * seg.speed_mps
+        if last is not None and seg.start_s - last.end_s <= max_gap_s and abs(seg.speed_mps - last.speed_mps) <= tol:
+            w0, w1 = last.duration_s, seg.duration_s
+            speed = (w0 * last.speed_mps + w1 * seg.speed_mps) / (w0 + w1)
+            merged[-1] = Segment(speed, last.start_s, seg.end_s, last.direction, last.index)
+        else:
+            merged.append(seg)
+    out: list[Segment] = []
+    for k, seg in enumerate(merged):
+        direction = "up" if k == 0 or seg.speed_mps >= out[-1].speed_mps else "down"
+        out.append(Segment(seg.speed_mps, seg.start_s, seg.end_s, direction, k))
+    return out
 
 
 def _forecast(results: list[SegmentResult], fused: Any) -> Any:
