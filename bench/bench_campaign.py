@@ -172,6 +172,16 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def finish(rows: list[dict], table_text: str, t0: float, workers: int, json_path: str | None) -> None:
+    """Print a campaign's table and wall time; write its rows as JSON if asked (the end of
+    every campaign bench: this one, bench_forecast.py, bench_independent.py)."""
+    print(table_text)
+    print(f"{len(rows)} sessions in {time.perf_counter() - t0:.0f} s wall ({workers} worker(s))")
+    if json_path:
+        with open(json_path, "w") as fh:
+            json.dump(rows, fh, indent=1, default=float)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sessions", type=int, default=None, help="36 report / 12 tuning seeds")
@@ -200,11 +210,7 @@ def main(argv=None) -> int:
               f"{'+'.join(r['used']) or r['reason'][:60]}  forecast {r['forecast']} "
               f"(truth {r['true_criticality']})  "
               + " ".join(f"{k[:5]} {v:.3f}" for k, v in r["methods"].items()), flush=True)
-    print(table(rows))
-    print(f"{len(rows)} sessions in {time.perf_counter() - t0:.0f} s wall ({args.workers} workers)")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(rows, fh, indent=1, default=float)
+    finish(rows, table(rows), t0, args.workers, args.json)
     return 0
 
 

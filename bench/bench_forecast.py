@@ -30,7 +30,6 @@ came after that report, so the fresh seeds 2000-2035 (``--first-seed 2000``) rep
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -40,7 +39,7 @@ from multiprocessing import Pool
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_campaign import draw_spec, hidden_rig, simulate_session  # noqa: E402
+from bench_campaign import draw_spec, finish, hidden_rig, simulate_session  # noqa: E402
 
 #: the configs' beta(U_f) magnitudes (1/(s rad^2)): abdelkefi2013 +30, bristol_model1 -268
 CONFIG_BETA = {"abdelkefi2013.yaml": 30.0, "bristol_model1.yaml": 268.0}
@@ -205,11 +204,7 @@ def main(argv=None) -> int:
             for u, b, s, bt in r.get("per_speed", []):
                 print(f"      U {u:6.2f} ({u / r['true_mps']:.2f} U_f) beta {b:9.3g} +/- {s:8.2g}  "
                       f"truth {bt:8.3g}  z {(b - bt) / s:+5.1f}")
-    print(table(rows))
-    print(f"{len(rows)} sessions in {time.perf_counter() - t0:.0f} s wall ({args.workers} workers)")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(rows, fh, indent=1, default=float)
+    finish(rows, table(rows), t0, args.workers, args.json)
     return 0
 
 

@@ -39,8 +39,8 @@ Seeds 0-7 were looked at while fixing (tuning); the report seeds start at 100.
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import os
 import sys
 import time
 import traceback
@@ -52,6 +52,9 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 from scipy.optimize import brentq
 from scipy.signal import butter, sosfilt
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_campaign import finish  # noqa: E402  (printing only: the simulator here is its own)
 
 RIGS = ("abdelkefi2013.yaml", "bristol_model1.yaml")
 #: R. T. Jones's approximation of the Wagner function (MODEL.md): c0..c4.
@@ -626,11 +629,7 @@ def main(argv=None) -> int:
             print(f"--- seed {r['seed']} exception:\n{r['exception']}")
         if r.get("null") or (r.get("predicted_mps") is not None and not math.isfinite(r.get("predicted_mps", 0))):
             print(f"--- seed {r['seed']} null: {r['reason']}; methods: {r['method_reasons']}")
-    print(table(rows))
-    print(f"{len(rows)} sessions in {time.perf_counter() - t0:.0f} s wall ({args.workers} worker(s))")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(rows, fh, indent=1, default=float)
+    finish(rows, table(rows), t0, args.workers, args.json)
     return 0
 
 
