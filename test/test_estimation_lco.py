@@ -133,3 +133,29 @@ def test_a_cycle_still_growing_does_not_calibrate_but_a_steady_one_does(supercri
     assert steady.lco_onset
     assert steady.lco_predicted_pitch_amplitude_rad == pytest.approx(steady.lco_measured_pitch_amplitude_rad, rel=1e-6)
     assert steady.lco_measured_pitch_amplitude_rad == pytest.approx(0.012 * np.exp(0.36), rel=0.03)
+
+
+def test_offline_analysis_takes_a_ring_down_near_flutter_for_no_lco():
+    """The README session's schedule (abdelkefi2013, U_f = 10.90 m/s, MODEL.md; 3 mm plucks,
+    0.01 m/s turbulence, seed 0): at 10.5 m/s (0.963 U_f) the pluck's ring-down settles into
+    a steady-looking turbulence-driven response (about 0.015 -> 0.007 rad in the dwell) that
+    passed the amplitude tests; `analyse` called it an LCO (onset 10.5 m/s) where the live
+    estimator, and the physics, do not. The pitch RMS decay over the window now rules it
+    out; the LCO at 11.5 m/s is still found."""
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.simulator import RigSimulator
+    from aeroelastic_twin.session.analysis import analyse_session
+    from aeroelastic_twin.session.data import SessionData
+
+    params = load_parameters("abdelkefi2013.yaml")
+    schedule = SpeedSchedule.steps([8.0, 9.0, 10.0, 10.5, 11.5], 40.0, 1.0)
+    plucks = [(start, 0.003) for _u, start, _e in schedule.dwells()]
+    sim = RigSimulator(params, SensorConfig(), schedule, turbulence_intensity_mps=0.01, plucks=plucks, seed=0)
+    b = sim.run(float(schedule.duration))
+    session = SessionData.from_arrays(pitch=(b.t, b.pitch, b.pitch_rate), plunge=(b.accel_t, b.plunge, b.plunge_rate),
+                                      accel=(b.accel_t, b.accel), airspeed=(b.airspeed_t, b.airspeed))
+    res = analyse_session(session, params=params, show_progress=False)
+    by_speed = {round(r.segment.speed_mps, 1): r for r in res.segments}
+    assert not by_speed[10.5].is_lco, by_speed[10.5].note
+    assert by_speed[11.5].is_lco and res.lco_onset_speed_mps == pytest.approx(11.5, abs=0.05)
+    assert res.fused.low_mps > 10.5 - 1e-9  # flown stable at 10.5: the band lies above it

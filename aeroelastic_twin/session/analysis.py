@@ -54,6 +54,9 @@ class AnalysisSettings:
     rho : air density for dynamic pressure (kg/m^3); from the config when given.
     lco_min_damping : a candidate LCO whose least-damped identified mode has a damping
         ratio above this (and above 1.5 std) is the random response of a stable mode (-).
+    lco_max_decay_per_s : a candidate LCO whose pitch RMS falls faster than this (1/s) from
+        the first to the second half of the analysed window is a decaying response (the
+        live estimator's ``lco_max_growth_rate_per_s``, same value: one rule live and offline).
     free_decay : also fit the free decay after a pluck/hammer hit at a segment's start
         (modal_id.identify_free_decay) and combine it with the SSI modes.
     decay_rate_hz : rate of the decay fit (Hz). decay_min_ratio : a hit is present when the
@@ -76,6 +79,7 @@ class AnalysisSettings:
     prediction_method: str = "zimmerman-weissenburger"
     rho: float = 1.225
     lco_min_damping: float = 0.002
+    lco_max_decay_per_s: float = 0.01
     free_decay: bool = True
     decay_rate_hz: float = 200.0
     decay_min_ratio: float = 4.0
@@ -251,6 +255,13 @@ def analyse_segment(session: SessionData, seg: Segment, settings: AnalysisSettin
     dset = dwell_settings(settings)
     y, _names = identification_input(session, *id_window, settings.id_rate_hz)
     modes, note = identify_ssi(y, dset, reference)
+    decay = _rms_trend_per_s(session, t0, t1)
+    if is_lco and decay < -settings.lco_max_decay_per_s:
+        # A pluck's ring-down near flutter can settle into a steady-looking, turbulence-driven
+        # response within the dwell (the README session at 0.963 U_f: 0.015 -> 0.007 rad),
+        # which the amplitude tests alone take for a limit cycle; a limit cycle does not decay.
+        is_lco = False
+        note = f"decaying response (pitch RMS {decay:+.3f} 1/s over the window), not an LCO"
     if is_lco and modes is not None and _clearly_damped(modes, settings.lco_min_damping):
         # A lightly damped stable mode driven by turbulence has a slowly varying
         # envelope that can pass the amplitude-spread test over a short window; its
@@ -276,6 +287,18 @@ def dwell_settings(settings: AnalysisSettings):
                            block_rows=settings.block_rows, n_segments=settings.id_segments,
                            free_decay=settings.free_decay, decay_rate_hz=settings.decay_rate_hz,
                            decay_min_ratio=settings.decay_min_ratio, decay_max_s=settings.decay_max_s)
+
+
+def _rms_trend_per_s(session: SessionData, t0: float, t1: float) -> float:
+    """Growth rate (1/s) of the pitch RMS from the first to the second half of [t0, t1)
+    (about the window's mean); NaN when either half is empty or flat."""
+    w = session.pitch.window(t0, t1) if len(session.pitch) else None
+    if w is None or len(w) < 32:
+        return math.nan
+    x = w["alpha"] - np.mean(w["alpha"])
+    mid = 0.5 * (w.t[0] + w.t[-1])
+    a, b = float(np.std(x[w.t < mid])), float(np.std(x[w.t >= mid]))
+    return float(np.log(b / a) / (0.5 * (w.t[-1] - w.t[0]))) if a > 0 and b > 0 else math.nan
 
 
 def _clearly_damped(modes: Any, min_damping: float) -> bool:
