@@ -82,3 +82,53 @@ def bristol_dir() -> Path:
     from aeroelastic_twin.resources import data_path
 
     return data_path("bristol-flutter-rig")
+
+
+def _descendants(pid: int) -> list[int]:
+    """PIDs of the processes below ``pid`` (children first), from /proc."""
+    parent: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+    out, frontier = [], [pid]
+    while frontier:
+        kids = [c for c, p in parent.items() if p in frontier]
+        out += kids
+        frontier = kids
+    return out
+
+
+def _is_multiprocessing_helper(pid: int) -> bool:
+    """multiprocessing's resource tracker / fork server live for the whole run on purpose."""
+    try:
+        return b"multiprocessing" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return True
+
+
+@pytest.fixture(autouse=True)
+def no_leftover_processes():
+    """After each test, end any process it started and left running (a node whose test
+    failed before stopping it): a leftover would load the 2 cores for the rest of the run
+    and make later timing-sensitive tests fail."""
+    yield
+    import signal
+    import time
+
+    left = [pid for pid in _descendants(os.getpid()) if not _is_multiprocessing_helper(pid)]
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    for pid in left:  # reap our direct children
+        try:
+            os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            pass
+    if left:
+        time.sleep(0.1)
+

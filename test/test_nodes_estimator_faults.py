@@ -249,8 +249,10 @@ def test_hostile_peer_is_counted_and_ends_no_node(ros_env, repo_root, tmp_path):
         probe.spin_until(lambda: any(s[3].get("encoder/pitch malformed_samples") == "3" for s in probe.statuses),
                          20, "the malformed samples counted")
         probe.spin(2.0)
+        alive = est.poll() is None and log.poll() is None
     finally:
         probe.close()
+        codes = _stop(est), _stop(log)  # also when an assertion above failed: no orphans
     last = probe.statuses[-1][3]
     assert last["encoder/pitch nan_samples"] == "7"
     assert last["encoder/pitch out_of_order_samples"] == "5"
@@ -259,8 +261,8 @@ def test_hostile_peer_is_counted_and_ends_no_node(ros_env, repo_root, tmp_path):
     masked = [st for st in probe.statuses if "invalid samples masked" in st[2]]
     assert masked and all(st[1] >= 1 for st in masked), "glitches not raised as WARN"
     assert "encoder/pitch: 10 range" in " ".join(st[2] for st in masked)
-    assert est.poll() is None and log.poll() is None, "a node ended"
-    assert _stop(est) == 0 and _stop(log) == 0
+    assert alive, "a node ended"
+    assert codes == (0, 0)
     assert "5 malformed messages dropped" in (tmp_path / "rr.log").read_text()
     for name in ("est.log", "rr.log"):
         assert "Traceback" not in (tmp_path / name).read_text(), name
