@@ -36,9 +36,11 @@ class QosSpec:
     durability: str = VOLATILE
 
 
-#: Sensor and estimator publishers: reliable, 2 s of encoder samples queued, so a
-#: subscriber that stalls for a moment loses nothing.
-DATA_QOS = QosSpec(depth=2000)
+#: Sensor publishers: reliable, 5 s of encoder samples queued, so a subscriber that stalls
+#: for a moment loses nothing. 5 s, not 2: after a stall, DDS repairs the reliable stream
+#: only at the writer's next heartbeat, and the history must outlast stall + repair (a
+#: 1.5 s SIGSTOP of the recorder lost 1 sample of 8000 with 2 s).
+DATA_QOS = QosSpec(depth=5000)
 #: Subscriptions to DATA_QOS topics: 10 s of encoder samples, so that a subscriber busy
 #: for a while (an estimator update, a replay faster than real time) loses nothing.
 DATA_SUB_QOS = QosSpec(depth=10000)

@@ -211,7 +211,7 @@ def test_qos_data_becomes_the_rclpy_profiles():
 
     from aeroelastic_twin.nodes import ros_common
 
-    for spec, profile, depth in ((interface.DATA_QOS, ros_common.DATA_QOS, 2000),
+    for spec, profile, depth in ((interface.DATA_QOS, ros_common.DATA_QOS, 5000),
                                  (interface.DATA_SUB_QOS, ros_common.DATA_SUB_QOS, 10000),
                                  (interface.CONTROL_QOS, ros_common.CONTROL_QOS, 10)):
         assert spec.depth == profile.depth == depth  # docs/interfaces.md, QoS table

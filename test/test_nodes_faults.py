@@ -217,9 +217,9 @@ def test_params_file_applies_under_a_pushed_namespace(ros_env, repo_root, tmp_pa
 
 def test_stopped_recorder_reports_its_queue_lag_and_loses_nothing(ros_env, repo_root, tmp_path):
     """SIGSTOP the recorder for 1.5 s: the pitch samples wait (a stopped process receives
-    nothing; the reliable publishers keep the last 2 s, DATA_QOS), so after SIGCONT its status
+    nothing; the reliable publishers keep the last 5 s, DATA_QOS), so after SIGCONT its status
     reports a queue lag of about 1.5 s (WARN), and the bag has every sample. (Stopped for
-    longer than the publishers' 2 s, the oldest samples are lost: 29 of 2000 at 2.0 s.)"""
+    longer than the publishers' 5 s, the oldest samples are lost.)"""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from aeroelastic_twin.bags.bagio import read_session

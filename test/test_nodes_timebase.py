@@ -80,7 +80,7 @@ def test_recorded_log_time_is_the_header_stamp_on_simulated_time(ros_env, repo_r
         assert md["offered_qos_profiles"], md["name"]  # rosbag2: an empty list is invalid
     pitch_qos = next(e["topic_metadata"]["offered_qos_profiles"][0] for e in meta["topics_with_message_count"]
                      if e["topic_metadata"]["name"] == "/encoder/pitch")
-    assert pitch_qos["reliability"] == "reliable" and pitch_qos["depth"] == 2000
+    assert pitch_qos["reliability"] == "reliable" and pitch_qos["depth"] == 5000
 
 
 def test_player_offers_the_recorded_qos(ros_env, repo_root, tmp_path):
@@ -93,7 +93,7 @@ def test_player_offers_the_recorded_qos(ros_env, repo_root, tmp_path):
     t = np.arange(3000) * 1e-3
     with BagWriter(bag) as w:
         w.add_topic("/encoder/pitch", "sensor_msgs/msg/JointState", QosSpec(depth=7, reliability="best_effort"))
-        w.add_topic("/plunge", "sensor_msgs/msg/JointState")  # the interface's: reliable, 2000
+        w.add_topic("/plunge", "sensor_msgs/msg/JointState")  # the interface's: reliable, 5000
         w.write_series("/encoder/pitch", np.round(t * 1e9).astype(np.int64),
                        jointstate_cdr(t, "pitch", np.zeros(t.size), np.zeros(t.size)))
         w.write_series("/plunge", np.round(t[::2] * 1e9).astype(np.int64),
