@@ -26,7 +26,7 @@ try:  # property tests: the same examples on every run unless asked to explore
     _hypothesis_settings.register_profile("repeatable", derandomize=True, print_blob=True)
     _hypothesis_settings.register_profile("explore", print_blob=True)
     _hypothesis_settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
-except ImportError:  # hypothesis is a test dependency; without it those tests are skipped
+except ImportError:  # hypothesis is pinned in requirements.txt; without it the property tests cannot import
     pass
 
 #: Domain IDs handed out to tests: 1..101 keeps every Fast DDS port in range.

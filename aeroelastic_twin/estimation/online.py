@@ -732,13 +732,13 @@ class OnlineEstimator:
         bench seed 102, a 3 mm pluck 3.3 s into a 0.54 U_f dwell, growth +0.14 1/s and
         lco_onset raised; within the window that decay falls (a real onset does not).
         """
+        from aeroelastic_twin.nonlinear.lco import rms_growth_rate
+
         ch = self._channels[PITCH]
-        x = ch.v[ch.t >= ch.t[-1] - self.config.lco_window_s] if ch.t.size else ch.v
-        half = x.size // 2
-        if half < 16:
+        if not ch.t.size:
             return NAN
-        a, b = float(np.std(x[:half])), float(np.std(x[half:]))
-        return float(np.log(b / a) / (0.5 * self.config.lco_window_s)) if a > 0 and b > 0 else NAN
+        recent = ch.t >= ch.t[-1] - self.config.lco_window_s
+        return rms_growth_rate(ch.t[recent], ch.v[recent])
 
     def _estimate(self, now: float, speed: float, modes: ModalEstimate | None,
                   dropouts: list[str], notes: list[str]) -> Estimate:

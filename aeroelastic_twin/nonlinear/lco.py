@@ -234,6 +234,18 @@ def characterize(t: np.ndarray, x: np.ndarray, settle_time: float | None = None,
     )
 
 
+def rms_growth_rate(t: np.ndarray, x: np.ndarray, min_half: int = 16) -> float:
+    """Growth rate (1/s) of the RMS of ``x`` (each half about its own mean) from the first to
+    the second half of the samples: ln(rms2 / rms1) / (half the span of ``t``). NaN with
+    fewer than ``min_half`` samples a half or a flat half. A limit cycle gives ~0, a decay
+    < 0 (the LCO rule of the live estimator and of ``analyse``)."""
+    half = x.size // 2
+    if half < min_half or t[-1] <= t[0]:
+        return float("nan")
+    a, b = float(np.std(x[:half])), float(np.std(x[half:]))
+    return float(np.log(b / a) / (0.5 * (t[-1] - t[0]))) if a > 0 and b > 0 else float("nan")
+
+
 def _no_oscillation(t: np.ndarray, x: np.ndarray) -> LcoCharacter:
     """The answer for a record with no detectable oscillation: amplitude 0, frequency NaN."""
     return LcoCharacter(0.0, float(np.std(x)), float(np.mean(x)), float("nan"),

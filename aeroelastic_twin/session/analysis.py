@@ -290,15 +290,14 @@ def dwell_settings(settings: AnalysisSettings):
 
 
 def _rms_trend_per_s(session: SessionData, t0: float, t1: float) -> float:
-    """Growth rate (1/s) of the pitch RMS from the first to the second half of [t0, t1)
-    (about the window's mean); NaN when either half is empty or flat."""
-    w = session.pitch.window(t0, t1) if len(session.pitch) else None
-    if w is None or len(w) < 32:
+    """Growth rate (1/s) of the pitch RMS over [t0, t1) (nonlinear.lco.rms_growth_rate, the
+    live estimator's measure); NaN without pitch data."""
+    from aeroelastic_twin.nonlinear.lco import rms_growth_rate
+
+    if not len(session.pitch):
         return math.nan
-    x = w["alpha"] - np.mean(w["alpha"])
-    mid = 0.5 * (w.t[0] + w.t[-1])
-    a, b = float(np.std(x[w.t < mid])), float(np.std(x[w.t >= mid]))
-    return float(np.log(b / a) / (0.5 * (w.t[-1] - w.t[0]))) if a > 0 and b > 0 else math.nan
+    w = session.pitch.window(t0, t1)
+    return rms_growth_rate(w.t, w["alpha"]) if len(w) else math.nan
 
 
 def _clearly_damped(modes: Any, min_damping: float) -> bool:
