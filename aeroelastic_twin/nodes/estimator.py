@@ -140,6 +140,9 @@ GLITCH_FILTERS = {PITCH: lambda: StreamingChecker(min_width=0.5),
 
 #: Work item marker of the end of input (see EstimatorNode._finish).
 _FINISH = "finish"
+# No sample of any stream for this long (wall s): this node or its source was stalled, and
+# the silence of a single stream counts only from when input resumed.
+RESUME_GAP_S = 0.5
 
 
 class _Buffer:
@@ -241,6 +244,8 @@ class EstimatorNode(Node):
         self._masked_seen: dict[tuple[str, str], int] = {}
         self._first_arrival = math.inf  # wall time (monotonic s) of the first sample of any stream
         self._first_stamp = math.inf  # its stamp (sample s)
+        self._last_any = -math.inf  # wall time of the newest sample of any stream
+        self._resumed = -math.inf  # wall time input resumed after a gap of every stream
         self.next_T: float | None = None
         self.last_estimate = None
         self.estimates = 0
@@ -300,6 +305,10 @@ class EstimatorNode(Node):
     # -- data -----------------------------------------------------------------------
     def _on_sample(self, topic: str, t: float, value: float) -> None:
         buf = self.buffers[topic]
+        arrived = time.monotonic()
+        if arrived - self._last_any > RESUME_GAP_S:
+            self._resumed = arrived  # this node (or the whole source) was stalled
+        self._last_any = arrived
         if self._first_arrival == math.inf:
             self._first_arrival, self._first_stamp = time.monotonic(), t
         if t < buf.latest - self.config.time_jump_s:
@@ -325,10 +334,13 @@ class EstimatorNode(Node):
         any stream: DDS may deliver one topic's first messages after another's). The
         sample-time half matters when this node itself was stalled (a busy machine, a long
         update holding the GIL): then every stream looks silent by the wall clock, but the
-        messages are queued and arrive in step with the encoder's once it runs again."""
+        messages are queued and arrive in step with the encoder's once it runs again. The
+        wall silence counts from when input resumed after a gap of every stream: after
+        a stall, DDS repairs the packets lost in the socket buffer a stream at a time, and
+        a low-rate stream's repair can come a second or more after the encoder's."""
         if b.ready(T):
             return True
-        since = b.arrival if b.latest > -math.inf else self._first_arrival
+        since = max(b.arrival if b.latest > -math.inf else self._first_arrival, self._resumed)
         ahead = self.buffers[PITCH].latest - (b.latest if b.latest > -math.inf else self._first_stamp)
         return now - since > self.max_wait and ahead > self.max_wait * self.time_factor
 
