@@ -72,7 +72,8 @@ def test_refuses_to_write_over(analysed: dict, capsys: pytest.CaptureFixture[str
 
 
 @pytest.mark.parametrize("text, message", [
-    ("steps:8,9:0", "dwell"), ("ramp:1:2", "not a YAML file"), ("steps:a,b:3", "could not convert"),
+    ("steps:8,9:0", "dwell"), ("ramp:1:2", "not a YAML file"),
+    ("steps:a,b:3", "speed 'a' is not a number (m/s)"), ("steps:8,9:x", "dwell 'x' is not a number (s)"),
 ])
 def test_bad_schedule(tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str) -> None:
     assert main(["simulate", "--config", "abdelkefi2013.yaml", "--schedule", text,

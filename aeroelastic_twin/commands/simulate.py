@@ -74,15 +74,24 @@ def parse_schedule(text: str):
         return SpeedSchedule.from_segments(data)
     kind, _, rest = text.partition(":")
     parts = rest.split(":")
+
+    def number(field: str, value: str, unit: str) -> float:
+        try:
+            return float(value)
+        except ValueError:
+            raise ParameterError(f"schedule {text!r}: {field} {value.strip()!r} is not a number ({unit})") from None
+
     try:
         if kind == "steps" and len(parts) in (2, 3):
-            speeds = [float(u) for u in parts[0].split(",") if u.strip()]
-            ramp = float(parts[2]) if len(parts) == 3 else 0.0
-            return SpeedSchedule.steps(speeds, float(parts[1]), ramp)
+            speeds = [number("speed", u, "m/s") for u in parts[0].split(",") if u.strip()]
+            ramp = number("ramp", parts[2], "s") if len(parts) == 3 else 0.0
+            return SpeedSchedule.steps(speeds, number("dwell", parts[1], "s"), ramp)
         if kind == "constant" and len(parts) == 2:
-            return SpeedSchedule.constant(float(parts[0]), float(parts[1]))
-    except ValueError as exc:
-        raise ParameterError(f"schedule {text!r}: {exc}") from exc
+            return SpeedSchedule.constant(number("speed", parts[0], "m/s"), number("duration", parts[1], "s"))
+    except ParameterError as exc:
+        if str(exc).startswith(f"schedule {text!r}"):
+            raise
+        raise ParameterError(f"schedule {text!r}: {str(exc).removeprefix('schedule: ')}") from None
     raise ParameterError(f"schedule {text!r}: not a YAML file nor 'steps:U1,U2,...:DWELL[:RAMP]' "
                          "or 'constant:U:DURATION' (m/s, s)")
 

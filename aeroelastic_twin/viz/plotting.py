@@ -22,6 +22,12 @@ def pyplot():
     return plt
 
 
+def add_legend(ax, **kwargs) -> None:
+    """A legend when the axes hold labelled artists (matplotlib warns on an empty one)."""
+    if ax.get_legend_handles_labels()[1]:
+        ax.legend(**kwargs)
+
+
 def save_figure(fig, path, *, dpi: int) -> None:
     """Lay out, write the PNG at ``dpi`` and close the figure (frees its memory)."""
     import matplotlib.pyplot as plt
@@ -49,7 +55,7 @@ def plot_root_locus(loci: Sequence[tuple[str, RootLocus, FlutterResult | None]],
     ax.set_xlabel("Re(lambda) (1/s)")
     ax.set_ylabel("Im(lambda) (rad/s)")
     ax.set_title(f"Root locus, U = {loci[0][1].speeds[0]:.1f} to {loci[0][1].speeds[-1]:.1f} m/s")
-    ax.legend(fontsize=8)
+    add_legend(ax, fontsize=8)
     ax.grid(alpha=0.3)
     save_figure(fig, path, dpi=120)
     return path
@@ -71,7 +77,7 @@ def plot_damping(loci: Sequence[tuple[str, RootLocus, FlutterResult | None]], pa
     ax1.axhline(0.0, color="k", lw=0.8)
     ax1.set_ylabel("damping ratio zeta (%)")
     ax1.set_title("Modal damping and frequency vs speed (negative damping: flutter)")
-    ax1.legend(fontsize=8)
+    add_legend(ax1, fontsize=8)
     ax1.grid(alpha=0.3)
     ax2.set_xlabel("U (m/s)")
     ax2.set_ylabel("frequency (Hz)")
@@ -130,7 +136,7 @@ def plot_session(series: dict[str, tuple[np.ndarray, np.ndarray]], estimates: di
     axes[3].set_xlabel("time (s)")
     for ax in axes:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="upper left")
+        add_legend(ax, fontsize=8, loc="upper left")
     axes[0].set_title("Twin session: speed schedule, response, flutter prediction, LCO")
     save_figure(fig, path, dpi=110)
     return path
@@ -163,7 +169,7 @@ def plot_branch(points: list[BranchPoint], path, measured: list[dict] | None = N
                 axes[1].plot(m["speed_mps"], m["pitch_amplitude_rad"], mk, color=col, mfc="none")
         axes[0].plot([], [], "o", color="k", mfc="none", label="measured, stable")
         axes[0].plot([], [], "s", color="C1", mfc="none", label="measured, unstable")
-    axes[0].legend(fontsize=8)
+    add_legend(axes[0], fontsize=8)
     axes[1].set_xlabel("speed (m/s)")
     if title:
         axes[0].set_title(title)
@@ -227,7 +233,7 @@ def _plot_modes_vs_speed(plt, result: Any, out: Path, params: Any) -> str:
     ax_f.set_ylabel("frequency (Hz)")
     ax_z.set_ylabel("damping ratio (-)")
     ax_z.set_xlabel("airspeed U (m/s)")
-    ax_f.legend(fontsize=7)
+    add_legend(ax_f, fontsize=7)
     ax_f.set_title("identified modes vs speed")
     return _save(plt, fig, out / "modes.png")
 
@@ -267,7 +273,7 @@ def _plot_bifurcation(plt, result: Any, out: Path, params: Any) -> str:
     ax_a.set_ylabel("pitch amplitude (rad)")
     ax_h.set_ylabel("plunge amplitude (m)")
     ax_h.set_xlabel("airspeed U (m/s)")
-    ax_a.legend(fontsize=7)
+    add_legend(ax_a, fontsize=7)
     ax_a.set_title("bifurcation diagram (half peak-to-peak)")
     return _save(plt, fig, out / "bifurcation.png")
 

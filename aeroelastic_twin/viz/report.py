@@ -25,7 +25,7 @@ from aeroelastic_twin.discrepancy.features import MeasuredExperiment
 from aeroelastic_twin.discrepancy.results import Diagnosis
 from aeroelastic_twin.jsonable import jsonable
 from aeroelastic_twin.physics.parameters import save_parameters
-from aeroelastic_twin.viz.plotting import pyplot, save_figure
+from aeroelastic_twin.viz.plotting import add_legend, pyplot, save_figure
 
 
 def write_report(diag: Diagnosis, exp: MeasuredExperiment, out_dir: str | Path, *,
@@ -133,7 +133,7 @@ def plot_staircase(diag: Diagnosis, path: Path) -> Path | None:
     ax.set_xticks(x, labels, fontsize=7)
     ax.set_yscale("log")
     ax.set_ylabel(f"{diag.score_set} gap (RMS z)")
-    ax.legend(fontsize=8)
+    add_legend(ax, fontsize=8)
     ax.grid(alpha=0.3, which="both")
     save_figure(fig, path, dpi=90)
     return path
@@ -166,7 +166,7 @@ def plot_measured_bifurcation(points: list, hopf: Any, path: Path) -> Path | Non
     ax.set_xlabel("speed U (m/s)")
     ax.set_ylabel(f"LCO amplitude ({unit})")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    add_legend(ax, fontsize=7)
     save_figure(fig, path, dpi=90)
     return path
 
@@ -190,7 +190,7 @@ def plot_time_histories(diag: Diagnosis, exp: MeasuredExperiment, path: Path) ->
         held = any(abs(seg.speed_mps - u) < 1e-3 for u in diag.holdout_speeds)
         ax.set_ylabel("alpha (rad)")
         ax.set_title(f"U = {seg.speed_mps:.3g} m/s{' (held out)' if held else ''}", fontsize=9)
-    axes[0, 0].legend(fontsize=8, loc="upper right")
+    add_legend(axes[0, 0], fontsize=8, loc="upper right")
     axes[-1, 0].set_xlabel("time in segment (s)")
     save_figure(fig, path, dpi=90)
     return path
@@ -225,7 +225,7 @@ def plot_damping_curves(diag: Diagnosis, path: Path) -> Path | None:
         ax.set_xlabel("speed U (m/s)")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-    ax1.legend(fontsize=8)
+    add_legend(ax1, fontsize=8)
     save_figure(fig, path, dpi=90)
     return path
 
@@ -275,6 +275,6 @@ def plot_bifurcation(diag: Diagnosis, exp: MeasuredExperiment, path: Path) -> Pa
         return None
     ax.set_xlabel("speed U (m/s)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    add_legend(ax, fontsize=7)
     save_figure(fig, path, dpi=90)
     return path
