@@ -105,6 +105,11 @@ CASES = [
      1, "--schedule {d}/random.yaml: not a YAML schedule"),
     ("sim-out-exists", "simulate --config {cfg} --schedule constant:9:5 --out {d}/existing_bag",
      1, "existing_bag exists already"),
+    # session: refused before any node starts (a node refusing it would fail the session a minute later)
+    ("session-pluck", "session --pluck -1 --output {d}/s", 1, "--pluck = -1.0 m: must be in [-0.1, 0.1] m"),
+    ("session-turbulence", "session --turbulence nan --output {d}/s", 1, "--turbulence = nan m/s"),
+    ("session-domain", "session --domain-id 300 --output {d}/s", 1, "--domain-id = 300: must be in [0, 232]"),
+    ("session-dwell", "session --min-dwell 0 --output {d}/s", 1, "--min-dwell = 0.0 s"),
 ]
 
 
@@ -133,6 +138,7 @@ def test_nothing_is_written_over_and_force_writes(inputs: Path, tmp_path: Path) 
     assert (inputs / "plots" / "root_locus.png").read_bytes() == b"an earlier plot"
     assert (inputs / "branch.csv").read_text() == "an earlier branch\n"
     assert not (inputs / "report").exists() and not (inputs / "imported").exists()
+    assert not (inputs / "s").exists()  # the refused sessions created no output folder
     out = tmp_path / "plots"
     assert main(["flutter", "--config", CFG, "--plot", str(out)]) == 0
     first = (out / "root_locus.png").stat().st_mtime_ns

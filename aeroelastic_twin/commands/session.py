@@ -76,6 +76,20 @@ def _schedule(args) -> tuple[list[float], list[float]]:
     return speeds, dwells
 
 
+# The nodes' parameter ranges (nodes/simulator.py, nodes/estimator.py) and ROS 2's domain
+# ids, checked here so that a bad option is an error at once, not a failed session later.
+ARG_LIMITS = {"pluck": (-0.1, 0.1, "m"), "turbulence": (0.0, 5.0, "m/s"), "seed": (0, 2**31 - 1, ""),
+              "min_dwell": (0.5, 3600.0, "s"), "domain_id": (0, 232, "")}
+
+
+def _check_args(args) -> None:
+    for name, (lo, hi, unit) in ARG_LIMITS.items():
+        value = getattr(args, name)
+        if value is not None and not (math.isfinite(value) and lo <= value <= hi):
+            raise ParameterError(f"--{name.replace('_', '-')} = {value}{' ' + unit if unit else ''}: "
+                                 f"must be in [{lo}, {hi}]{' ' + unit if unit else ''}.")
+
+
 def _times(speeds: list[float], dwells: list[float], ramp: float) -> list[float]:
     """Breakpoint times (s) of dwell-ramp-dwell..., two per dwell."""
     times, t = [], 0.0
@@ -229,6 +243,7 @@ def run(args: argparse.Namespace) -> int:
     from aeroelastic_twin.viz.session_report import summarise
 
     speeds, dwells = _schedule(args)
+    _check_args(args)
     params = load_parameters(args.config)
     cfg_file = _rig_config_file(args.config)
     out = _new_output(args.output)
