@@ -118,3 +118,24 @@ def test_out_of_range_and_mistyped_parameters_give_one_line(ros_env):
         assert len(err) == 1 and err[0].startswith("error: parameter "), (node, param, r.stderr)
         for piece in pieces:
             assert piece in err[0], (node, param, piece, err[0])
+
+
+def test_bad_files_given_to_nodes_give_one_line(ros_env, tmp_path):
+    """A rig config that is not YAML (yaml's message spans 6 lines) and a file that is not a
+    bag (the reader's BagWarning came with its file:line and source line): one ``warning:``
+    line at most and one ``error:`` line naming the file, exit code 1."""
+    import subprocess
+    import sys
+
+    (tmp_path / "bad.yaml").write_text("rig: [1,2\n")
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file\n" * 10)
+    cases = [("simulator", f"rig_config:={tmp_path / 'bad.yaml'}", "not valid YAML"),
+             ("estimator", f"rig_config:={tmp_path / 'bad.yaml'}", "not valid YAML"),
+             ("player", f"bag:={tmp_path / 'junk.mcap'}", "cannot be read")]
+    for node, param, text in cases:
+        r = subprocess.run([sys.executable, "-m", f"aeroelastic_twin.nodes.{node}", "--ros-args", "-p", param],
+                           capture_output=True, text=True, env=ros_env, timeout=60)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 1 and "Traceback" not in r.stderr, (node, r.stderr)
+        assert [ln for ln in lines if not ln.startswith("warning: ")] == [lines[-1]], (node, r.stderr)
+        assert lines[-1].startswith("error: ") and text in lines[-1] and str(tmp_path) in lines[-1], lines

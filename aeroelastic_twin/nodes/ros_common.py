@@ -321,13 +321,18 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None, *,
 
 def guarded_main(fn: Callable[[], int]) -> int:
     """Run a node main body; turn a start-up error into one line on stderr, exit code 1."""
+    import warnings
+
     from aeroelastic_twin.errors import ConfigFileError, DataError, SolverError
 
+    # A warning is one line of the node's log too (not file:line and the source line).
+    warnings.formatwarning = lambda message, category, *_a, **_k: (
+        f"warning: {' '.join(str(message).split())}\n")
     try:
         return fn()
     except KeyboardInterrupt:
         return 0
     except (ParameterError, ConfigFileError, DataError, SolverError, FileNotFoundError,
             FileExistsError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
