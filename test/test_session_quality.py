@@ -54,6 +54,16 @@ def bursts(x: np.ndarray, fraction: float, value: float, rng: np.random.Generato
     return x
 
 
+def held_at(x: np.ndarray, count: int, value: float, rng: np.random.Generator) -> np.ndarray:
+    """``count`` runs of 10-40 samples held at ``value``."""
+    x = x.copy()
+    for _ in range(count):
+        n = int(rng.integers(10, 41))
+        i = int(rng.integers(1, x.size - n - 1))
+        x[i:i + n] = value
+    return x
+
+
 def spikes(x: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
     """Single samples pushed 1-10 peak-to-peak spreads up or down."""
     x = x.copy()
@@ -292,3 +302,56 @@ def test_streaming_checker_keeps_a_pluck_from_rest() -> None:
     chk = StreamingChecker(min_width=0.1)
     assert all(chk.accept(float(v)) for v in h) and chk.rejected == 0
     assert not chk.accept(0.5) and chk.counts["range"] == 1  # a plunge sensor at full scale
+
+
+def test_streaming_checker_unwraps_an_angle_and_refuses_a_stuck_full_scale() -> None:
+    """An encoder reporting [0, 2*pi): every negative swing of a 0.03 rad LCO wraps to about
+    6.25 rad. The live checker of an angle brings those samples back (the offline ``wrap``
+    rule), so none is lost; a burst held at full scale (2*pi, repeated) is refused after its
+    first sample, as before."""
+    t = np.arange(4000) / 1000.0
+    true = 0.03 * np.sin(2 * np.pi * 2.5 * t)
+    raw = np.mod(true, 2 * np.pi)
+    raw[3000:3010] = 2 * np.pi
+    chk = StreamingChecker(min_width=0.5, angle=True)
+    kept = np.array([chk.take(float(v)) for v in raw])
+    ok = np.isfinite(kept)
+    wrapped = raw > 1.0
+    wrapped[3001:3010] = False  # the burst's repeats are refused, its first sample repaired
+    assert chk.wrapped == int(wrapped.sum()) > 1900
+    expected = true.copy()
+    expected[3000] = 0.0  # 2*pi brought back: one sample of the burst reads as the rest
+    assert np.allclose(kept[ok], expected[ok], atol=1e-12)
+    assert chk.counts["range"] == 9 and ok.sum() == 4000 - 9
+    assert chk.status()["unwrapped"] == str(chk.wrapped)
+    plain = StreamingChecker(min_width=0.5)  # not an angle: wrapped samples are out of range
+    assert sum(np.isfinite(plain.take(float(v))) for v in raw) < 2600
+
+
+def test_a_bag_pitch_is_an_angle_without_an_import_sidecar(sim: dict) -> None:
+    """The pitch encoder's position is an angle by the sensor interface: a session that did
+    not come through import-mat (a live bag, a simulated one) gets the wrap rule too (it
+    read an LCO amplitude of 3.56 rad where the motion was 0.029 rad)."""
+    from aeroelastic_twin.session.quality import session_quality
+
+    t = sim["t"]
+    session = SessionData.from_arrays(pitch=(t, np.mod(sim["alpha"], 2 * np.pi), np.gradient(sim["alpha"], t)),
+                                      plunge=(t, sim["h"], np.gradient(sim["h"], t)))
+    masked, quality, warnings = session_quality(session)
+    assert np.allclose(masked.pitch["alpha"], sim["alpha"], atol=1e-9)
+    assert any("wrapped at 2*pi" in w for w in warnings), warnings
+
+
+def test_pitch_reset_to_rest_mid_swing_is_masked(sim: dict) -> None:
+    """An encoder that reads 0 (its rest) for 20-80 ms, 40 times in 30 s: the value lies
+    inside the signal's range, so the range test cannot see it; the jump out of the run
+    (tens of counts where the signal moves a few a sample) does. Without the rule the
+    pitch RMS is 5 % low; with it within 2 % of the clean record's."""
+    t = sim["t"]
+    ref, _ = sim_lco(t, sim["alpha"], sim["h"], QualityRules(), ("pitch",))
+    alpha = held_at(sim["alpha"], 40, 0.0, np.random.default_rng(SEED))
+    lco, warnings = sim_lco(t, alpha, sim["h"], QualityRules(), ("pitch",))
+    before, _ = sim_lco(t, alpha, sim["h"], QualityRules.none())
+    assert _rel(lco, ref, "alpha", "rms") < 0.02 and _rel(lco, ref, "alpha", "amplitude") < 0.02
+    assert _rel(before, ref, "alpha", "rms") > 0.03
+    assert any("stuck" in w for w in warnings), warnings

@@ -134,7 +134,7 @@ SPECS: tuple[ParamSpec, ...] = (
 
 
 #: Live glitch filters per position topic (session/quality.py): half-width floors 0.5 rad, 0.1 m.
-GLITCH_FILTERS = {PITCH: lambda: StreamingChecker(min_width=0.5),
+GLITCH_FILTERS = {PITCH: lambda: StreamingChecker(min_width=0.5, angle=True),
                   PLUNGE: lambda: StreamingChecker(min_width=0.1)}
 
 
@@ -167,9 +167,11 @@ class _Buffer:
         if t <= self.latest:
             self.rejected["out_of_order"] += 1
             return False
-        if self.checker is not None and not self.checker.accept(v):
-            self.rejected["range"] += 1  # e.g. an encoder stuck at full scale
-            return False
+        if self.checker is not None:
+            v = self.checker.take(v)  # an angle that wrapped at 2*pi comes back repaired
+            if not math.isfinite(v):
+                self.rejected["range"] += 1  # e.g. an encoder stuck at full scale
+                return False
         if math.isfinite(self.latest):
             self.period = t - self.latest
             self.nominal_period = min(self.nominal_period, self.period)
@@ -501,6 +503,8 @@ class EstimatorNode(Node):
                 keys[f"{topic} age_s"] = ages[topic]
             for kind, n in b.rejected.items():
                 keys[f"{topic} {kind}_samples"] = n
+            if b.checker is not None and b.checker.angle:
+                keys[f"{topic} unwrapped_samples"] = b.checker.wrapped  # repaired, not refused
         return [KeyValue(key=k, value=x if isinstance(x, str) else f"{float(x):.6g}")
                 for k, x in keys.items()]
 

@@ -11,7 +11,11 @@ amplitudes and frequencies. Each rule below finds one kind and can be turned off
            range spans the record's central samples (quantiles ``range_quantile`` of the
            samples not in constant runs) widened by ``range_margin`` of that span, and at
            least ``range_k`` robust standard deviations (1.4826 MAD) about the median.
-           An encoder reporting its full-scale value or 0 in bursts is this.
+           An encoder reporting its full-scale value or 0 in bursts is this. Inside the
+           range, a constant run is stuck when the signal jumps into or out of it by more
+           than ``stuck_jump_k`` times its median sample-to-sample change (and 3 counts),
+           on ``stuck_inside_min_run`` samples or more: an encoder frozen or reset to 0
+           mid-swing.
 ``rail``   saturation: the record's extreme value is held on more samples than lie in the
            band ``rail_band`` of the spread just inside it (a sine dwells less there than
            at its peak quantum; a clipped one more), on at least ``rail_min_count``, in
@@ -60,6 +64,8 @@ class QualityRules:
     spike_k: float = 8.0
     spike_floor: float = 0.05
     max_fill_s: float = 0.1
+    stuck_jump_k: float = 5.0
+    stuck_inside_min_run: int = 10
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -190,8 +196,9 @@ def _quantum(v: np.ndarray) -> float:
     return float(np.min(np.diff(u))) if u.size > 1 else 0.0
 
 
-def _stuck(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
-    """Samples in constant runs outside the robust range (see the module docstring)."""
+def _stuck(x: np.ndarray, valid: np.ndarray, rules: QualityRules, inside: bool = True) -> np.ndarray:
+    """Samples in constant runs outside the robust range, and (``inside``) those inside it
+    that the signal jumps into or out of (see the module docstring)."""
     runs = _constant_runs(x, rules.min_run) & valid
     if not runs.any():
         return runs
@@ -204,7 +211,30 @@ def _stuck(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
     # a record at rest flickers by a count or two: never narrower than 10 counts
     width = max(rules.range_margin * (hi - lo), 10.0 * _quantum(free))
     lo, hi = min(lo - width, med - rules.range_k * sigma), max(hi + width, med + rules.range_k * sigma)
-    return runs & ((x < lo) | (x > hi))
+    out = runs & ((x < lo) | (x > hi))
+    return out | (runs & _held_while_moving(x, runs, free, rules)) if inside else out
+
+
+def _held_while_moving(x: np.ndarray, runs: np.ndarray, free: np.ndarray, rules: QualityRules) -> np.ndarray:
+    """Constant runs inside the range that the signal enters or leaves by a jump: a sensor
+    frozen (or reset to 0) mid-swing resumes far from where it stopped, while a real hold (a
+    quantised peak, a rest) is left by a count or two."""
+    out = np.zeros(x.size, bool)
+    starts, ends = _runs(runs)
+    if not starts.size:
+        return out
+    typical = float(np.median(np.abs(np.diff(free)))) if free.size > 1 else 0.0
+    limit = max(rules.stuck_jump_k * typical, 3.0 * _quantum(free))
+    if limit <= 0:
+        return out
+    for a, b in zip(starts, ends):  # the run is x[a:b]
+        if b - a < rules.stuck_inside_min_run:
+            continue
+        step_in = abs(x[a] - x[a - 1]) if a > 0 else 0.0
+        step_out = abs(x[b] - x[b - 1]) if b < x.size else 0.0
+        if max(step_in, step_out) > limit:
+            out[a:b] = True
+    return out
 
 
 def _rail(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
@@ -282,8 +312,9 @@ def check_channel(t: np.ndarray, x: np.ndarray, rules: QualityRules | None = Non
         counts["nan"] = int((~finite).sum())
     work = valid & finite  # the other rules look at finite samples only
     if angle and rules.wrap:
-        # full-scale bursts first, so that they are not taken for wrapped angles
-        hit = _stuck(x, work, rules) if rules.stuck else np.zeros(x.size, bool)
+        # full-scale bursts first, so that they are not taken for wrapped angles (not the
+        # jump test: a wrapped angle jumps by 2*pi into a real hold)
+        hit = _stuck(x, work, rules, inside=False) if rules.stuck else np.zeros(x.size, bool)
         work &= ~hit
         valid &= ~hit
         y, counts["wrap"] = unwrap_angle(np.where(work, x, np.nan))
@@ -463,7 +494,9 @@ def session_quality(session: Any, rules: QualityRules | None = None
     Returns (masked session, data_quality by topic, warnings).
     """
     stored = read_sidecar(session.source) if session.source else None
-    angles = stored.get("angles", []) if stored else []
+    # The pitch encoder's position is an angle by the sensor interface (rad), wherever the
+    # session came from; an import may declare more.
+    angles = {"pitch", *(stored.get("angles", []) if stored else [])}
     masked, reports = mask_session(session, rules, angles=angles)
     quality: dict[str, dict[str, Any]] = {}
     warnings: list[str] = []
@@ -491,11 +524,12 @@ class StreamingChecker:
     deviations, ``min_width``) of the last ``window`` accepted ones once ``warmup`` have set
     it. ``min_width`` (the channel's unit) must exceed any real motion from rest (a pluck,
     the limit cycle): e.g. 0.5 rad for pitch, 0.1 m for plunge. Counts per rule for
-    /diagnostics.
+    /diagnostics. ``angle``: the channel is an angle (rad); :meth:`take` brings a sample
+    that wrapped at 2*pi back within pi of the recent median (the offline ``wrap`` rule).
     """
 
     def __init__(self, *, min_width: float, range_k: float = 12.0, warmup: int = 200,
-                 window: int = 2000) -> None:
+                 window: int = 2000, angle: bool = False) -> None:
         if not (isinstance(min_width, (int, float)) and math.isfinite(min_width) and min_width > 0):
             raise ParameterError(f"quality.min_width = {min_width!r}: expected a positive number "
                                  "(the channel's unit)")
@@ -505,6 +539,26 @@ class StreamingChecker:
         self._lo, self._hi = -math.inf, math.inf
         self.counts = {"nan": 0, "range": 0}
         self.total = 0
+        self.angle, self.wrapped = angle, 0
+        self._ref = math.nan  # the angle's reference: first sample, then the recent median
+        self._last_raw = math.nan
+
+    def take(self, x: float) -> float:
+        """The sample to keep: ``x``, or for an angle ``x`` brought within pi of the
+        reference (it wrapped at 2*pi); NaN if refused (counted)."""
+        if self.angle and math.isfinite(x):
+            if not math.isfinite(self._ref):
+                self._ref = x
+            y = self._ref + math.remainder(x - self._ref, 2 * math.pi)
+            repeat, self._last_raw = x == self._last_raw, x
+            if abs(y - x) > 1.0:
+                if repeat:  # an encoder stuck at full scale repeats it; a wrapped angle moves on
+                    self.total += 1
+                    self.counts["range"] += 1
+                    return math.nan
+                self.wrapped += 1
+                x = y
+        return x if self.accept(x) else math.nan
 
     def accept(self, x: float) -> bool:
         """True if ``x`` is a valid sample (and it joins the range estimate)."""
@@ -524,6 +578,7 @@ class StreamingChecker:
             med = float(np.median(b))
             half = max(self.range_k * 1.4826 * float(np.median(np.abs(b - med))), self.min_width)
             self._lo, self._hi = med - half, med + half
+            self._ref = med
         return True
 
     @property
@@ -532,5 +587,8 @@ class StreamingChecker:
 
     def status(self) -> dict[str, str]:
         """Key/value pairs for a diagnostic_msgs KeyValue list."""
-        return {"samples": str(self.total), "rejected": str(self.rejected),
-                **{f"rejected_{k}": str(v) for k, v in self.counts.items()}}
+        out = {"samples": str(self.total), "rejected": str(self.rejected),
+               **{f"rejected_{k}": str(v) for k, v in self.counts.items()}}
+        if self.angle:
+            out["unwrapped"] = str(self.wrapped)
+        return out
