@@ -70,3 +70,44 @@ def test_bad_measured_data():
     with pytest.raises(DataError, match="no segments"):
         MeasuredExperiment()
     assert overall_gap(np.array([3.0, 4.0])) == pytest.approx(math.sqrt(12.5))
+
+
+def _dwell_with_late_release(offset_m: float, release_s: float = 3.0, h0: float = 0.004):
+    """A 12 s dwell at 8 m/s of the linear abdelkefi2013 rig: at rest (light turbulence) until
+    a release h = h0 at ``release_s``, then the free decay; plunge read ``offset_m`` off."""
+    from aeroelastic_twin.nonlinear.integrate import simulate
+    from aeroelastic_twin.physics.model import AeroelasticModel
+    from aeroelastic_twin.physics.parameters import load_parameters
+    from aeroelastic_twin.session.data import SessionData
+
+    model = AeroelasticModel(load_parameters("abdelkefi2013.yaml").replace(effects={}))
+    rest = simulate(model, release_s, model.initial_state(h=2e-5), U=8.0, dt=1e-3, output_rate=500.0)
+    decay = simulate(model, 12.0 - release_s, model.initial_state(h=h0), U=8.0, dt=1e-3, output_rate=500.0)
+    t = np.r_[rest.t[:-1], decay.t + release_s]
+    h = np.r_[rest.h[:-1], decay.h]
+    h_dot = np.r_[rest.h_dot[:-1], decay.h_dot]
+    alpha = np.r_[rest.alpha[:-1], decay.alpha]
+    alpha_dot = np.gradient(alpha, t)
+    session = SessionData.from_arrays(pitch=(t, alpha, alpha_dot), plunge=(t, h + offset_m, h_dot),
+                                      airspeed=(t[::10], np.full(t[::10].size, 8.0)), source="late_release")
+    return session, decay
+
+
+def test_a_free_segment_starts_at_its_release_and_about_the_plunge_rest():
+    """The model replays a free segment from its start state. A pluck released 3 s into a
+    dwell (as the independent bench and lab sessions have them) used to be replayed from the
+    rest before it, and a plunge transducer read 2.5 mm off made the replay start 2.5 mm from
+    rest: on an independent session with a 50 % stronger cubic spring the diagnosis was
+    'unexplained' (now pitch_cubic_stiffness, k_a2 158 for 160.5: docs/discrepancy.md)."""
+    from aeroelastic_twin.discrepancy.features import experiment_from_session
+
+    session, decay = _dwell_with_late_release(0.0025)
+    with pytest.warns(UserWarning, match=r"plunge offset 0.0025\d* m removed"):
+        exp = experiment_from_session(session)
+    (seg,) = exp.segments
+    assert seg.t_h[-1] == pytest.approx(12.0 - 3.0, abs=0.01)  # starts at the release
+    assert seg.start_state[0] == pytest.approx(0.004, rel=0.02)  # h0, the offset removed
+    assert np.allclose(seg.h, decay.h[:seg.h.size], atol=5e-5)
+    clean, _ = _dwell_with_late_release(0.0)
+    (seg0,) = experiment_from_session(clean).segments  # no offset: nothing to warn about
+    assert seg0.start_state[0] == pytest.approx(0.004, rel=0.02)

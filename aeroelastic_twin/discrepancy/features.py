@@ -596,10 +596,13 @@ def experiment_from_session(session: Any, *, controlled: bool | None = None, bra
                             min_duration_s: float = 2.0, name: str | None = None) -> MeasuredExperiment:
     """Constant-speed segments of a recorded session as a MeasuredExperiment.
 
-    ``session`` is a :class:`aeroelastic_twin.session.data.SessionData`. Each segment
-    starts from the measured state: h, h' from the plunge topic and alpha, alpha' from
-    the encoder, averaged over the first 5 ms. ``controlled`` marks LCOs held by
-    control-based continuation; None guesses it from the source name ('cbc' in it),
+    ``session`` is a :class:`aeroelastic_twin.session.data.SessionData`. A free segment
+    starts at its last pluck or hit (``last_excitation``) and from the measured state there
+    (h, h' from the plunge topic and alpha, alpha' from the encoder, averaged over the first
+    5 ms), with the plunge transducer's zero offset removed (``_about_rest``). (Rates from
+    quadratics fitted over 20 ms of the positions were tried: on two independent-bench
+    sessions they made the diagnosis worse, a null case named a false coefficient change.)
+    ``controlled`` marks LCOs held by control-based continuation; None guesses it from the source name ('cbc' in it),
     and ``branch`` None takes 'unstable' or 'stable' from the name likewise.
     """
     from aeroelastic_twin.session.quality import session_quality
@@ -613,10 +616,19 @@ def experiment_from_session(session: Any, *, controlled: bool | None = None, bra
         branch = "unstable" if "unstable" in low else "stable"
     segs = []
     for seg in s.segments(min_duration_s=min_duration_s):
-        p = s.pitch.window(seg.start_s, seg.end_s)
-        h = s.plunge.window(seg.start_s, seg.end_s)
+        start_s = seg.start_s
+        p = s.pitch.window(start_s, seg.end_s)
+        h = s.plunge.window(start_s, seg.end_s)
         if len(p) < 64 and len(h) < 64:
             continue
+        if not controlled:
+            # the model replays a free response: from the last pluck or hit in the segment
+            ref = h if len(h) >= 64 else p
+            start_s = last_excitation(ref.t, ref[next(iter(ref.values))], start_s + 0.5)
+            if start_s > seg.start_s and seg.end_s - start_s >= min_duration_s:
+                p, h = s.pitch.window(start_s, seg.end_s), s.plunge.window(start_s, seg.end_s)
+            else:
+                start_s = seg.start_s
 
         def first(sig: Any, key: str) -> float:
             if len(sig) == 0:
@@ -626,14 +638,87 @@ def experiment_from_session(session: Any, *, controlled: bool | None = None, bra
 
         start = (first(h, "h"), first(h, "h_dot"), first(p, "alpha"), first(p, "alpha_dot"))
         segs.append(MeasuredSegment(
-            seg.speed_mps, p.t - seg.start_s, p["alpha"], h.t - seg.start_s, h["h"],
+            seg.speed_mps, p.t - start_s, p["alpha"], h.t - start_s, h["h"],
             start_state=None if controlled else start, controlled=bool(controlled),
             branch=branch if controlled else None, direction=seg.direction,
-            label=f"{Path(src).name or 'session'} {seg.start_s:.1f}-{seg.end_s:.1f} s"))
+            label=f"{Path(src).name or 'session'} {start_s:.1f}-{seg.end_s:.1f} s"))
     if not segs:
         raise DataError(f"session {src or '(arrays)'}: no constant-speed segment of at least "
                         f"{min_duration_s} s with pitch or plunge samples.")
+    segs = _about_rest(segs, src or "session")
     return MeasuredExperiment(segments=tuple(segs), name=name or (Path(src).name or "session"), source=src)
+
+
+def last_excitation(t: np.ndarray, x: np.ndarray, after_s: float, rise: float = 3.0) -> float:
+    """Start (s) of the free response after the last pluck or hit later than ``after_s``:
+    the peak right after the last half-period bin whose peak |x - median| exceeds ``rise``
+    times the largest of the 4 bins before it (a release jumps there at once, a hammer hit
+    within a quarter period; half periods of the record's dominant frequency), or the sample
+    after the last step 10 times the 99.5th percentile of the steps (a release while the rig
+    oscillates); ``t[0]`` when there is neither."""
+    if t.size < 64:
+        return float(t[0]) if t.size else math.nan
+    y = np.abs(x - np.median(x))
+    fs = 1.0 / float(np.median(np.diff(t)))
+    f, _ = spectral_frequency(x - np.median(x), fs, f_min=0.2)
+    if not (math.isfinite(f) and f > 0):
+        return float(t[0])
+    edges = np.arange(t[0], t[-1], 0.5 / f)
+    k = np.searchsorted(t, edges)
+    peaks = np.array([y[a:b].max() if b > a else 0.0 for a, b in zip(k[:-1], k[1:])])
+    events = [j for j in range(4, peaks.size)
+              if edges[j] > after_s and peaks[j] > rise * max(peaks[j - 4:j].max(), 1e-300)]
+    start = float(t[0])
+    if events:
+        a, b = k[events[-1]], k[min(events[-1] + 3, k.size - 1)]
+        start = float(t[a + int(np.argmax(y[a:b]))])
+    # a release during an oscillation does not raise the envelope, but the record jumps:
+    # a step far beyond what the motion makes in one sample
+    step = np.abs(np.diff(x))
+    jumps = np.flatnonzero((step > 10.0 * float(np.percentile(step, 99.5))) & (t[1:] > after_s))
+    if jumps.size and t[jumps[-1] + 1] > start:
+        start = float(t[jumps[-1] + 1])
+    return start
+
+
+def _late_rest(x: np.ndarray) -> float | None:
+    """The value a free record settles to (median of its last third), or None when it does
+    not settle (its last third moves more than half as much as its first: an LCO)."""
+    if x.size < 30:
+        return None
+    first, last = x[: x.size // 3], x[-(x.size // 3):]
+    rest = float(np.median(last))
+    spread_late = float(np.percentile(np.abs(last - rest), 95))
+    spread_early = float(np.max(np.abs(first - rest)))
+    return rest if spread_late < 0.5 * spread_early else None
+
+
+def _about_rest(segs: list[MeasuredSegment], src: str) -> list[MeasuredSegment]:
+    """Free segments with the plunge transducer's zero offset removed (the model's
+    equilibrium is h = 0 at every speed: a symmetric section, no static load). The offset is
+    the median rest value of the segments that settle; without one, the median of every free
+    record (an LCO oscillates about its equilibrium, whose plunge shift is a fraction of a
+    percent of its amplitude). A plunge transducer read 2.6 mm off (independent bench) made
+    every replay start 2.6 mm from rest and the mean features disagree by 14 sigma. The
+    pitch is left as it is: its offset is an effect of the vocabulary
+    (``pitch_sensor_offset``) that the diagnosis must be able to name."""
+    import warnings
+
+    free = [g for g in segs if not g.controlled and g.h.size]
+    if not free:
+        return segs
+    rests = [r for g in free if (r := _late_rest(g.h)) is not None]
+    offset = float(np.median(rests)) if rests else float(np.median(np.concatenate([g.h for g in free])))
+    motion = max(float(np.std(g.h)) for g in free)
+    if not abs(offset) > 0.02 * motion:  # nothing that matters (or no motion to compare with)
+        return segs
+    warnings.warn(f"{src}: plunge offset {offset:.4g} m removed from the free records "
+                  f"({'rest of the settled records' if rests else 'median: no record settles'})",
+                  stacklevel=2)
+    return [g if g.controlled or not g.h.size else
+            replace(g, h=g.h - offset, start_state=None if g.start_state is None else
+                    (g.start_state[0] - offset, *g.start_state[1:]))
+            for g in segs]
 
 
 def merge_experiments(parts: Sequence[MeasuredExperiment], name: str | None = None) -> MeasuredExperiment:
