@@ -17,7 +17,8 @@ hammer hits (h' += v0); coloured sensor noise (AR(1) or 1/f) on plunge and accel
 a DC offset on plunge; encoder quantisation down to 8192 counts/rev; sample clocks off by up
 to 2e-4 with 30 us jitter (stamps say the nominal times); noisy airspeed; bursts of a few
 stuck full-scale samples on pitch; sessions ending at 0.6-0.95 U_f and some past flutter
-into an LCO. The hidden rig's c_a, c_h (log-normal 20 %) and k_a0, k_h (3 %) differ from
+into an LCO (every fourth seed; their rig alternates with seed // 4, so both rigs fly
+LCO sessions). The hidden rig's c_a, c_h (log-normal 20 %) and k_a0, k_h (3 %) differ from
 the prior given to the analysis, as in bench_campaign.hidden_rig.
 
 Self-checks (``--check``, and always before a campaign): the linear flutter speed of this
@@ -32,7 +33,10 @@ the highest speed flown stable), false LCO onsets, missed onsets, LCO amplitude 
 data-quality warnings of the glitch sessions, and any exception.
 
     .venv/bin/python bench/bench_independent.py [--sessions 20] [--first-seed 0]
-        [--workers 1] [--json F] [--check]
+        [--workers 1] [--json F] [--check] [--online] [--top LO HI [--forced]]
+
+``--top`` redraws the top speed (``with_top``): the labelled near-flutter and LCO sessions
+of the LCO rule (tuning seeds 200-219, hard negatives 300-307 with ``--forced``).
 
 Seeds 0-7 were looked at while fixing (tuning); the report seeds start at 100.
 """
@@ -193,7 +197,9 @@ def draw_spec(seed: int) -> dict:
                  or k == len(fractions) - 1]
     excitation = ("plucks", "forcing", "both", "some-plucks")[int(rng.integers(4))]
     return {
-        "seed": int(seed), "rig": RIGS[seed % 2], "kind": kind,
+        # LCO sessions (every fourth seed, all odd) alternate the rigs too: RIGS[seed % 2]
+        # alone would give them all to bristol_model1
+        "seed": int(seed), "rig": RIGS[seed % 2] if kind != "lco" else RIGS[(seed // 4) % 2], "kind": kind,
         "factors": {"c_a": float(np.exp(rng.normal(0, 0.2))), "c_h": float(np.exp(rng.normal(0, 0.2))),
                     "k_a0": float(np.exp(rng.normal(0, 0.03))), "k_h": float(np.exp(rng.normal(0, 0.03)))},
         "fractions": fractions,
@@ -218,6 +224,32 @@ def draw_spec(seed: int) -> dict:
         "airspeed_noise_mps": float(rng.uniform(0.002, 0.012)),
         "glitches": int(rng.integers(3, 9)) if seed % 3 == 2 else 0,
     }
+
+
+def with_top(spec: dict, lo: float, hi: float, forced: bool = False) -> dict:
+    """The spec with its top speed redrawn in [lo, hi] x U_f (speeds above top - 0.03 U_f
+    dropped) and its rig RIGS[(seed // 2) % 2]: the labelled windows of the LCO rule
+    (docs/estimation.md, "One LCO rule"; tuning: even seeds 200-218 with 0.85 0.97, odd
+    201-219 with 1.02 1.10).
+    ``forced``: random forcing of 0.6-1.5e-4 m (static plunge) on every session, with plucks
+    on every dwell for half the seeds, rig RIGS[seed % 2] (the hard negatives near U_f:
+    seeds 300-307 with 0.88 0.97)."""
+    sp = dict(spec)
+    seed = spec["seed"]
+    rng = np.random.default_rng((99_000 if forced else 77_000) + seed)
+    sp["rig"] = RIGS[seed % 2] if forced else RIGS[(seed // 2) % 2]
+    top = float(rng.uniform(lo, hi))
+    fr = [f for f in spec["fractions"][:-1] if f < min(top, 0.97) - 0.03] + [top]
+    sp["fractions"] = fr
+    for k in ("dwells_s", "ramps_s", "pluck_m", "pluck_on", "pluck_delay_s"):
+        sp[k] = (list(spec[k]) * 3)[:len(fr)]
+    sp["kind"] = "lco" if lo > 1.0 else "near"
+    if forced:
+        sp["excitation"] = "both" if seed % 4 < 2 else "forcing"
+        sp["pluck_on"] = [sp["excitation"] == "both"] * len(fr)
+        sp["dwells_s"][-1] = float(rng.uniform(60, 90))
+        sp["forcing_m"] = float(rng.uniform(6e-5, 1.5e-4))
+    return sp
 
 
 def hidden_truth(spec: dict):
@@ -490,6 +522,20 @@ def lco_flown_near(sim: dict, t: float) -> bool:
     return any(sim["dwell_truth"][k]["lco"] for k in near)
 
 
+def glitch_filtered(t: np.ndarray, x: np.ndarray, min_width: float, angle: bool = False
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The samples the estimator node passes on: its live glitch filter
+    (session.quality.StreamingChecker.take with the node's settings, nodes/estimator.
+    GLITCH_FILTERS: half-width floor 0.5 rad and an angle for pitch, 0.1 m for plunge)
+    drops a stuck full-scale burst."""
+    from aeroelastic_twin.session.quality import StreamingChecker
+
+    checker = StreamingChecker(min_width=min_width, angle=angle)
+    y = np.array([checker.take(v) for v in x.tolist()])
+    keep = np.isfinite(y)
+    return t[keep], y[keep]
+
+
 def run_online(sim: dict, step_s: float = 0.5) -> dict:
     """Feed the session to the live estimator core (estimation.online) in ``step_s``
     blocks, as the player would; its false onsets (an ``lco_onset`` estimate in a dwell
@@ -498,7 +544,9 @@ def run_online(sim: dict, step_s: float = 0.5) -> dict:
 
     s = sim["session"]
     est = OnlineEstimator(sim["prior"])
-    feeds = ((s.pitch.t, s.pitch["alpha"], est.add_pitch), (s.plunge.t, s.plunge["h"], est.add_plunge),
+    pitch = glitch_filtered(s.pitch.t, s.pitch["alpha"], 0.5, angle=True)
+    plunge = glitch_filtered(s.plunge.t, s.plunge["h"], 0.1)
+    feeds = ((*pitch, est.add_pitch), (*plunge, est.add_plunge),
              (s.accel.t, s.accel["h_ddot"], est.add_acceleration), (s.airspeed.t, s.airspeed["U"], est.add_speed))
     false_at = []
     for t0 in np.arange(0.0, s.end_s, step_s):
@@ -601,6 +649,9 @@ def main(argv=None) -> int:
     ap.add_argument("--check", action="store_true", help="only the self-checks")
     ap.add_argument("--online", action="store_true",
                     help="also feed each session to the live estimator core (slower)")
+    ap.add_argument("--top", type=float, nargs=2, metavar=("LO", "HI"),
+                    help="redraw each session's top speed in [LO, HI] x U_f (with_top)")
+    ap.add_argument("--forced", action="store_true", help="with --top: strong random forcing (with_top)")
     args = ap.parse_args(argv)
     fails = self_check()
     for f in fails:
@@ -611,6 +662,8 @@ def main(argv=None) -> int:
         return 0
     seeds = args.seeds if args.seeds else range(args.first_seed, args.first_seed + args.sessions)
     specs = [draw_spec(s) for s in seeds]
+    if args.top:
+        specs = [with_top(sp, *args.top, forced=args.forced) for sp in specs]
     t0 = time.perf_counter()
     if args.workers > 1:
         with Pool(args.workers) as pool:

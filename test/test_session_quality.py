@@ -307,22 +307,24 @@ def test_streaming_checker_keeps_a_pluck_from_rest() -> None:
 def test_streaming_checker_unwraps_an_angle_and_refuses_a_stuck_full_scale() -> None:
     """An encoder reporting [0, 2*pi): every negative swing of a 0.03 rad LCO wraps to about
     6.25 rad. The live checker of an angle brings those samples back (the offline ``wrap``
-    rule), so none is lost; a burst held at full scale (2*pi, repeated) is refused after its
-    first sample, as before."""
+    rule), so none is lost, held wrapped peaks included. A burst at full scale (2*pi: no
+    wrapped reading reaches it) is refused; one count below it reads as -1 count."""
     t = np.arange(4000) / 1000.0
-    true = 0.03 * np.sin(2 * np.pi * 2.5 * t)
+    q = 2 * np.pi / 65536  # a 16-bit absolute encoder
+    true = np.round(0.03 * np.sin(2 * np.pi * 2.5 * t) / q) * q
     raw = np.mod(true, 2 * np.pi)
     raw[3000:3010] = 2 * np.pi
+    raw[3500:3510] = 2 * np.pi - q
     chk = StreamingChecker(min_width=0.5, angle=True)
     kept = np.array([chk.take(float(v)) for v in raw])
     ok = np.isfinite(kept)
     wrapped = raw > 1.0
-    wrapped[3001:3010] = False  # the burst's repeats are refused, its first sample repaired
+    wrapped[3000:3010] = False  # refused
     assert chk.wrapped == int(wrapped.sum()) > 1900
     expected = true.copy()
-    expected[3000] = 0.0  # 2*pi brought back: one sample of the burst reads as the rest
+    expected[3500:3510] = -q
     assert np.allclose(kept[ok], expected[ok], atol=1e-12)
-    assert chk.counts["range"] == 9 and ok.sum() == 4000 - 9
+    assert chk.counts["range"] == 10 and ok.sum() == 4000 - 10
     assert chk.status()["unwrapped"] == str(chk.wrapped)
     plain = StreamingChecker(min_width=0.5)  # not an angle: wrapped samples are out of range
     assert sum(np.isfinite(plain.take(float(v))) for v in raw) < 2600

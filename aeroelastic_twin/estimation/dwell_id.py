@@ -4,12 +4,16 @@ estimator share (pure numpy/scipy).
 1. output-only SSI-cov (modal_id.identify_modes) on [h, alpha] bin-averaged to
    ``rate_hz`` from ``settle_s`` after the dwell's start; if two modes cannot be found,
    the least-damped one alone (the mode that flutters);
-2. if the dwell starts with a pluck or hammer hit (the plunge in the first 2 s exceeds
-   ``decay_min_ratio`` times the amplitude of the dwell's last third), the free decay
-   is fitted by damped sinusoids (modal_id.identify_free_decay_checked, which also
-   gives the decay's amplitude dependence) and combined with the SSI modes by inverse
-   variance (modal_id.combine_estimates). With ``decay_tail_ratio`` < 1 the fit starts
-   once the envelope has fallen below that fraction of the peak (off by default: see
+2. every free decay in the dwell (plucks, hammer hits; ``detect_decay_events``: a sudden
+   rise of the plunge or pitch envelope, per period of the flutter mode, to above
+   ``decay_min_ratio`` * sqrt(2) background stds, anywhere and several per dwell) is
+   fitted by damped sinusoids from its release to where it meets the background, the
+   next event or its length cap (modal_id.identify_free_decay_checked, which also gives
+   the decay's amplitude dependence; stds from re-fits against the measured background);
+   the events are combined by inverse variance with a consistency check
+   (``combine_events``, Birge ratio) and then with the SSI modes
+   (modal_id.combine_estimates). With ``decay_tail_ratio`` < 1 a fit starts once the
+   envelope has fallen below that fraction of the peak (off by default: see
    docs/estimation.md, "The low bias on bristol_model1").
 """
 from __future__ import annotations
@@ -23,8 +27,10 @@ from aeroelastic_twin.estimation.bifurcation_forecast import measure_pluck_decay
 from aeroelastic_twin.estimation.modal_id import (
     ModalEstimate,
     ModalIdSettings,
-    background_injection_std,
+    background_scatter,
     combine_estimates,
+    half_difference,
+    identify_free_decay,
     identify_free_decay_checked,
     identify_modes,
     resample_uniform,
@@ -39,8 +45,9 @@ class DwellIdSettings:
     ----------
     rate_hz : SSI input rate (Hz). settle_s : skipped after the dwell's start (s).
     block_rows, n_segments : SSI-cov Toeplitz block rows and jackknife segments.
-    free_decay : fit the free decay after a hit at the dwell's start.
-    decay_rate_hz : rate of the decay fit (Hz). decay_min_ratio : hit detection ratio (-).
+    free_decay : fit the free decays after hits anywhere in the dwell.
+    decay_rate_hz : rate of the decay fit (Hz). decay_min_ratio : hit detection ratio: an
+        event's envelope exceeds this times sqrt(2) background stds (-).
     decay_max_s : longest decay fitted (s).
     decay_tail_ratio : the decay fit starts once the envelope has fallen below this
         fraction of the hit's peak (-; 1 fits from the peak). A rig with nonlinear
@@ -49,9 +56,19 @@ class DwellIdSettings:
         extrapolation need.
     decay_tail_min_s : shortest tail fitted (s); a shorter one falls back to the peak.
     decay_background_draws : re-fits of the decay with windows of the dwell's stationary
-        last third added (modal_id.background_injection_std); the fit's stds are raised to
-        their spread (0: off). The turbulence-driven response is narrow-band at the mode's
-        frequency, so the Gauss-Newton std alone was 4x too small on the campaign.
+        response (its last third, or the longest stretch between events) added
+        (modal_id.background_scatter); the fit's stds are raised to their spread (0: off).
+        The turbulence-driven response is narrow-band at the mode's frequency, so the
+        Gauss-Newton std alone was 4x too small on the campaign.
+    decay_rise_ratio : an event's envelope rises to at least this many times that of the
+        two periods before it (-); a stationary narrow-band response varies slower.
+    decay_end_ratio : a decay ends where its envelope has fallen to this many times the
+        background's median envelope (-; 0: only at the next event or the length cap).
+    decay_min_s : shortest decay fitted (s); a hit followed by another sooner is skipped.
+    decay_linear_sigma : a decay whose early and late halves differ by at most this many
+        times the rms difference the background alone makes (-) is fitted as linear, if
+        that many times it is below the decay rate (else the test has no power); 0: off
+        (default: 2 made both report benches worse, docs/estimation.md "Free decays").
     """
 
     rate_hz: float = 100.0
@@ -65,6 +82,10 @@ class DwellIdSettings:
     decay_tail_ratio: float = 1.0
     decay_tail_min_s: float = 3.0
     decay_background_draws: int = 6
+    decay_rise_ratio: float = 2.0
+    decay_end_ratio: float = 0.0
+    decay_min_s: float = 1.5
+    decay_linear_sigma: float = 0.0
 
 
 def dwell_input(t_h: np.ndarray, h: np.ndarray, t_a: np.ndarray, alpha: np.ndarray,
@@ -134,41 +155,164 @@ def tail_start(x: np.ndarray, k0: int, k_end: int, ratio: float, period: int, mi
 
 
 def _with_background_std(fit: ModalEstimate, part: np.ndarray, background: np.ndarray, rate: float,
-                         n_draws: int) -> ModalEstimate:
-    """``fit`` with its decay-rate and frequency stds raised to those of re-fits against the
-    measured background (modal_id.background_injection_std); unchanged when n_draws is 0."""
-    if n_draws <= 0:
+                         s: DwellIdSettings) -> ModalEstimate:
+    """``fit`` (identify_free_decay_checked) with its decay-rate and frequency stds raised
+    to those of re-fits against the measured background (modal_id.background_scatter);
+    unchanged when s.decay_background_draws is 0.
+
+    The same re-fits give the early/late difference of the decay rate that the background
+    alone makes. When the measured one is within s.decay_linear_sigma of it, the decay
+    is linear as far as the data tell, and the linear fit of the whole decay is kept
+    rather than the zero-amplitude extrapolation, which reads the late half near the
+    background (on a linear synthetic decay it had a 10x larger std)."""
+    if s.decay_background_draws <= 0:
         return fit
-    b_std, f_std = background_injection_std(fit, part, background, rate, n_draws)
+    lin = identify_free_decay(part, rate, fit.eigenvalues)
+    b_std, f_std, half_rms = background_scatter(lin, part, background, rate, s.decay_background_draws)
+    # halves as background_scatter fits them (the least-damped pole alone where the other
+    # mode has died out before the late half, which identify_free_decay_checked cannot)
+    measured = (half_difference(part, rate, lin.eigenvalues, int(np.argmin(lin.decay_rates)))
+                if s.decay_linear_sigma > 0 else [])
+    limit = s.decay_linear_sigma * half_rms
+    # linear only where the test could tell: it would see the decay rate halve or double
+    if measured and np.isfinite(limit) and abs(measured[0]) <= limit < float(np.min(lin.decay_rates)):
+        fit = replace(lin, amplitude_dependence=fit.amplitude_dependence)
     dstd = np.maximum(fit.decay_rate_std, b_std)
     fstd = np.maximum(fit.frequency_std_hz, f_std)
     lam = fit.eigenvalues
     return replace(fit, decay_rate_std=dstd, frequency_std_hz=fstd, damping_std=dstd / np.abs(lam))
 
 
-def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
-                    reference: np.ndarray | None) -> tuple[ModalEstimate, str]:
-    """``modes`` combined with the free-decay fit of ``y`` ([h, alpha] at s.decay_rate_hz
-    from the dwell's start) when it starts with a hit; and a note."""
+@dataclass(frozen=True)
+class DecayEvent:
+    """One free decay found in a dwell (samples of the decay-rate record).
+
+    Attributes
+    ----------
+    start : first sample fitted (the one after the release's peak).
+    end : one past the last sample fitted (background met, next event, or length cap).
+    peak_ratio : the event's largest envelope over the background's std (-).
+    """
+
+    start: int
+    end: int
+    peak_ratio: float
+
+
+#: 80th percentile of |sin| over a period: the block envelope's scale to the amplitude
+_Q80_SINE = float(np.sin(0.8 * np.pi / 2))
+#: median of a Rayleigh envelope in units of the underlying Gaussian std
+_RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
+
+
+def block_envelope(x: np.ndarray, period: int) -> np.ndarray:
+    """Envelope of ``x`` per block of ``period`` samples: the 80th percentile of |x| over
+    the block, scaled to a sinusoid's amplitude (units of x). The percentile, not the
+    maximum, so a burst of stuck samples or a spike shorter than a fifth of a period
+    leaves it unchanged."""
+    nb = x.size // period
+    if nb == 0:
+        return np.zeros(0)
+    a = np.abs(x[: nb * period]).reshape(nb, period)
+    return np.quantile(a, 0.8, axis=1) / _Q80_SINE
+
+
+def _scores(y: np.ndarray, period: int, outside: np.ndarray | None) -> np.ndarray:
+    """(channels, blocks): each channel's block envelope over its background std (-).
+    The background std is the median block envelope (of the blocks ``outside`` events,
+    if given) over the Rayleigh median: the stationary response is narrow-band."""
+    out = []
+    for c in range(y.shape[1]):
+        x = y[:, c] - np.median(y[:, c])
+        env = block_envelope(x, period)
+        ref = env[outside] if outside is not None and outside.sum() >= 5 else env
+        sigma = float(np.median(ref)) / _RAYLEIGH_MEDIAN
+        out.append(env / sigma if sigma > 0 else np.zeros_like(env))
+    return np.array(out)
+
+
+def _rises(score: np.ndarray, threshold: float, rise: float) -> list[int]:
+    """Blocks where the envelope jumps: above ``threshold`` and ``rise`` times the higher
+    of the two blocks before (the background's median before the record), at least
+    three blocks after the previous rise (a hit mid-block raises the next block too).
+    The higher, not the lower: two modes beating in one decay dip and rise again."""
+    found: list[int] = []
+    for b in range(score.size):
+        if found and b < found[-1] + 3:
+            continue
+        before = score[max(b - 2, 0):b]
+        floor = float(before.max()) if before.size else _RAYLEIGH_MEDIAN
+        if score[b] > threshold and score[b] >= rise * floor:
+            found.append(b)
+    return found
+
+
+def detect_decay_events(y: np.ndarray, rate_hz: float, period: int, s: DwellIdSettings,
+                        n_cap: int) -> list[DecayEvent]:
+    """Every free decay in ``y`` ([h, alpha] at rate_hz): a sudden rise of the envelope
+    (per ``period`` samples, ``block_envelope``) to above s.decay_min_ratio * sqrt(2)
+    background stds, anywhere in the dwell. Each runs from the sample after its peak to
+    where its envelope falls to s.decay_end_ratio times the background's median
+    envelope (0: not used), the next event's rise, or ``n_cap`` samples, whichever comes
+    first; events shorter than s.decay_min_s are dropped."""
+    threshold = s.decay_min_ratio * np.sqrt(2)
+    # first pass: the background of the dwell's last third (a lightly damped pluck at the
+    # start rings through most of the dwell, and the whole record's median is mostly that
+    # decay: 8 mm at 0.9 U_f scored 5.0 < 5.7); the second measures it away from the events
+    nb = y.shape[0] // period
+    outside = np.arange(nb) >= nb - nb // 3
+    for _pass in range(2):
+        per_channel = _scores(y, period, outside)
+        score = per_channel.max(axis=0)
+        rises = _rises(score, threshold, s.decay_rise_ratio)
+        outside = np.ones(score.size, bool)
+        for b in rises:
+            below = np.flatnonzero(score[b:] < 2 * _RAYLEIGH_MEDIAN)
+            outside[max(b - 1, 0): b + (int(below[0]) if below.size else score.size)] = False
+    events = []
+    for i, b in enumerate(rises):
+        # the release: the peak of the channel that rose, in the blocks around the rise
+        x = y[:, int(np.argmax(per_channel[:, b]))]
+        lo, hi = max(b - 1, 0) * period, min((b + 2) * period, y.shape[0])
+        k0 = lo + int(np.argmax(np.abs(x[lo:hi] - np.median(x)))) + 1
+        k1 = min(k0 + n_cap, y.shape[0])
+        if i + 1 < len(rises):
+            k1 = min(k1, (rises[i + 1] - 1) * period)
+        if s.decay_end_ratio > 0:
+            b0 = k0 // period + 1
+            met = np.flatnonzero(score[b0:] <= s.decay_end_ratio * _RAYLEIGH_MEDIAN)
+            if met.size:
+                k1 = min(k1, (b0 + int(met[0]) + 1) * period)
+        if k1 - k0 >= s.decay_min_s * rate_hz:
+            events.append(DecayEvent(k0, k1, float(score[b:b + 2].max())))
+    return events
+
+
+def _background(y: np.ndarray, events: list[DecayEvent], period: int) -> np.ndarray:
+    """The dwell's stationary response: its last third if no event reaches into it, else
+    the longest stretch between events (from two periods before each release), or the
+    last third again when that is shorter than a fifth of the dwell."""
+    n = y.shape[0]
+    free = np.ones(n, bool)
+    for e in events:
+        free[max(e.start - 2 * period, 0):e.end] = False
+    if free[-n // 3:].all():
+        return y[-n // 3:]
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], free.astype(np.int8), [0]))))
+    runs = edges.reshape(-1, 2)
+    if runs.size == 0 or np.max(runs[:, 1] - runs[:, 0]) < n // 5:
+        return y[-n // 3:]
+    a, b = runs[int(np.argmax(runs[:, 1] - runs[:, 0]))]
+    return y[a:b]
+
+
+def _fit_event(part: np.ndarray, s: DwellIdSettings, modes: ModalEstimate, reference: np.ndarray | None,
+               background: np.ndarray) -> tuple[ModalEstimate | None, str]:
+    """The variable-projection fit of one decay (from the SSI poles, then the model's for
+    the heavily damped mode; both modes, then the least-damped alone), its stds raised
+    by the background injection; or None and why."""
     rate = s.decay_rate_hz
-    if y.shape[0] < 4 * rate or y.shape[1] < 1:
-        return modes, ""
-    h = y[:, 0]
-    tail = h[-y.shape[0] // 3:]
-    head = np.abs(h[: int(2 * rate)] - tail.mean())
-    if head.max() < s.decay_min_ratio * np.sqrt(2) * tail.std():
-        return modes, ""  # no hit: nothing rings above the stationary response
-    k0 = int(np.argmax(head)) + 1
-    # the forecast's envelope, whether or not the damped-sinusoid fit below converges
-    pluck, _ = measure_pluck_decay(y, rate, k0, modes.frequencies_hz, modes.decay_rates)
-    modes = replace(modes, pluck_decay=pluck)
     rates = modes.decay_rates
-    beta = float(np.min(rates[rates > 0])) if np.any(rates > 0) else 0.1
-    n = int(min(y.shape[0] - k0, rate * min(max(4.0 / beta, 3.0), s.decay_max_s)))
-    k1 = tail_start(h - tail.mean(), k0, k0 + n, s.decay_tail_ratio,
-                    _period_samples(modes, rate), int(s.decay_tail_min_s * rate))
-    part = y[k1:k0 + n]
-    n = part.shape[0]
     starts = [modes.eigenvalues]
     if reference is not None and reference.size > 1 and modes.eigenvalues.size:
         starts.insert(0, np.array([modes.eigenvalues[np.argmin(rates)], reference[1]]))
@@ -181,11 +325,111 @@ def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
             except DataError as exc:
                 last = str(exc)
                 continue
-            fit = _with_background_std(fit, part, y[-y.shape[0] // 3:], rate, s.decay_background_draws)
-            combined = replace(combine_estimates(modes, fit), amplitude_dependence=fit.amplitude_dependence,
-                               pluck_decay=pluck)
-            return combined, f"free decay fitted over {n / rate:.1f} s"
-    return modes, f"free-decay fit failed: {last}"
+            return _with_background_std(fit, part, background, rate, s), ""
+    return None, last
+
+
+def combine_events(fits: list[ModalEstimate], modes: ModalEstimate) -> tuple[ModalEstimate, float]:
+    """The events' poles combined by inverse variance per mode of ``modes`` (matched as
+    modal_id.combine_estimates does: relative pole distance < 0.3), and the largest
+    Birge ratio sqrt(chi2 / dof) of the events about their mean (-; 1 with one event).
+
+    Consistency check: where the events scatter more than their stds say (Birge ratio
+    above 1), the combined std is multiplied by that ratio. A mode no event saw keeps
+    the pole of ``modes`` with an infinite std (combine_estimates then ignores it)."""
+    lam = np.array(modes.eigenvalues, dtype=complex)
+    dstd = np.full(lam.size, np.inf)
+    fstd = np.full(lam.size, np.inf)
+    worst = 1.0
+    for j in range(lam.size):
+        re, wr, im, wi = [], [], [], []
+        for f in fits:
+            d = np.abs(f.eigenvalues - lam[j]) / abs(lam[j])
+            k = int(np.argmin(d))
+            sb, fb = f.decay_rate_std[k], f.frequency_std_hz[k]
+            if d[k] > 0.3 or not (np.isfinite(sb) and sb > 0 and np.isfinite(fb) and fb > 0):
+                continue
+            re.append(f.eigenvalues[k].real)
+            wr.append(sb**-2)
+            im.append(f.eigenvalues[k].imag)
+            wi.append((2 * np.pi * fb) ** -2)
+        if not re:
+            continue
+        m_re, s_re, b_re = _weighted_mean(np.array(re), np.array(wr))
+        m_im, s_im, b_im = _weighted_mean(np.array(im), np.array(wi))
+        lam[j] = complex(m_re, m_im)
+        dstd[j], fstd[j] = s_re, s_im / (2 * np.pi)
+        worst = max(worst, b_re)
+    return replace(modes, eigenvalues=lam, frequencies_hz=lam.imag / (2 * np.pi),
+                   damping_ratios=-lam.real / np.abs(lam), decay_rate_std=dstd, frequency_std_hz=fstd,
+                   damping_std=dstd / np.abs(lam), method="free-decay", amplitude_dependence=(),
+                   pluck_decay=None), worst
+
+
+def _weighted_mean(x: np.ndarray, w: np.ndarray) -> tuple[float, float, float]:
+    """Inverse-variance mean of x (weights w = 1/std^2), its std scaled by the Birge
+    ratio when the values scatter more than their stds, and that ratio (-)."""
+    mean = float(np.sum(w * x) / np.sum(w))
+    std = float(1 / np.sqrt(np.sum(w)))
+    birge = float(np.sqrt(np.sum(w * (x - mean) ** 2) / (x.size - 1))) if x.size > 1 else 1.0
+    return mean, std * max(birge, 1.0), birge
+
+
+def fit_decay_events(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate, reference: np.ndarray | None
+                     ) -> tuple[list[DecayEvent], list[ModalEstimate | None], str]:
+    """The free decays of ``y`` ([h, alpha] at s.decay_rate_hz over the dwell;
+    ``detect_decay_events``), each fitted over its own span (``_fit_event``: None where
+    the fit failed), and the last failure's reason."""
+    rate = s.decay_rate_hz
+    if y.shape[0] < 4 * rate or y.shape[1] < 1:
+        return [], [], ""
+    rates = modes.decay_rates
+    beta = float(np.min(rates[rates > 0])) if np.any(rates > 0) else 0.1
+    n_cap = int(rate * min(max(4.0 / beta, 3.0), s.decay_max_s))
+    period = _period_samples(modes, rate)
+    events = detect_decay_events(y, rate, period, s, n_cap)
+    background = _background(y, events, period)
+    fits, last = [], ""
+    for e in events:
+        k1 = tail_start(y[:, 0] - np.median(y[:, 0]), e.start, e.end, s.decay_tail_ratio, period,
+                        int(s.decay_tail_min_s * rate))
+        fit, why = _fit_event(y[k1:e.end], s, modes, reference, background)
+        fits.append(fit)
+        last = why or last
+    return events, fits, last
+
+
+def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
+                    reference: np.ndarray | None) -> tuple[ModalEstimate, str]:
+    """``modes`` combined with the free decays found anywhere in ``y`` ([h, alpha] at
+    s.decay_rate_hz over the dwell), and a note.
+
+    Every event is fitted by damped sinusoids over its own span (``fit_decay_events``),
+    the events are combined by inverse variance with a consistency check
+    (``combine_events``), and the result with the SSI modes (modal_id.combine_estimates).
+    The largest event gives the forecast's pluck envelope and the amplitude dependence."""
+    rate = s.decay_rate_hz
+    events, fits, last = fit_decay_events(y, s, modes, reference)
+    if not events:
+        return modes, ""  # no hit: nothing rings above the stationary response
+    big = max(range(len(events)), key=lambda i: events[i].peak_ratio)
+    # the forecast's envelope, whether or not the damped-sinusoid fits converged
+    stop = events[big + 1].start - _period_samples(modes, rate) if big + 1 < len(events) else y.shape[0]
+    pluck, _ = measure_pluck_decay(y[:stop], rate, events[big].start, modes.frequencies_hz, modes.decay_rates)
+    fitted = [i for i, f in enumerate(fits) if f is not None]
+    if not fitted:
+        return replace(modes, pluck_decay=pluck), f"free-decay fit failed ({len(events)} events): {last}"
+    main = fits[big] if fits[big] is not None else fits[fitted[0]]
+    if len(fitted) == 1:
+        decay, birge = fits[fitted[0]], 1.0
+    else:
+        decay, birge = combine_events([fits[i] for i in fitted], modes)
+    combined = replace(combine_estimates(modes, decay), amplitude_dependence=main.amplitude_dependence,
+                       pluck_decay=pluck)
+    spans = ", ".join(f"{events[i].start / rate:.1f}-{events[i].end / rate:.1f} s" for i in fitted)
+    note = f"free decay fitted over {spans}" if len(fitted) == 1 else \
+        f"{len(fitted)} free decays fitted ({spans}; Birge ratio {birge:.2f})"
+    return combined, note
 
 
 def identify_dwell(y_id: np.ndarray, y_decay: np.ndarray | None, settings: DwellIdSettings | None = None,

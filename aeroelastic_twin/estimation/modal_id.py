@@ -25,6 +25,7 @@ and pitch-like); the real aerodynamic lag poles are ignored by construction.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -578,6 +579,17 @@ def combine_estimates(a: ModalEstimate, b: ModalEstimate, max_sigma: float = 3.0
         method=",".join(methods), jackknife_eigenvalues=a.jackknife_eigenvalues)
 
 
+def _fit_half(y: np.ndarray, sample_rate_hz: float, lam: np.ndarray, k: int) -> ModalEstimate:
+    """identify_free_decay of a half decay from all poles ``lam``, else from pole k alone:
+    a heavily damped mode has died out before the late half (its pole is then singular)."""
+    try:
+        return identify_free_decay(y, sample_rate_hz, lam)
+    except DataError:
+        if lam.size < 2:
+            raise
+        return identify_free_decay(y, sample_rate_hz, lam[k:k + 1])
+
+
 def identify_free_decay_checked(y: np.ndarray, sample_rate_hz: float, initial: np.ndarray,
                                 amplitude_scale: np.ndarray | None = None) -> ModalEstimate:
     """:func:`identify_free_decay` with a model-form check: the decay is also fitted on its
@@ -652,27 +664,54 @@ def background_injection_std(fit: ModalEstimate, y: np.ndarray, background: np.n
     re-fitted poles from the fitted ones is returned (inf where fewer than half the
     re-fits converge).
     """
+    b_std, f_std, _ = background_scatter(fit, y, background, sample_rate_hz, n_draws)
+    return b_std, f_std
+
+
+def background_scatter(fit: ModalEstimate, y: np.ndarray, background: np.ndarray,
+                       sample_rate_hz: float, n_draws: int = 6) -> tuple[np.ndarray, np.ndarray, float]:
+    """:func:`background_injection_std` and, from the same re-fits, the rms difference of
+    the least-damped pole's decay rate between the early and late halves (1/s; NaN if
+    fewer than 2 re-fits gave both halves). The synthetic decay is linear, so that is the
+    difference the background alone makes: the null of identify_free_decay_checked's
+    amplitude dependence."""
     y = np.asarray(y, dtype=float).reshape(len(y), -1)
     bg = np.asarray(background, dtype=float).reshape(len(background), -1)
     lam = np.asarray(fit.eigenvalues, dtype=complex)
     bad = np.full(lam.size, np.inf)
     if bg.shape[0] < 50 or bg.shape[1] != y.shape[1] or not np.all(np.isfinite(bg)):
-        return bad, bad.copy()
+        return bad, bad.copy(), math.nan
     t = np.arange(y.shape[0]) / sample_rate_hz
     B = _decay_basis(t, lam)
     clean = B @ np.linalg.lstsq(B, y, rcond=None)[0]
     bg = bg - bg.mean(axis=0)
     idx = np.arange(y.shape[0])
-    d_beta, d_f = [], []
+    k_min = int(np.argmin(-lam.real))
+    d_beta, d_f, d_half = [], [], []
     for k in range(n_draws):
-        noise = bg[(idx + k * bg.shape[0] // n_draws) % bg.shape[0]]
+        noisy = clean + bg[(idx + k * bg.shape[0] // n_draws) % bg.shape[0]]
         try:
-            re = identify_free_decay(clean + noise, sample_rate_hz, lam)
+            re = identify_free_decay(noisy, sample_rate_hz, lam)
         except DataError:
             continue
         j = [int(np.argmin(np.abs(re.eigenvalues - v))) for v in lam]
         d_beta.append(re.decay_rates[j] + lam.real)
         d_f.append(re.frequencies_hz[j] - lam.imag / (2 * np.pi))
+        d_half.extend(half_difference(noisy, sample_rate_hz, re.eigenvalues, j[k_min]))
     if len(d_beta) < max(n_draws // 2, 2):
-        return bad, bad.copy()
-    return (np.sqrt(np.mean(np.square(d_beta), axis=0)), np.sqrt(np.mean(np.square(d_f), axis=0)))
+        return bad, bad.copy(), math.nan
+    half = float(np.sqrt(np.mean(np.square(d_half)))) if len(d_half) >= 2 else math.nan
+    return (np.sqrt(np.mean(np.square(d_beta), axis=0)), np.sqrt(np.mean(np.square(d_f), axis=0)), half)
+
+
+def half_difference(y: np.ndarray, sample_rate_hz: float, lam: np.ndarray, k: int) -> list[float]:
+    """[early-half minus late-half decay rate of pole k] (1/s), or [] if a half fails."""
+    n = y.shape[0] // 2
+    rates = []
+    for part in (y[:n], y[n:]):
+        try:
+            h = _fit_half(part, sample_rate_hz, lam, k)
+        except DataError:
+            return []
+        rates.append(float(h.decay_rates[int(np.argmin(np.abs(h.eigenvalues - lam[k])))]))
+    return [rates[0] - rates[1]]

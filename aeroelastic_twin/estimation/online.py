@@ -10,11 +10,12 @@ What it does, each ``update_period_s`` of sample time:
   stamp going back in time (new session, replay) resets the windows;
 - identifies the two aeroelastic modes from the window (modal_id: SSI-cov with a
   jackknife standard deviation) once the dwell is ``min_dwell_s`` long;
-- identifies every finished dwell again as ``analyse`` does (estimation.dwell_id: SSI
-  plus the free-decay fit after a pluck) and predicts the flutter speed from them and the
-  current dwell with estimation.fusion (checked methods, fused, above the highest stable
-  speed), the code path of ``analyse``; :meth:`OnlineEstimator.finish` closes the last
-  dwell, after which the answer is ``analyse``'s;
+- splits the airspeed into dwells and analyses each dwell once it is final with
+  estimation.dwell_analysis, the code path of ``analyse`` (same split, same samples, same
+  LCO characterisation, SSI and free-decay fit, same rows), and predicts the flutter speed
+  from them with estimation.fusion (checked methods, fused, above the highest stable
+  speed); until a dwell is final, its live window's modes stand in for it;
+  :meth:`OnlineEstimator.finish` closes the record, and its answer is ``analyse``'s;
 - forecasts the Hopf's criticality from the pluck decays (bifurcation_forecast);
 - gives the model-based flutter speed of the current model (updated from the identified
   modes by model_update when ``model_update`` is on), and the LCO amplitude the normal
@@ -36,17 +37,27 @@ import numpy as np
 from scipy.signal import hilbert  # imported here, not on first use: it takes ~1 s
 
 from aeroelastic_twin.errors import DataError, NoFlutterError, ParameterError, SolverError
-from aeroelastic_twin.estimation.dwell_id import clearly_damped
+from aeroelastic_twin.estimation.dwell_analysis import (
+    DwellAnalysisSettings,
+    DwellRecord,
+    DwellSpan,
+    SpeedSegmenter,
+    analyse_dwell,
+    flutter_rows,
+    model_reference,
+)
 from aeroelastic_twin.estimation.flutter_prediction import zw_margin
 from aeroelastic_twin.estimation.modal_id import ModalEstimate, ModalIdSettings, identify_modes, resample_uniform
 from aeroelastic_twin.interface import ACCEL, ERROR, OK, PITCH, PLUNGE, SPEED, WARN
 from aeroelastic_twin.nonlinear.lco import characterize
-from aeroelastic_twin.physics.flutter import flutter_speed, oscillatory_eigenvalues
+from aeroelastic_twin.physics.flutter import flutter_speed
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import RigParameters
 
 #: Rate (Hz) the recent pitch and plunge are resampled to for the LCO amplitude.
 LCO_ANALYSIS_RATE_HZ = 200.0
+#: Start (s) of a dwell left out of its LCO record (the speed step's and a pluck's fast transients).
+LCO_RECORD_SKIP_S = 2.0
 
 TOPICS = (PITCH, PLUNGE, ACCEL, SPEED)
 NAN = float("nan")
@@ -83,8 +94,9 @@ class EstimatorConfig:
     lco_min_damping : ... and whose least-damped identified mode does not clearly decay
         (damping ratio above this and above 1.5 std: the random response of a stable
         mode, as in ``analyse``).
-    final_identification : identify each finished dwell with estimation.dwell_id (the
-        identification of ``analyse``); the live window's SSI is used meanwhile.
+    final_identification : analyse each final dwell with estimation.dwell_analysis (the
+        split and analysis of ``analyse``); the live window's SSI is used meanwhile. Off:
+        a dwell keeps its live window's last modes.
     lco_max_growth_rate_per_s : ... and whose RMS decays slower than this from the
         previous lco_window_s to the last (1/s) is self-sustained; one decaying faster is
         a disturbance dying out (a pluck near U_f decays at about 0.02 1/s).
@@ -234,13 +246,16 @@ class Estimate:
 
 @dataclass(frozen=True)
 class DwellResult:
-    """Last identification of one dwell: speed (m/s) and the modes."""
+    """One closed dwell: speed (m/s), span (s), modes (None if not identified), whether a
+    limit cycle was measured, 'up' or 'down' (dwell_analysis.DwellSpan), and a note."""
 
     speed_mps: float
     start_s: float
     end_s: float
-    modes: ModalEstimate
-    lco: bool = False  # a limit cycle was measured in this dwell
+    modes: ModalEstimate | None
+    lco: bool = False
+    direction: str = "up"
+    note: str = ""
 
 
 def _has_gap(t: np.ndarray) -> bool:
@@ -310,6 +325,8 @@ class OnlineEstimator:
         self._events: list[str] = []
         self._lco = None
         self._initial_params = params
+        # the prior model picks the closed dwells' poles, as in ``analyse``
+        self._prior_model = AeroelasticModel(params) if params is not None else None
         self._set_model(params)
         self._reset_session()
 
@@ -341,7 +358,13 @@ class OnlineEstimator:
             ch.clear()
             ch.last_stamp = -np.inf
             ch.dropped_out = False
-        self.dwells: list[DwellResult] = []
+        self.dwells: list[DwellResult] = []  # final dwells, analysed as ``analyse`` does
+        self._pending: list[DwellResult] = []  # dwells closed live, not final yet
+        self._finished = None  # (dwells closed by finish(), live rows before it)
+        self._segmenter = SpeedSegmenter(self._dwell_settings)
+        # raw pitch and plunge since the end of the last final dwell (dwell_analysis input)
+        self._dwell_record = {topic: _Channel(topic) for topic in (PITCH, PLUNGE)}
+        self._record_from = -np.inf
         self._dwell_start = NAN
         self._dwell_speed_sum = 0.0
         self._dwell_speed_n = 0
@@ -353,6 +376,11 @@ class OnlineEstimator:
         self._in_lco = False
         if self._lco is not None and hasattr(self._lco, "reset_calibration"):
             self._lco.reset_calibration()
+
+    @property
+    def _dwell_settings(self) -> DwellAnalysisSettings:
+        # the defaults of ``analyse`` at this estimator's analysis rate
+        return DwellAnalysisSettings(id_rate_hz=self.config.analysis_rate_hz)
 
     def _reset_windows(self, start: float) -> None:
         for topic in (PITCH, PLUNGE, ACCEL):
@@ -413,9 +441,13 @@ class OnlineEstimator:
             return
         ch = self._channels[topic]
         self._newest = max(self._newest, float(t[-1]))
+        self._resume()
         if topic != SPEED:
             ch.append(t, v)
+            if topic in self._dwell_record:
+                self._dwell_record[topic].append(t, v)
             return
+        self._segmenter.add(t, v)
         # Speed: split the block where it leaves the current dwell's band.
         tol = self.config.speed_tolerance_mps
         start = 0
@@ -433,61 +465,88 @@ class OnlineEstimator:
         ch.append(t[start:], v[start:])
 
     def _finish_dwell(self, stamp: float) -> None:
-        """Store the finished dwell's identification and start a new dwell at ``stamp``."""
-        final = self._identify_finished(stamp) if np.isfinite(self._dwell_start) else None
-        if final is None:
-            final = self._current
-        if final is not None and np.isfinite(self._dwell_start):
-            self.dwells.append(DwellResult(self._dwell_speed_sum / self._dwell_speed_n,
-                                           self._dwell_start, stamp, final,
-                                           lco=self._in_lco))
-            if self.config.model_update and self._initial_params is not None:
-                self._update_model()
+        """The live dwell ended at ``stamp`` (s): keep its window's modes until the dwell is
+        final (or for good without final_identification), and start a new dwell."""
+        if np.isfinite(self._dwell_start) and self._current is not None:
+            speed = self._dwell_speed_sum / self._dwell_speed_n
+            top = self.dwells[-1].speed_mps if self.dwells else -np.inf
+            live = DwellResult(speed, self._dwell_start, stamp, self._current, lco=self._in_lco,
+                               direction="up" if speed >= top else "down")
+            if self.config.final_identification:
+                self._pending.append(live)
+            else:
+                self.dwells.append(live)
+                self._after_new_dwells()
         self._event("speed_change")
         self._dwell_start = stamp
         self._dwell_speed_sum = 0.0
         self._dwell_speed_n = 0
         self._reset_windows(stamp)
 
-    def _identify_finished(self, end: float) -> ModalEstimate | None:
-        """The finished dwell's modes by estimation.dwell_id, the identification of
-        ``analyse`` (same rate, settle, SSI settings and free-decay fit)."""
-        from aeroelastic_twin.estimation.dwell_id import DwellIdSettings, dwell_input, identify_dwell
+    def _close_final_dwells(self, segmenter: SpeedSegmenter, end_s: float) -> list[DwellResult]:
+        """The dwells ``segmenter`` has made final since the last one analysed, analysed
+        as ``analyse`` does (dwell_analysis.analyse_dwell on the same raw samples)."""
+        if not self.config.final_identification:
+            return []
+        out = []
+        for span, final in segmenter.dwells(end_s)[len(self.dwells):]:
+            if not final:
+                break
+            out.append(self._analyse_dwell(span))
+        return out
 
-        cfg = self.config
-        pitch, plunge = self._channels[PITCH], self._channels[PLUNGE]
+    def _analyse_dwell(self, span: DwellSpan) -> DwellResult:
+        pitch, plunge = self._dwell_record[PITCH], self._dwell_record[PLUNGE]
         for ch in (pitch, plunge):
-            ch.consolidate(self._dwell_start)
-        if pitch.t.size < 2 or plunge.t.size < 2 or not cfg.final_identification:
-            return None
-        s = DwellIdSettings(rate_hz=cfg.analysis_rate_hz)
-        t0 = max(self._dwell_start, float(pitch.t[0]), float(plunge.t[0]))
-        y_id = dwell_input(plunge.t, plunge.v, pitch.t, pitch.v, t0 + s.settle_s, end, s.rate_hz)
-        y_dec = dwell_input(plunge.t, plunge.v, pitch.t, pitch.v, t0, end, s.decay_rate_hz)
-        if y_id.shape[1] < 2:
-            return None
-        speed = self._dwell_speed_sum / self._dwell_speed_n if self._dwell_speed_n else NAN
-        ref = self._reference(speed)
-        modes, note = identify_dwell(y_id, y_dec if y_dec.shape[1] == 2 else None, s, ref)
-        if modes is None and note:
+            ch.consolidate(self._record_from)
+        rec = DwellRecord(pitch.t, pitch.v, plunge.t, plunge.v)
+        r = analyse_dwell(rec, span, self._dwell_settings, model_reference(self._prior_model, span.speed_mps))
+        if r.modes is None and r.note and not r.is_lco:
             self._event("dwell_identification_failed")
-        return modes
+        return DwellResult(span.speed_mps, span.start_s, span.end_s, r.modes, r.is_lco, span.direction, r.note)
+
+    def _add_final_dwells(self, now: float) -> None:
+        """Append the dwells that became final; forget the samples and live rows before them."""
+        new = self._close_final_dwells(self._segmenter, now)
+        if not new:
+            return
+        self.dwells.extend(new)
+        self._record_from = self.dwells[-1].end_s
+        self._pending = [p for p in self._pending if p.start_s >= self._record_from]
+        self._after_new_dwells()
+
+    def _after_new_dwells(self) -> None:
+        if self.config.model_update and self._initial_params is not None:
+            self._update_model()
 
     def finish(self, now_s: float) -> Estimate:
-        """Close the current dwell (end of the session) and return the final estimate,
-        from every dwell identified as ``analyse`` does."""
-        if np.isfinite(self._dwell_start) and self._dwell_speed_n:
-            self._finish_dwell(float(now_s))
+        """The final estimate at the end of the record (s): every dwell split and analysed
+        as ``analyse`` does, the live windows left out; the answer of ``analyse`` on the
+        same samples. Samples may follow (a resumed input): the dwells closed here only
+        because the record ended are then open again (``_resume``)."""
+        now = float(now_s)
+        self._resume()
+        tail = self._close_final_dwells(self._segmenter.closed_copy(), now)
+        self._finished = (len(tail), self._pending)
+        self.dwells = self.dwells + tail
+        self._pending = []
         self._current = None
         self._last_update = NAN
-        return self._estimate(float(now_s), self.dwells[-1].speed_mps if self.dwells else NAN,
-                              None, [], [])
+        return self._estimate(now, self.dwells[-1].speed_mps if self.dwells else NAN, None, [], [])
+
+    def _resume(self) -> None:
+        """Input after ``finish``: reopen the dwells it closed, restore their live rows."""
+        if self._finished is not None:
+            n_tail, pending = self._finished
+            self.dwells = self.dwells[:len(self.dwells) - n_tail]
+            self._pending = pending
+            self._finished = None
 
     def _update_model(self) -> None:
         from aeroelastic_twin.estimation.model_update import ModeObservation, update_model
 
         obs = [ModeObservation(d.speed_mps, d.modes.eigenvalues, d.modes.decay_rate_std,
-                               2 * np.pi * d.modes.frequency_std_hz) for d in self.dwells]
+                               2 * np.pi * d.modes.frequency_std_hz) for d in self.dwells if d.modes is not None]
         try:
             result = update_model(self._initial_params, obs, ("c_a", "c_h"))
         except (DataError, ParameterError, SolverError):
@@ -537,6 +596,9 @@ class OnlineEstimator:
             keep_from = max(keep_from, self._dwell_start)
         for topic in (PITCH, PLUNGE, ACCEL):
             self._channels[topic].consolidate(keep_from)
+        self._add_final_dwells(now)
+        for ch in self._dwell_record.values():
+            ch.consolidate(self._record_from)
         speed = self.current_speed()
         notes: list[str] = []
         modes = self._identify(now, speed, notes)
@@ -572,14 +634,9 @@ class OnlineEstimator:
         return y
 
     def _reference(self, speed: float) -> np.ndarray | None:
-        if self.model is None or not np.isfinite(speed):
-            return None
-        lam = oscillatory_eigenvalues(np.linalg.eigvals(self.model.state_matrix(speed)))[0]
-        if not np.all(np.isfinite(lam)):
-            return None
         # lower frequency first, as analyse's reference (sort_complex would order by Re:
         # the heavily damped mode first, and the decay fit would start from two flutter poles)
-        return lam[np.argsort(lam.imag)]
+        return model_reference(self.model, speed)
 
     @property
     def _modal_settings(self) -> ModalIdSettings:
@@ -607,49 +664,39 @@ class OnlineEstimator:
             return None
 
     def _prediction(self, speed: float, modes: ModalEstimate | None):
-        # A dwell in limit cycle has the linearised damping of the cycle (about zero), not
-        # the rest state's: it would drag the extrapolated crossing to its own speed.
-        rows = [(d.speed_mps, d.modes) for d in self.dwells if not d.lco]
-        if modes is not None and np.isfinite(speed) and not self._in_lco:
-            rows.append((speed, modes))
-        # one row per distinct speed: the latest wins
-        by_speed: dict[float, ModalEstimate] = {}
-        for u, m in rows:
-            key = min(by_speed, key=lambda k: abs(k - u), default=None)
-            if key is not None and abs(key - u) <= self.config.speed_tolerance_mps:
-                del by_speed[key]
-            by_speed[u] = m
-        if self._initial_params is None:
-            return None, by_speed
+        """The fusion of the final dwells' rows (dwell_analysis.flutter_rows, the rows of
+        ``analyse``) and, mid-session, the live rows of dwells not final yet and of the
+        current window; (FusedPrediction or None, the rows)."""
         from aeroelastic_twin.estimation.fusion import SpeedModes, fuse_flutter_predictions
 
-        rows = [SpeedModes.from_estimate(u, m) for u, m in by_speed.items()]
+        final = flutter_rows([(d, d.lco, d.modes) for d in self.dwells])
+        rows = list(final)
+        live = [(p.speed_mps, p.modes) for p in self._pending if not p.lco]
+        if modes is not None and np.isfinite(speed) and not self._in_lco:
+            live.append((speed, modes))
+        if not any(d.lco for d in self.dwells):  # past onset the linear modes are not the margin's
+            for u, m in live:  # a live row replaces the row at about its speed
+                rows = [r for r in rows if abs(r.speed_mps - u) > self.config.speed_tolerance_mps]
+                rows.append(SpeedModes.from_estimate(u, m))
+        if self._initial_params is None:
+            return None, rows
         fused = fuse_flutter_predictions(rows, self._initial_params.rho, params=self._initial_params,
                                          settings=self.config.fusion_settings(),
-                                         model_based=self._model_based_of_dwells())
+                                         model_based=self._model_based_of(final))
         self._predictions = {m.method: m for m in fused.methods}
-        return fused, by_speed
+        return fused, rows
 
-    def _model_based_of_dwells(self):
-        """The model-based margin of the finished dwells, recomputed only when they change
-        (it costs about ten flutter solutions; the current dwell's live modes are left to
-        the data-driven methods until the dwell ends)."""
-        from aeroelastic_twin.estimation.fusion import SpeedModes, model_based_method
+    def _model_based_of(self, rows: list):
+        """The model-based margin of the final dwells' rows, recomputed only when they
+        change (it costs about ten flutter solutions; the live rows are left to the
+        data-driven methods until their dwell is final)."""
+        from aeroelastic_twin.estimation.fusion import model_based_method
 
-        rows = {}
-        for d in self.dwells:
-            if not d.lco:
-                key = min(rows, key=lambda k: abs(k - d.speed_mps), default=None)
-                if key is not None and abs(key - d.speed_mps) <= self.config.speed_tolerance_mps:
-                    del rows[key]
-                rows[d.speed_mps] = d.modes
-        key = tuple((u, id(m)) for u, m in rows.items())
+        if not rows:
+            return None
+        key = tuple((r.speed_mps, r.eigenvalues.tobytes(), r.decay_rate_std.tobytes()) for r in rows)
         if self._model_cache is None or self._model_cache[0] != key:
-            if not rows:
-                return None
-            result = model_based_method([SpeedModes.from_estimate(u, m) for u, m in rows.items()],
-                                        self._initial_params, self.config.fusion_settings())
-            self._model_cache = (key, result)
+            self._model_cache = (key, model_based_method(rows, self._initial_params, self.config.fusion_settings()))
         return self._model_cache[1]
 
     def _pred_speed(self, method: str) -> float:
@@ -702,26 +749,45 @@ class OnlineEstimator:
 
     def _lco_onset(self, amplitude: float, cv: float, growth: float,
                    modes: ModalEstimate | None) -> bool:
-        """A limit cycle: a pitch oscillation of ``amplitude`` (rad) or more, periodic
-        (envelope ``cv``, -), not decaying (RMS ``growth``, 1/s), and self-excited: growing,
-        or with the dwell's least-damped identified mode at about zero damping.
+        """The LCO rule of ``analyse`` (nonlinear.lco.lco_verdict) on the live pitch: the
+        recent ``amplitude`` (rad) and envelope ``cv`` (-) of the last lco_window_s, the RMS
+        ``growth`` (1/s) from the window before, the dwell's record (its decay and envelope
+        wander, ``_pitch_record``) and the least-damped mode of ``modes`` (else of the last
+        identification).
 
         A plucked mode near U_f decays so slowly that its RMS over two 8 s windows can look
-        steady (live session, 0.96 U_f: -0.001 1/s); only growth or the identified damping
-        tell it from a cycle. Until the dwell is identified, only growth counts.
+        steady (live session, 0.96 U_f: -0.001 1/s), and the forced response of a lightly
+        damped mode has an envelope steady over 8 s (independent bench seed 122, 0.90 U_f):
+        the record's decay and wander tell them from a cycle, and while the record is short,
+        only growth or zero identified damping count.
         """
+        from aeroelastic_twin.nonlinear.lco import LcoEvidence, lco_verdict
+
         cfg = self.config
-        if not (np.isfinite(amplitude) and amplitude >= cfg.lco_min_pitch_amplitude_rad
-                and np.isfinite(cv) and cv <= cfg.lco_max_envelope_cv
-                and np.isfinite(growth) and growth >= -cfg.lco_max_growth_rate_per_s):
-            return False
         modes = modes if modes is not None else self._current  # a failed update keeps the last
-        if modes is not None and clearly_damped(modes, cfg.lco_min_damping):
-            return False  # turbulence-driven response of a stable mode, not a limit cycle
-        if growth >= cfg.lco_min_growth_rate_per_s and self._pitch_trend() >= -cfg.lco_max_growth_rate_per_s:
-            return True
-        return modes is not None and modes.damping_ratios.size > 0 \
-            and float(np.min(modes.damping_ratios)) <= cfg.lco_max_damping
+        z = zs = NAN
+        if modes is not None and modes.damping_ratios.size:
+            j = int(np.argmin(modes.damping_ratios))
+            z, zs = float(modes.damping_ratios[j]), float(modes.damping_std[j])
+        trend, wander, span = NAN, NAN, 0.0
+        if np.isfinite(amplitude) and amplitude >= cfg.lco_min_pitch_amplitude_rad:
+            trend, wander, span = self._pitch_record()  # a Hilbert transform: candidates only
+        recent = self._pitch_trend()
+        # decay: the worse of window-to-window and record; NaN while growth is (first 16 s)
+        ev = LcoEvidence(pitch_amplitude_rad=amplitude, plunge_amplitude_m=NAN, envelope_cv=cv,
+                         decay_per_s=min(growth, trend), wander=wander, record_s=span,
+                         growth_per_s=growth if recent >= -cfg.lco_max_growth_rate_per_s else NAN,
+                         least_damping=z, least_damping_std=zs)
+        return lco_verdict(ev, self.lco_rule())[0]
+
+    def lco_rule(self):
+        """The nonlinear.lco.LcoRule of this estimator's settings (the rule of ``analyse``)."""
+        from aeroelastic_twin.nonlinear.lco import LcoRule
+
+        cfg = self.config
+        return LcoRule(min_pitch_amplitude_rad=cfg.lco_min_pitch_amplitude_rad, max_envelope_cv=cfg.lco_max_envelope_cv,
+                       max_decay_per_s=cfg.lco_max_growth_rate_per_s, min_damping=cfg.lco_min_damping,
+                       min_growth_per_s=cfg.lco_min_growth_rate_per_s, max_damping=cfg.lco_max_damping)
 
     def _pitch_trend(self) -> float:
         """Growth rate (1/s) of the pitch RMS from the first to the second half of the last
@@ -740,10 +806,27 @@ class OnlineEstimator:
         recent = ch.t >= ch.t[-1] - self.config.lco_window_s
         return rms_growth_rate(ch.t[recent], ch.v[recent])
 
+    def _pitch_record(self) -> tuple[float, float, float]:
+        """nonlinear.lco.record_measures (RMS growth rate 1/s, envelope wander -, length s)
+        of the dwell's pitch so far (up to window_s) from LCO_RECORD_SKIP_S after its
+        start, at LCO_ANALYSIS_RATE_HZ; NaNs and 0 s when too short."""
+        from aeroelastic_twin.nonlinear.lco import record_measures
+
+        ch = self._channels[PITCH]
+        keep = ch.t >= ch.t[0] + LCO_RECORD_SKIP_S if ch.t.size else np.zeros(0, bool)
+        t, x = ch.t[keep], ch.v[keep]
+        if t.size < 32 or t[-1] - t[0] < 2.0:
+            return NAN, NAN, 0.0
+        tu = np.linspace(t[0], t[-1], int((t[-1] - t[0]) * LCO_ANALYSIS_RATE_HZ) + 1)
+        try:
+            return record_measures(tu, np.interp(tu, t, x))
+        except DataError:
+            return NAN, NAN, 0.0
+
     def _estimate(self, now: float, speed: float, modes: ModalEstimate | None,
                   dropouts: list[str], notes: list[str]) -> Estimate:
         """One estimate: flutter prediction, margin, LCO state, level, then the record."""
-        pred, by_speed = self._prediction(speed, modes)
+        pred, rows = self._prediction(speed, modes)
         forecast = self._forecast(pred)
         warnings = list(pred.warnings) if pred is not None else []
         if self.lco_unavailable:
@@ -755,7 +838,7 @@ class OnlineEstimator:
         reasons += notes
         if not reasons:
             reasons.append("identifying" if modes is None else "nominal")
-        values = self._values(now, speed, modes, pred, by_speed, margin, lco)
+        values = self._values(now, speed, modes, pred, rows, margin, lco)
         events = tuple(self._events)
         self._events = []
         return self._record(now, speed, modes, pred, forecast, margin, lco, level,
@@ -822,7 +905,7 @@ class OnlineEstimator:
             reasons.append("no data from " + ", ".join(dropouts))
         return level, reasons
 
-    def _values(self, now: float, speed: float, modes: ModalEstimate | None, pred, by_speed: dict,
+    def _values(self, now: float, speed: float, modes: ModalEstimate | None, pred, rows: list,
                 margin: float, lco: dict) -> dict[str, float]:
         """The key numbers for /diagnostics (SI units in the names)."""
         nan2 = np.full(2, np.nan)
@@ -841,7 +924,7 @@ class OnlineEstimator:
             "frequency_1_hz": float(freqs[0]), "frequency_2_hz": float(freqs[1]),
             "damping_ratio_1": float(zetas[0]), "damping_ratio_2": float(zetas[1]),
             "damping_std_1": float(zstd[0]), "damping_std_2": float(zstd[1]),
-            "identified_speeds": float(len(by_speed)),
+            "identified_speeds": float(len(rows)),
             "lco_measured_pitch_amplitude_rad": lco["a_meas"],
             "lco_measured_plunge_amplitude_m": lco["h_meas"],
             "lco_predicted_pitch_amplitude_rad": lco["a_pred"],

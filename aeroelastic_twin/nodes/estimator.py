@@ -88,7 +88,7 @@ _CONFIG_DOC: dict[str, tuple[str, str, tuple[float, float] | None]] = {
                                   (1e-9, 100.0)),
     "lco_min_damping": ("an oscillation whose least-damped mode has a damping ratio above this "
                         "(and above 1.5 std) is a stable mode's random response, not an LCO", "1", (0.0, 1.0)),
-    "final_identification": ("identify each finished dwell as analyse does (estimation.dwell_id)", "", None),
+    "final_identification": ("analyse each finished dwell as analyse does (estimation.dwell_analysis)", "", None),
     "lco_calibration_max_growth_per_s": ("calibrate the normal form on the measured LCO only when its "
                                          "RMS changes slower than this (a steady cycle)", "1/s", (1e-9, 100.0)),
     "lco_min_growth_rate_per_s": ("an oscillation whose RMS grows faster than this is self-excited "

@@ -12,6 +12,7 @@ the record is noisy.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -304,3 +305,149 @@ def _trend(change: float, prominence: float, first_harmonic: float, noise: float
     if change < -0.05:
         return "decaying"
     return "steady"
+
+
+# ---------------------------------------------------------------- the LCO rule
+@dataclass(frozen=True)
+class LcoRule:
+    """Thresholds of the one LCO rule of ``analyse`` and the live estimator (SI units).
+
+    Attributes
+    ----------
+    min_pitch_amplitude_rad, min_plunge_amplitude_m : an LCO has a pitch (rad) or plunge (m)
+        amplitude at least this.
+    max_envelope_cv : largest envelope std/mean (-) of a periodic oscillation over the recent
+        window; random response has about 0.52 (Rayleigh) over long records.
+    max_decay_per_s : an oscillation whose RMS falls faster than this (1/s) is dying out.
+    max_wander : largest envelope wander (-, :func:`envelope_wander`) of a limit cycle over
+        the record: a cycle's envelope goes one way, to its limit; the narrow-band random
+        response of a lightly damped mode wanders up and down.
+    min_damping : a least-damped identified mode above this damping ratio (-) and above 1.5
+        std is a stable mode's random response, not a cycle.
+    min_growth_per_s, max_damping : self-excitation, asked of a record shorter than
+        ``min_record_s``: the RMS grows faster than ``min_growth_per_s`` (1/s), or the
+        least-damped mode identifies at a damping ratio of at most ``max_damping`` (-); a
+        plucked stable mode does neither.
+    min_record_s : a record at least this long (s) shows a stable mode's slow decay by
+        itself (``max_decay_per_s``, ``max_wander``); a shorter one must be self-excited.
+    """
+
+    min_pitch_amplitude_rad: float = 0.01
+    min_plunge_amplitude_m: float = 0.002
+    max_envelope_cv: float = 0.2
+    max_decay_per_s: float = 0.01
+    max_wander: float = 0.15
+    min_damping: float = 0.002
+    min_growth_per_s: float = 0.005
+    max_damping: float = 0.0004
+    min_record_s: float = 30.0
+
+
+@dataclass(frozen=True)
+class LcoEvidence:
+    """What the rule looks at (SI units; NaN where not measured).
+
+    Attributes
+    ----------
+    pitch_amplitude_rad, plunge_amplitude_m : measured amplitudes (half peak-to-peak).
+    envelope_cv : envelope std/mean over the recent window (-).
+    decay_per_s : RMS growth rate over the record (1/s, :func:`rms_growth_rate`).
+    growth_per_s : recent RMS growth rate (1/s) for the self-excitation test.
+    wander : :func:`envelope_wander` over the record (-). record_s : its length (s).
+    least_damping, least_damping_std : damping ratio and std of the least-damped
+        identified mode (-); NaN without identified modes.
+    """
+
+    pitch_amplitude_rad: float
+    plunge_amplitude_m: float
+    envelope_cv: float
+    decay_per_s: float
+    growth_per_s: float
+    wander: float
+    record_s: float
+    least_damping: float = float("nan")
+    least_damping_std: float = float("nan")
+
+
+def envelope_wander(t: np.ndarray, x: np.ndarray, block_s: float = 2.0) -> float:
+    """How far the envelope of x(t) goes both up and down over the record (-).
+
+    The envelope (Hilbert, of x band-passed around its spectral peak, after a 5-sample
+    median filter against stuck samples) is averaged over ``block_s`` blocks (s; the first
+    and last blocks, which carry filter edges, are dropped); the wander is the smaller of
+    its largest fall and its largest rise, over the median block. A limit cycle's envelope
+    goes one way (growing or decaying onto the cycle, then steady): about 0 plus the
+    turbulence's ripple. The narrow-band random response of a lightly damped mode wanders
+    up and down once the record spans its envelope's correlation time 1/(zeta omega).
+    NaN with fewer than 3 blocks or no oscillation.
+    """
+    from scipy.signal import hilbert, medfilt
+
+    t, x, fs = _check(t, x)
+    x = medfilt(x - np.median(x), 5)
+    f0, _ = spectral_frequency(x, fs)
+    yb = _bandpass(x, fs, f0) if np.isfinite(f0) else None
+    n = int(round(block_s * fs))
+    if yb is None or n < 1 or yb.size // n < 5:
+        return float("nan")
+    env = np.abs(hilbert(yb))[: (yb.size // n) * n].reshape(-1, n).mean(axis=1)[1:-1]
+    fall = float(np.max(np.maximum.accumulate(env) - env))
+    rise = float(np.max(env - np.minimum.accumulate(env)))
+    mid = float(np.median(env))
+    return min(fall, rise) / mid if mid > 0 else float("nan")
+
+
+def lco_verdict(ev: LcoEvidence, rule: LcoRule) -> tuple[bool, str]:
+    """Whether ``ev`` shows a limit cycle, and why not (the one rule of ``analyse`` and
+    the live estimator). A NaN measure fails its test: what is not measured is no LCO;
+    except the wander, which a record of under 5 blocks cannot show: such a short record
+    must be self-excited instead (the last test)."""
+    if not (ev.pitch_amplitude_rad >= rule.min_pitch_amplitude_rad
+            or ev.plunge_amplitude_m >= rule.min_plunge_amplitude_m):
+        return False, "amplitude below the LCO threshold"
+    if not ev.envelope_cv <= rule.max_envelope_cv:
+        return False, f"envelope varies (cv {ev.envelope_cv:.2f}): random response, not an LCO"
+    if ev.wander > rule.max_wander or (math.isnan(ev.wander) and ev.record_s >= rule.min_record_s):
+        return False, (f"envelope wanders up and down ({ev.wander:.2f}): narrow-band random "
+                       "response of a lightly damped mode, not an LCO")
+    if not ev.decay_per_s >= -rule.max_decay_per_s:
+        return False, f"decaying response (pitch RMS {ev.decay_per_s:+.3f} 1/s), not an LCO"
+    z, zs = ev.least_damping, ev.least_damping_std
+    if np.isfinite(z) and z > rule.min_damping and (not np.isfinite(zs) or z > 1.5 * zs):
+        return False, f"random response of a stable mode (identified damping {z:.4f}), not an LCO"
+    if ev.record_s < rule.min_record_s and not (ev.growth_per_s >= rule.min_growth_per_s
+                                                 or z <= rule.max_damping):
+        return False, "not self-excited (neither growing nor identified at zero damping), not an LCO"
+    return True, "LCO"
+
+
+def record_measures(t: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
+    """(RMS growth rate 1/s, envelope wander -, length s) of a uniformly sampled record: the
+    record-wide measures of the LCO rule, the same for ``analyse`` and the live estimator."""
+    if t.size < 32 or t[-1] - t[0] <= 0:
+        return float("nan"), float("nan"), 0.0
+    return rms_growth_rate(t, x), envelope_wander(t, x), float(t[-1] - t[0])
+
+
+def segment_evidence(characters: dict, t: np.ndarray, alpha: np.ndarray, rule: LcoRule,
+                     least_damping: float = float("nan"),
+                     least_damping_std: float = float("nan")) -> LcoEvidence:
+    """The evidence of a whole analysed segment (``analyse``): ``characters`` maps 'alpha'
+    and 'h' to ``LcoCharacter.to_dict()`` plus 'cycle_amplitude_cv' over the segment's
+    window; ``t``, ``alpha`` are the window's pitch samples (s, rad, uniform). A signal's
+    amplitude counts when it is 'steady' or 'growing'; its cycle-amplitude spread is the
+    envelope CV, and its cycle-amplitude growth rate the growth."""
+    amp, cv, growth = {"alpha": 0.0, "h": 0.0}, float("nan"), float("nan")
+    limits = {"alpha": rule.min_pitch_amplitude_rad, "h": rule.min_plunge_amplitude_m}
+    for key in ("alpha", "h"):
+        d = characters.get(key) or {}
+        if d.get("state") not in ("steady", "growing"):
+            continue
+        amp[key] = float(d.get("amplitude", 0.0))
+        spread = float(d.get("cycle_amplitude_cv", float("nan")))
+        if amp[key] >= limits[key] and not spread >= cv:  # the steadier signal above its limit
+            cv, growth = spread, float(d.get("growth_rate_per_s", float("nan")))
+    decay, wander, span = record_measures(t, alpha)
+    return LcoEvidence(pitch_amplitude_rad=amp["alpha"], plunge_amplitude_m=amp["h"], envelope_cv=cv,
+                       decay_per_s=decay, growth_per_s=growth, wander=wander, record_s=span,
+                       least_damping=least_damping, least_damping_std=least_damping_std)

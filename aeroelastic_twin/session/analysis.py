@@ -1,15 +1,19 @@
 """Offline analysis of a recorded session (pure numpy/scipy; plotting is separate).
 
-For each constant-speed segment of a ``SessionData`` (``SessionData.segments`` of the
-airspeed's 1 s running median, adjacent segments at the same speed joined:
-``smoothed_airspeed``, ``merge_split_dwells``):
+For each constant-speed segment of a ``SessionData`` (``dwell_segments``: the airspeed's
+1 s running median split into runs, adjacent runs at the same speed joined), analysed by
+``estimation.dwell_analysis.analyse_dwell`` (the live estimator's split and analysis of
+its closed dwells, so that both give the same answer):
 
 1. the first ``settle_s`` seconds are skipped (the transient after a speed change);
 2. pitch and plunge are characterised as oscillations (``lco.characterize``: half
    peak-to-peak amplitude, RMS, mean, frequency, growth);
-3. a segment is an LCO when a signal's amplitude exceeds its threshold and it is not
-   decaying; otherwise its modes are identified output-only by SSI-cov
-   (``modal_id.identify_modes``) on [h, alpha] bin-averaged to ``id_rate_hz``;
+3. a segment is an LCO when the one LCO rule of ``analyse`` and the live estimator
+   (``nonlinear.lco.lco_verdict``: amplitude above threshold, steady cycle amplitudes, an
+   envelope that does not wander up and down, no decay, no clearly damped identified mode,
+   self-excited if shorter than 30 s) says so; otherwise its modes, identified
+   output-only by SSI-cov (``modal_id.identify_modes``) on [h, alpha] bin-averaged to
+   ``id_rate_hz``, are used;
 4. as the speed rises (up-sweep segments without LCO, in time order) the flutter speed is
    predicted from the identified modes (``fusion.fuse_flutter_predictions``, the live
    estimator's code path), once per new speed;
@@ -27,7 +31,8 @@ from typing import Any
 import numpy as np
 
 from aeroelastic_twin.errors import DataError, ParameterError, SolverError
-from aeroelastic_twin.session.data import Segment, SessionData, Signal
+from aeroelastic_twin.estimation.dwell_analysis import model_reference
+from aeroelastic_twin.session.data import Segment, SessionData
 
 
 @dataclass(frozen=True)
@@ -57,6 +62,8 @@ class AnalysisSettings:
     lco_max_decay_per_s : a candidate LCO whose pitch RMS falls faster than this (1/s) from
         the first to the second half of the analysed window is a decaying response (the
         live estimator's ``lco_max_growth_rate_per_s``, same value: one rule live and offline).
+        These five set ``nonlinear.lco.LcoRule`` (``dwell_analysis.lco_rule``); its other
+        thresholds (envelope wander, self-excitation) are the rule's defaults, as live.
     free_decay : also fit the free decay after a pluck/hammer hit at a segment's start
         (modal_id.identify_free_decay) and combine it with the SSI modes.
     decay_rate_hz : rate of the decay fit (Hz). decay_min_ratio : a hit is present when the
@@ -192,9 +199,12 @@ def bifurcation_table(result: SessionAnalysis) -> list[dict[str, Any]]:
     return rows
 
 
-def _window(session: SessionData, seg: Segment, settle: float) -> tuple[float, float]:
-    t0 = seg.start_s + min(settle, 0.5 * seg.duration_s)
-    return t0, seg.end_s
+def _record(session: SessionData):
+    """The session's pitch and plunge as the dwell analysis's raw record."""
+    from aeroelastic_twin.estimation.dwell_analysis import DwellRecord
+
+    p, h = session.pitch, session.plunge
+    return DwellRecord(p.t, p["alpha"] if len(p) else p.t, h.t, h["h"] if len(h) else h.t)
 
 
 def identification_input(session: SessionData, t0: float, t1: float, rate_hz: float
@@ -202,133 +212,32 @@ def identification_input(session: SessionData, t0: float, t1: float, rate_hz: fl
     """The [h, alpha] record (columns present) bin-averaged to ``rate_hz`` over [t0, t1).
 
     This is exactly what ``analyse_session`` identifies, and what the live estimator
-    identifies (``dwell_id.dwell_input``, the leading run of finite rows: a channel ending
-    a few ms before the other leaves only its last bins empty); exposed so that
-    identification can be reproduced from raw arrays.
+    identifies (``dwell_analysis.identification_input``: ``dwell_id.dwell_input``, the
+    leading run of finite rows: a channel ending a few ms before the other leaves only its
+    last bins empty); exposed so that identification can be reproduced from raw arrays.
     """
-    from aeroelastic_twin.estimation.dwell_id import dwell_input
+    from aeroelastic_twin.estimation.dwell_analysis import identification_input as dwell_identification_input
 
-    names = [name for sig, name in ((session.plunge, "h"), (session.pitch, "alpha"))
-             if len(sig) and len(sig.window(t0, t1)) >= 2]
-    if not names:
-        return np.zeros((0, 0)), names
-    y = dwell_input(session.plunge.t, session.plunge["h"], session.pitch.t, session.pitch["alpha"],
-                    t0, t1, rate_hz)
-    return y, names
+    return dwell_identification_input(_record(session), t0, t1, rate_hz)
 
 
 def analyse_segment(session: SessionData, seg: Segment, settings: AnalysisSettings,
                     reference: np.ndarray | None = None) -> SegmentResult:
-    """Characterise and identify one segment (see the module docstring)."""
-    from aeroelastic_twin.estimation.dwell_id import identify_ssi, with_free_decay
-    from aeroelastic_twin.nonlinear.lco import characterize
-    from aeroelastic_twin.session.quality import valid_window
+    """Characterise and identify one segment: ``estimation.dwell_analysis.analyse_dwell``,
+    the live estimator's analysis of a closed dwell (see the module docstring)."""
+    from aeroelastic_twin.estimation.dwell_analysis import DwellAnalysisSettings, DwellSpan, analyse_dwell
 
-    t0, t1 = valid_window(session, *_window(session, seg, settings.settle_s))  # skip long gaps
-    lco: dict[str, dict[str, Any]] = {}
-    is_lco = False
-    thresholds = {"alpha": settings.lco_pitch_threshold_rad, "h": settings.lco_plunge_threshold_m}
-    for sig, key in ((session.pitch, "alpha"), (session.plunge, "h")):
-        if not len(sig):
-            continue
-        w = sig.window(t0, t1)
-        if len(w) < 16:
-            continue
-        tw, xw = _decimated(w.t, w[key], settings.lco_rate_hz)
-        try:
-            c = characterize(tw, xw)
-        except DataError as exc:
-            lco[key] = {"state": "none", "note": str(exc)}
-            continue
-        d = c.to_dict()
-        # spread of the cycle amplitudes over the analysed (settled) cycles only
-        amps = c.cycle_amplitudes[c.cycle_times >= c.settle_time]
-        d["cycle_amplitude_cv"] = (float(np.std(amps) / np.mean(amps))
-                                   if amps.size >= 2 and np.mean(amps) > 0 else math.nan)  # 2: short records
-        lco[key] = d
-        sustained = d["cycle_amplitude_cv"] <= settings.lco_max_amplitude_cv
-        if c.state in ("steady", "growing") and sustained and c.amplitude >= thresholds[key]:
-            is_lco = True
-    modes, note = None, ""
-    id_window = valid_window(session, *_window(session, seg, settings.id_settle_s))
-    # identified in LCO candidates too: a clearly damped mode rules the LCO out
-    dset = dwell_settings(settings)
-    y, _names = identification_input(session, *id_window, settings.id_rate_hz)
-    modes, note = identify_ssi(y, dset, reference)
-    decay = _rms_trend_per_s(session, t0, t1)
-    if is_lco and decay < -settings.lco_max_decay_per_s:
-        # A pluck's ring-down near flutter can settle into a steady-looking, turbulence-driven
-        # response within the dwell (the README session at 0.963 U_f: 0.015 -> 0.007 rad),
-        # which the amplitude tests alone take for a limit cycle; a limit cycle does not decay.
-        is_lco = False
-        note = f"decaying response (pitch RMS {decay:+.3f} 1/s over the window), not an LCO"
-    if is_lco and modes is not None and _clearly_damped(modes, settings.lco_min_damping):
-        # A lightly damped stable mode driven by turbulence has a slowly varying
-        # envelope that can pass the amplitude-spread test over a short window; its
-        # identified damping is what tells it from a limit cycle (damping ~ 0).
-        is_lco = False
-        note = "random response of a stable mode (identified damping > 0), not an LCO"
-    if is_lco:
-        modes, note = None, "LCO: modes not identified"
-    if modes is not None and settings.free_decay:
-        y_decay, names = identification_input(session, seg.start_s, seg.end_s, settings.decay_rate_hz)
-        if "h" in names:
-            modes, why = with_free_decay(y_decay, dset, modes, reference)
-            note = "; ".join(x for x in (note, why) if x)
-    return SegmentResult(seg, (t0, t1), id_window, lco, is_lco, modes, note)
+    span = DwellSpan(seg.speed_mps, seg.start_s, seg.end_s, seg.direction, seg.index)
+    r = analyse_dwell(_record(session), span, DwellAnalysisSettings.of(settings), reference)
+    return SegmentResult(seg, r.window_s, r.id_window_s, r.lco, r.is_lco, r.modes, r.note)
 
 
 def dwell_settings(settings: AnalysisSettings):
     """The estimation.dwell_id settings of these analysis settings (shared with the
     live estimator)."""
-    from aeroelastic_twin.estimation.dwell_id import DwellIdSettings
+    from aeroelastic_twin.estimation.dwell_analysis import DwellAnalysisSettings
 
-    return DwellIdSettings(rate_hz=settings.id_rate_hz, settle_s=settings.id_settle_s,
-                           block_rows=settings.block_rows, n_segments=settings.id_segments,
-                           free_decay=settings.free_decay, decay_rate_hz=settings.decay_rate_hz,
-                           decay_min_ratio=settings.decay_min_ratio, decay_max_s=settings.decay_max_s)
-
-
-def _rms_trend_per_s(session: SessionData, t0: float, t1: float) -> float:
-    """Growth rate (1/s) of the pitch RMS over [t0, t1) (nonlinear.lco.rms_growth_rate, the
-    live estimator's measure); NaN without pitch data."""
-    from aeroelastic_twin.nonlinear.lco import rms_growth_rate
-
-    if not len(session.pitch):
-        return math.nan
-    w = session.pitch.window(t0, t1)
-    return rms_growth_rate(w.t, w["alpha"]) if len(w) else math.nan
-
-
-def _clearly_damped(modes: Any, min_damping: float) -> bool:
-    from aeroelastic_twin.estimation.dwell_id import clearly_damped
-
-    return clearly_damped(modes, min_damping)
-
-
-def _decimated(t: np.ndarray, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
-    """(t, x) bin-averaged to ``rate_hz`` (stamps at bin centres) if they are much faster."""
-    from aeroelastic_twin.estimation.modal_id import resample_uniform
-
-    native = (t.size - 1) / (t[-1] - t[0]) if t.size > 1 and t[-1] > t[0] else 0.0
-    if native < 1.5 * rate_hz:
-        return t, x
-    n = int(np.floor((t[-1] - t[0]) * rate_hz))
-    y = resample_uniform(t, x, float(t[0]), rate_hz, n)
-    tc = t[0] + (np.arange(n) + 0.5) / rate_hz
-    ok = np.isfinite(y)
-    return tc[ok], y[ok]
-
-
-def _model_reference(model: Any, speed: float) -> np.ndarray | None:
-    """The model's two oscillatory eigenvalues (Im > 0) at ``speed``, lower frequency first."""
-    from aeroelastic_twin.physics.flutter import eigenvalues
-
-    lam = np.asarray(eigenvalues(model, speed))
-    osc = lam[lam.imag > 1e-6]
-    if osc.size < 2:
-        return None
-    return osc[np.argsort(osc.imag)][:2]
+    return DwellAnalysisSettings.of(settings).id_settings()
 
 
 def analyse_session(session: SessionData, settings: AnalysisSettings | None = None, *,
@@ -353,14 +262,10 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
     session.require("pitch", "airspeed")
     masked, data_quality, quality_notes = session_quality(session, quality_rules)
     clean = masked.cleaned()
-    steady = smoothed_airspeed(clean)
-    segs = merge_split_dwells(steady.segments(tolerance_mps=settings.speed_tolerance_mps,
-                                              relative_tolerance=settings.speed_relative_tolerance,
-                                              min_duration_s=settings.min_segment_s), settings)
+    segs = dwell_segments(clean, settings)
     seg_settings = settings
     if not segs:  # a short record: analysed whole (no settling) if it holds >= 3 cycles
-        segs = steady.segments(tolerance_mps=settings.speed_tolerance_mps,
-                               relative_tolerance=settings.speed_relative_tolerance, min_duration_s=0.5)
+        segs = dwell_segments(clean, replace(settings, min_segment_s=0.5))
         seg_settings = replace(settings, settle_s=0.0, id_settle_s=0.0)
         if not segs:
             raise DataError(f"session {session.source or '(arrays)'}: no constant-speed segment of at "
@@ -372,7 +277,7 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
         model = AeroelasticModel(params)
     results = []
     for seg in progress(segs, "analysing segments", total=len(segs), enabled=show_progress):
-        ref = _model_reference(model, seg.speed_mps) if model is not None else None
+        ref = model_reference(model, seg.speed_mps)
         results.append(analyse_segment(clean, seg, seg_settings, reference=ref))
     if seg_settings is not settings:
         quality_notes = quality_notes + short_record_check(results, session.source, settings.min_segment_s)
@@ -386,55 +291,23 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
                            fused, data_quality, forecast)
 
 
-def smoothed_airspeed(session: SessionData, window_s: float = 1.0) -> SessionData:
-    """The session with its airspeed replaced by a running median over ``window_s`` (s),
-    for splitting into segments only.
+def dwell_segments(session: SessionData, settings: AnalysisSettings) -> list[Segment]:
+    """The session's constant-speed segments: ``estimation.dwell_analysis.split_dwells`` of
+    its airspeed (the live estimator's split, fed the whole record at once).
 
-    The segmenter compares each airspeed sample with its run's first one, so a pitot's
-    noise alone splits a dwell: 0.012 m/s rms at 10 m/s (0.12 %) cut a 60 s dwell into
-    four parts and dropped 7 s of it (test_estimation_independent). The median over 1 s
-    (about what the live estimator's speed is, ``EstimatorConfig.speed_window_s``) cuts
-    that noise about five-fold and keeps steps and ramps.
+    A 1 s running median of the airspeed is split (pitot noise of 0.012 m/s rms at 10 m/s
+    alone cut a 60 s dwell into four parts and dropped 7 s of it:
+    test_estimation_independent), and adjacent runs at the same speed are joined (a dwell
+    reached by a ramp starts its run on the ramp's tail, and airspeed noise later moved a
+    sample past that anchor's tolerance: bench_independent seed 107, a 68 s dwell at
+    19.06 m/s split at 26 s, the LCO amplitude read on the first part).
     """
-    from scipy.ndimage import median_filter
+    from aeroelastic_twin.estimation.dwell_analysis import DwellAnalysisSettings, split_dwells
 
-    a = session.airspeed
-    if len(a) < 3:
-        return session
-    dt = float(np.median(np.diff(a.t))) if len(a) > 1 else 0.0
-    k = int(round(window_s / dt)) if dt > 0 else 1
-    k += 1 - k % 2  # odd: a centred window
-    if k < 3:
-        return session
-    u = median_filter(a["U"], size=k, mode="nearest")
-    return replace(session, airspeed=Signal(a.topic, a.t, {**a.values, "U": u}))
-
-
-def merge_split_dwells(segs: list[Segment], settings: AnalysisSettings, max_gap_s: float = 1.0
-                       ) -> list[Segment]:
-    """Adjacent segments (at most ``max_gap_s`` apart, s) whose speeds differ by less than
-    the segment tolerance (m/s), as one segment; directions and indices renumbered.
-
-    ``SessionData.segments`` anchors a run at its first airspeed sample; a dwell reached
-    by a ramp starts its run on the ramp's tail, and airspeed noise later moves a sample
-    past that anchor's tolerance: the dwell splits in two (bench_independent seed 107: a
-    68 s dwell at 19.06 m/s split at 26 s, the LCO amplitude read on the first part).
-    """
-    merged: list[Segment] = []
-    for seg in segs:
-        last = merged[-1] if merged else None
-        tol = settings.speed_tolerance_mps + settings.speed_relative_tolerance * seg.speed_mps
-        if last is not None and seg.start_s - last.end_s <= max_gap_s and abs(seg.speed_mps - last.speed_mps) <= tol:
-            w0, w1 = last.duration_s, seg.duration_s
-            speed = (w0 * last.speed_mps + w1 * seg.speed_mps) / (w0 + w1)
-            merged[-1] = Segment(speed, last.start_s, seg.end_s, last.direction, last.index)
-        else:
-            merged.append(seg)
-    out: list[Segment] = []
-    for k, seg in enumerate(merged):
-        direction = "up" if k == 0 or seg.speed_mps >= out[-1].speed_mps else "down"
-        out.append(Segment(seg.speed_mps, seg.start_s, seg.end_s, direction, k))
-    return out
+    session.require("airspeed")
+    a = session.airspeed.cleaned()
+    spans = split_dwells(a.t, a["U"], session.end_s, DwellAnalysisSettings.of(settings))
+    return [Segment(d.speed_mps, d.start_s, d.end_s, d.direction, d.index) for d in spans]
 
 
 def _forecast(results: list[SegmentResult], fused: Any) -> Any:
@@ -455,30 +328,22 @@ def _predictions(results: list[SegmentResult], settings: AnalysisSettings, param
     path the live estimator uses. Returns (history of dicts, notes, final FusedPrediction
     or None).
     """
+    from aeroelastic_twin.estimation.dwell_analysis import usable_dwells
     from aeroelastic_twin.estimation.fusion import FusionSettings, SpeedModes, fuse_flutter_predictions
 
     notes: list[str] = []
-    usable = []
-    for r in results:
-        if r.segment.direction != "up":
-            continue
-        if r.is_lco:
-            break  # past onset the linear modes are no longer what the margin describes
-        m = r.modes
-        if m is None or m.eigenvalues.size < 1 or not np.all(np.isfinite(m.eigenvalues)):
-            continue
-        usable.append(r)
+    usable = usable_dwells([(r.segment, r.is_lco, r.modes) for r in results])  # the live rows too
     fs = FusionSettings(seed=0)
     out: list[dict[str, Any]] = []
     fused = None
     by_speed: dict[float, SpeedModes] = {}
-    for k, r in enumerate(usable):
-        by_speed[round(r.segment.speed_mps, 3)] = SpeedModes.from_estimate(r.segment.speed_mps, r.modes)
+    for k, (seg, modes) in enumerate(usable):
+        by_speed[round(seg.speed_mps, 3)] = SpeedModes.from_estimate(seg.speed_mps, modes)
         if len(by_speed) < 2 and k < len(usable) - 1:
             continue
         fused = fuse_flutter_predictions(list(by_speed.values()), settings.rho, params=params, settings=fs)
         d = fused.to_dict()
-        d["after_speed_mps"] = float(r.segment.speed_mps)
+        d["after_speed_mps"] = float(seg.speed_mps)
         d["n_speeds"] = len(by_speed)
         out.append(d)
     if fused is None:
@@ -520,7 +385,7 @@ def model_summary(params: Any, results: list[SegmentResult]) -> dict[str, Any]:
         out["note"] = str(exc)
     modes = []
     for U in speeds:
-        ref = _model_reference(model, U)
+        ref = model_reference(model, U)
         if ref is None:
             modes.append(None)
             continue

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from aeroelastic_twin.errors import ParameterError
+from aeroelastic_twin.estimation.dwell_analysis import valid_span  # noqa: F401  (one copy: live and offline)
 
 RULES = ("nan", "wrap", "stuck", "rail", "spike")
 #: Name of the sidecar file written into an imported bag folder.
@@ -212,26 +213,37 @@ def _stuck(x: np.ndarray, valid: np.ndarray, rules: QualityRules, inside: bool =
     width = max(rules.range_margin * (hi - lo), 10.0 * _quantum(free))
     lo, hi = min(lo - width, med - rules.range_k * sigma), max(hi + width, med + rules.range_k * sigma)
     out = runs & ((x < lo) | (x > hi))
-    return out | (runs & _held_while_moving(x, runs, free, rules)) if inside else out
+    if not inside:
+        return out
+    ok = valid & (x >= lo) & (x <= hi)
+    return out | _held_while_moving(x, runs & ok, ok, rules)
 
 
-def _held_while_moving(x: np.ndarray, runs: np.ndarray, free: np.ndarray, rules: QualityRules) -> np.ndarray:
+def _held_while_moving(x: np.ndarray, runs: np.ndarray, ok: np.ndarray, rules: QualityRules) -> np.ndarray:
     """Constant runs inside the range that the signal enters or leaves by a jump: a sensor
     frozen (or reset to 0) mid-swing resumes far from where it stopped, while a real hold (a
-    quantised peak, a rest) is left by a count or two."""
+    quantised peak, a rest) is left by a count or two. ``ok``: the valid samples inside the
+    range; a jump is measured to the nearest of them within 3 samples of the run (a glitch
+    beside a rest is not a jump of the rest)."""
     out = np.zeros(x.size, bool)
     starts, ends = _runs(runs)
-    if not starts.size:
+    long = ends - starts >= rules.stuck_inside_min_run
+    if not long.any():
         return out
-    typical = float(np.median(np.abs(np.diff(free)))) if free.size > 1 else 0.0
-    limit = max(rules.stuck_jump_k * typical, 3.0 * _quantum(free))
-    if limit <= 0:
+    pair = ok[1:] & ok[:-1]
+    d = np.abs(np.diff(x))[pair]
+    moving = d[d > 0]  # an encoder's counts: the step of the motion, not its holds
+    if moving.size < 10:
         return out
-    for a, b in zip(starts, ends):  # the run is x[a:b]
-        if b - a < rules.stuck_inside_min_run:
-            continue
-        step_in = abs(x[a] - x[a - 1]) if a > 0 else 0.0
-        step_out = abs(x[b] - x[b - 1]) if b < x.size else 0.0
+    limit = max(rules.stuck_jump_k * float(np.median(moving)), 3.0 * _quantum(x[ok]))
+    idx = np.flatnonzero(ok)
+    for a, b in zip(starts[long], ends[long]):  # the run is x[a:b]
+        k = int(np.searchsorted(idx, a))
+        before = idx[k - 1] if k > 0 and a - idx[k - 1] <= 3 else None
+        k = int(np.searchsorted(idx, b))
+        after = idx[k] if k < idx.size and idx[k] - (b - 1) <= 3 else None
+        step_in = abs(x[a] - x[before]) if before is not None else 0.0
+        step_out = abs(x[after] - x[b - 1]) if after is not None else 0.0
         if max(step_in, step_out) > limit:
             out[a:b] = True
     return out
@@ -355,25 +367,6 @@ def fill_gaps(t: np.ndarray, x: np.ndarray, valid: np.ndarray, max_fill_s: float
         x[short] = CubicSpline(t[valid], x[valid])(t[short])
         keep |= short
     return x, keep
-
-
-def valid_span(t: np.ndarray, t0: float, t1: float, max_gap_s: float) -> tuple[float, float]:
-    """The longest part of [t0, t1) (s) whose samples ``t`` have no gap over ``max_gap_s``."""
-    i0, i1 = np.searchsorted(t, [t0, t1])
-    w = t[i0:i1]
-    if w.size < 2:
-        return t0, t1
-    dt = np.diff(w)
-    limit = max(max_gap_s, 3.0 * float(np.median(dt)))
-    cuts = np.flatnonzero(dt > limit)
-    if not cuts.size:
-        return t0, t1
-    bounds = np.r_[0, cuts + 1, w.size]
-    k = int(np.argmax(np.diff(bounds)))
-    a, b = bounds[k], bounds[k + 1]
-    start = t0 if a == 0 else float(w[a])
-    end = t1 if b == w.size else float(w[b - 1]) + float(np.median(dt))
-    return start, end
 
 
 def valid_window(session: Any, t0: float, t1: float, max_gap_s: float = 0.1) -> tuple[float, float]:
@@ -541,7 +534,6 @@ class StreamingChecker:
         self.total = 0
         self.angle, self.wrapped = angle, 0
         self._ref = math.nan  # the angle's reference: first sample, then the recent median
-        self._last_raw = math.nan
 
     def take(self, x: float) -> float:
         """The sample to keep: ``x``, or for an angle ``x`` brought within pi of the
@@ -550,9 +542,11 @@ class StreamingChecker:
             if not math.isfinite(self._ref):
                 self._ref = x
             y = self._ref + math.remainder(x - self._ref, 2 * math.pi)
-            repeat, self._last_raw = x == self._last_raw, x
             if abs(y - x) > 1.0:
-                if repeat:  # an encoder stuck at full scale repeats it; a wrapped angle moves on
+                # a wrapped reading lies in (-2 pi, 2 pi): 2 pi or beyond is a full-scale
+                # glitch. (One count below full scale is also -1 count: held at rest or at a
+                # wrapped peak, so it is brought back like any wrapped sample.)
+                if abs(x) >= 2 * math.pi:
                     self.total += 1
                     self.counts["range"] += 1
                     return math.nan

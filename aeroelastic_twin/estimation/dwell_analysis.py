@@ -1,0 +1,487 @@
+"""Constant-speed dwells of a session and their analysis: the one code path of the offline
+``analyse`` and the live estimator's closed dwells (pure numpy/scipy).
+
+1. ``SpeedSegmenter`` splits the airspeed into dwells. It is streaming (samples in any
+   blocks; a dwell is reported *final* once no later sample can change it), and
+   ``analyse`` feeds it the whole record at once, so both see the same dwells:
+   a running median over ``SPEED_MEDIAN_S`` (pitot noise alone would split a dwell),
+   runs anchored at their first sample (a sample further than ``speed_tolerance_mps +
+   speed_relative_tolerance * U`` from the anchor starts a new run), runs shorter than
+   ``min_segment_s`` dropped (ramps), adjacent runs at the same speed joined.
+2. ``analyse_dwell`` characterises and identifies one dwell from the raw pitch and plunge
+   samples: LCO characterisation (lco.characterize) from ``settle_s``, SSI from
+   ``id_settle_s`` and the free decay from the dwell's start (estimation.dwell_id).
+3. ``flutter_rows`` picks the rows the fusion gets: up-sweep dwells with modes, in time
+   order, up to the first limit cycle, one per speed (the latest).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from aeroelastic_twin.errors import DataError
+
+#: Window (s) of the airspeed's running median used for splitting (about the live
+#: estimator's current-speed median, EstimatorConfig.speed_window_s).
+SPEED_MEDIAN_S = 1.0
+#: Airspeed spacings whose median sets the running median's length in samples.
+SPEED_SPACING_SAMPLES = 20
+#: Adjacent runs at most this far apart (s) at the same speed are one dwell.
+MERGE_GAP_S = 1.0
+
+
+@dataclass(frozen=True)
+class DwellAnalysisSettings:
+    """Settings of the dwell split and analysis (SI units); the fields of the same name in
+    ``session.analysis.AnalysisSettings`` (which documents them) set them offline."""
+
+    settle_s: float = 5.0
+    id_settle_s: float = 0.5
+    min_segment_s: float = 6.0
+    speed_tolerance_mps: float = 0.05
+    speed_relative_tolerance: float = 0.002
+    id_rate_hz: float = 100.0
+    lco_rate_hz: float = 250.0
+    block_rows: int = 30
+    id_segments: int = 8
+    lco_pitch_threshold_rad: float = 0.005
+    lco_max_amplitude_cv: float = 0.2
+    lco_plunge_threshold_m: float = 0.002
+    lco_min_damping: float = 0.002
+    lco_max_decay_per_s: float = 0.01
+    free_decay: bool = True
+    decay_rate_hz: float = 200.0
+    decay_min_ratio: float = 4.0
+    decay_max_s: float = 30.0
+
+    @classmethod
+    def of(cls, settings: Any) -> DwellAnalysisSettings:
+        """The dwell settings of any settings object with these fields (AnalysisSettings)."""
+        return cls(**{f.name: getattr(settings, f.name) for f in fields(cls)})
+
+    def id_settings(self):
+        """The estimation.dwell_id settings of these settings."""
+        from aeroelastic_twin.estimation.dwell_id import DwellIdSettings
+
+        return DwellIdSettings(rate_hz=self.id_rate_hz, settle_s=self.id_settle_s,
+                               block_rows=self.block_rows, n_segments=self.id_segments,
+                               free_decay=self.free_decay, decay_rate_hz=self.decay_rate_hz,
+                               decay_min_ratio=self.decay_min_ratio, decay_max_s=self.decay_max_s)
+
+
+@dataclass(frozen=True)
+class DwellSpan:
+    """One dwell: mean (smoothed) airspeed (m/s), start and end (s), 'up' or 'down' (the
+    speed rose or fell from the previous dwell; 'up' for the first), position (0, 1, ...)."""
+
+    speed_mps: float
+    start_s: float
+    end_s: float
+    direction: str
+    index: int
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+# ---------------------------------------------------------------- the split
+
+
+@dataclass
+class _Run:
+    """Airspeed samples [i0, i1) of one run; i1 None while it is open; its speed (m/s)."""
+
+    i0: int
+    i1: int | None
+    start_s: float
+    end_s: float
+    speed_mps: float
+
+
+class SpeedSegmenter:
+    """Streaming split of an airspeed record into dwells (module docstring, step 1).
+
+    Parameters
+    ----------
+    settings : DwellAnalysisSettings (speed_tolerance_mps, speed_relative_tolerance,
+        min_segment_s are used).
+
+    ``add(t, U)`` takes stamps (s, increasing) and speeds (m/s); ``dwells(end_s)`` gives
+    the dwells so far with a flag each: final (no later sample can change it). After
+    ``close()`` every dwell is final. Memory: all airspeed samples (16 bytes each: 1.2 MB
+    per hour at 20 Hz).
+    """
+
+    def __init__(self, settings: DwellAnalysisSettings):
+        self.settings = settings
+        self._t: list[float] = []
+        self._u: list[float] = []
+        self._smooth: list[float] = []  # final values of the running median
+        self._half = None  # half length of the running median (samples), once known
+        self._starts: list[int] = []  # first sample of each run
+        self._anchor = math.nan
+        self._closed = False
+
+    def add(self, t: np.ndarray, U: np.ndarray) -> None:
+        if self._closed:
+            raise DataError("speed segmenter: samples after close()")
+        self._t.extend(float(x) for x in np.asarray(t, dtype=float).ravel())
+        self._u.extend(float(x) for x in np.asarray(U, dtype=float).ravel())
+        self._advance(final=False)
+
+    def close(self) -> None:
+        """End of the record: the last samples' median uses the last value beyond it."""
+        if not self._closed:
+            self._advance(final=True)
+            self._closed = True
+
+    def _median_half(self, final: bool) -> int | None:
+        if self._half is None and (len(self._t) > SPEED_SPACING_SAMPLES or (final and len(self._t) >= 3)):
+            dt = float(np.median(np.diff(self._t[:SPEED_SPACING_SAMPLES + 1])))
+            k = int(round(SPEED_MEDIAN_S / dt)) if dt > 0 else 1
+            k += 1 - k % 2  # odd: a centred window
+            self._half = k // 2 if k >= 3 else 0
+        return self._half
+
+    def _advance(self, final: bool) -> None:
+        """Median the samples whose window is complete (all at the end) and walk them."""
+        half = self._median_half(final)
+        n = len(self._u)
+        if half is None or n == 0:
+            return
+        done = len(self._smooth)
+        upto = n if final else n - half
+        if upto <= done:
+            return
+        # samples done - half .. n-1, with 'nearest' edges (first and last values repeated)
+        left = np.full(max(half - done, 0), self._u[0])
+        right = np.full(half if final else 0, self._u[-1])
+        padded = np.concatenate((left, self._u[max(done - half, 0):], right))
+        win = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)[:upto - done]
+        new = np.median(win, axis=1)
+        s = self.settings
+        for i, v in enumerate(new.tolist(), start=done):
+            if not self._starts:
+                self._starts.append(i)
+                self._anchor = v
+            elif abs(v - self._anchor) > s.speed_tolerance_mps + s.speed_relative_tolerance * abs(self._anchor):
+                self._starts.append(i)
+                self._anchor = v
+        self._smooth.extend(new.tolist())
+
+    def _runs(self, end_s: float) -> list[_Run]:
+        """The runs of at least min_segment_s (s); the last one open unless closed."""
+        out = []
+        t, sm = self._t, self._smooth
+        bounds = self._starts + [len(sm)]
+        for k, (i0, i1) in enumerate(zip(bounds[:-1], bounds[1:])):
+            last = k == len(bounds) - 2
+            end = max(end_s, t[-1]) if last else t[i1]
+            if end - t[i0] < self.settings.min_segment_s:
+                continue
+            out.append(_Run(i0, None if last and not self._closed else i1, t[i0], end,
+                            float(np.mean(sm[i0:i1]))))
+        return out
+
+    def _cannot_join(self, run: _Run, speed: float, end: float) -> bool:
+        """The dwell at ``speed`` (m/s) ending at ``end`` (s) stays apart from the next
+        kept ``run`` whatever comes: the run is closed (its speed is fixed), starts too
+        late, or its anchor is too far for its mean ever to join (every sample of a run
+        lies within the tolerance of its anchor)."""
+        if run.i1 is not None or run.start_s - end > MERGE_GAP_S:
+            return True
+        s = self.settings
+        anchor = self._smooth[run.i0]
+        reach = s.speed_tolerance_mps + s.speed_relative_tolerance * abs(anchor)
+        largest = abs(anchor) + reach
+        return abs(anchor - speed) > reach + s.speed_tolerance_mps + s.speed_relative_tolerance * largest
+
+    def closed_copy(self) -> SpeedSegmenter:
+        """A closed copy (the record ended here); this one goes on taking samples."""
+        other = SpeedSegmenter(self.settings)
+        other._t, other._u, other._smooth = list(self._t), list(self._u), list(self._smooth)
+        other._half, other._starts, other._anchor = self._half, list(self._starts), self._anchor
+        other.close()
+        return other
+
+    def dwells(self, end_s: float) -> list[tuple[DwellSpan, bool]]:
+        """The dwells up to ``end_s`` (s, the record's end) and whether each is final."""
+        if not self._smooth:
+            return []
+        s = self.settings
+        groups: list[list[_Run]] = []
+        spans: list[tuple[float, float, float]] = []  # speed, start, end of each group
+        for run in self._runs(end_s):
+            if spans:
+                speed, start, end = spans[-1]
+                tol = s.speed_tolerance_mps + s.speed_relative_tolerance * run.speed_mps
+                if run.start_s - end <= MERGE_GAP_S and abs(run.speed_mps - speed) <= tol:
+                    w0, w1 = end - start, run.end_s - run.start_s
+                    spans[-1] = ((w0 * speed + w1 * run.speed_mps) / (w0 + w1), start, run.end_s)
+                    groups[-1].append(run)
+                    continue
+            spans.append((run.speed_mps, run.start_s, run.end_s))
+            groups.append([run])
+        out = []
+        for k, (speed, start, end) in enumerate(spans):
+            direction = "up" if k == 0 or speed >= spans[k - 1][0] else "down"
+            if self._closed:
+                final = True
+            elif k + 1 < len(groups):
+                final = self._cannot_join(groups[k + 1][0], speed, end)
+            else:
+                final = False
+            out.append((DwellSpan(speed, start, end, direction, k), final))
+        return out
+
+
+def split_dwells(t: np.ndarray, U: np.ndarray, end_s: float, settings: DwellAnalysisSettings
+                 ) -> list[DwellSpan]:
+    """The dwells of a whole airspeed record (stamps s, speeds m/s) ending at ``end_s``."""
+    seg = SpeedSegmenter(settings)
+    seg.add(t, U)
+    seg.close()
+    return [d for d, _final in seg.dwells(end_s)]
+
+
+# ---------------------------------------------------------------- one dwell
+
+
+@dataclass(frozen=True)
+class DwellRecord:
+    """Raw samples covering a dwell: pitch stamps (s) and alpha (rad), plunge stamps (s)
+    and h (m), each sorted and finite."""
+
+    t_alpha: np.ndarray
+    alpha: np.ndarray
+    t_h: np.ndarray
+    h: np.ndarray
+
+    def channels(self):
+        return (("alpha", self.t_alpha, self.alpha), ("h", self.t_h, self.h))
+
+
+@dataclass(frozen=True)
+class DwellAnalysis:
+    """What ``analyse_dwell`` found: LCO window and identification window (s), the LCO
+    characterisation per signal ('alpha', 'h'), whether it is an LCO, the modes (or None)
+    and a note."""
+
+    window_s: tuple[float, float]
+    id_window_s: tuple[float, float]
+    lco: dict[str, dict[str, Any]]
+    is_lco: bool
+    modes: Any = None
+    note: str = ""
+
+
+def valid_span(t: np.ndarray, t0: float, t1: float, max_gap_s: float) -> tuple[float, float]:
+    """The longest part of [t0, t1) (s) whose samples ``t`` have no gap over ``max_gap_s``."""
+    i0, i1 = np.searchsorted(t, [t0, t1])
+    w = t[i0:i1]
+    if w.size < 2:
+        return t0, t1
+    dt = np.diff(w)
+    limit = max(max_gap_s, 3.0 * float(np.median(dt)))
+    cuts = np.flatnonzero(dt > limit)
+    if not cuts.size:
+        return t0, t1
+    bounds = np.r_[0, cuts + 1, w.size]
+    k = int(np.argmax(np.diff(bounds)))
+    a, b = bounds[k], bounds[k + 1]
+    start = t0 if a == 0 else float(w[a])
+    end = t1 if b == w.size else float(w[b - 1]) + float(np.median(dt))
+    return start, end
+
+
+def _valid_window(rec: DwellRecord, t0: float, t1: float, max_gap_s: float = 0.1) -> tuple[float, float]:
+    """[t0, t1) narrowed to the longest stretch where neither pitch nor plunge has a gap
+    over ``max_gap_s`` (s), e.g. where a long NaN run was removed."""
+    for _name, t, _x in rec.channels():
+        if t.size > 1:
+            t0, t1 = valid_span(t, t0, t1, max_gap_s)
+    return t0, t1
+
+
+def _settled(span: DwellSpan, settle_s: float) -> tuple[float, float]:
+    return span.start_s + min(settle_s, 0.5 * span.duration_s), span.end_s
+
+
+def _window(t: np.ndarray, x: np.ndarray, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+    """Samples with t0 <= t < t1 (s)."""
+    i0, i1 = np.searchsorted(t, [t0, t1], side="left")
+    return t[i0:i1], x[i0:i1]
+
+
+def identification_input(rec: DwellRecord, t0: float, t1: float, rate_hz: float
+                         ) -> tuple[np.ndarray, list[str]]:
+    """The [h, alpha] record (columns with at least 2 samples in [t0, t1)) bin-averaged to
+    ``rate_hz`` (dwell_id.dwell_input), and the names of its columns."""
+    from aeroelastic_twin.estimation.dwell_id import dwell_input
+
+    names = [name for name, t, x in reversed(rec.channels()) if _window(t, x, t0, t1)[0].size >= 2]
+    if not names:
+        return np.zeros((0, 0)), names
+    return dwell_input(rec.t_h, rec.h, rec.t_alpha, rec.alpha, t0, t1, rate_hz), names
+
+
+def _decimated(t: np.ndarray, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t, x) bin-averaged to ``rate_hz`` (stamps at bin centres) if they are much faster."""
+    from aeroelastic_twin.estimation.modal_id import resample_uniform
+
+    native = (t.size - 1) / (t[-1] - t[0]) if t.size > 1 and t[-1] > t[0] else 0.0
+    if native < 1.5 * rate_hz:
+        return t, x
+    n = int(np.floor((t[-1] - t[0]) * rate_hz))
+    y = resample_uniform(t, x, float(t[0]), rate_hz, n)
+    tc = t[0] + (np.arange(n) + 0.5) / rate_hz
+    ok = np.isfinite(y)
+    return tc[ok], y[ok]
+
+
+def _lco_characters(rec: DwellRecord, t0: float, t1: float, s: DwellAnalysisSettings
+                    ) -> tuple[dict[str, dict[str, Any]], bool]:
+    """Pitch and plunge over [t0, t1) (s) as oscillations (lco.characterize), and whether
+    one is a sustained oscillation above its threshold (an LCO candidate)."""
+    from aeroelastic_twin.nonlinear.lco import characterize
+
+    lco: dict[str, dict[str, Any]] = {}
+    is_lco = False
+    thresholds = {"alpha": s.lco_pitch_threshold_rad, "h": s.lco_plunge_threshold_m}
+    for key, t, x in rec.channels():
+        tw, xw = _window(t, x, t0, t1)
+        if tw.size < 16:
+            continue
+        tw, xw = _decimated(tw, xw, s.lco_rate_hz)
+        try:
+            c = characterize(tw, xw)
+        except DataError as exc:
+            lco[key] = {"state": "none", "note": str(exc)}
+            continue
+        d = c.to_dict()
+        # spread of the cycle amplitudes over the analysed (settled) cycles only
+        amps = c.cycle_amplitudes[c.cycle_times >= c.settle_time]
+        d["cycle_amplitude_cv"] = (float(np.std(amps) / np.mean(amps))
+                                   if amps.size >= 2 and np.mean(amps) > 0 else math.nan)  # 2: short records
+        lco[key] = d
+        sustained = d["cycle_amplitude_cv"] <= s.lco_max_amplitude_cv
+        if c.state in ("steady", "growing") and sustained and c.amplitude >= thresholds[key]:
+            is_lco = True
+    return lco, is_lco
+
+
+def _rms_trend_per_s(rec: DwellRecord, t0: float, t1: float) -> float:
+    """Growth rate (1/s) of the pitch RMS over [t0, t1) (nonlinear.lco.rms_growth_rate, the
+    live estimator's measure); NaN without pitch data."""
+    from aeroelastic_twin.nonlinear.lco import rms_growth_rate
+
+    t, x = _window(rec.t_alpha, rec.alpha, t0, t1)
+    return rms_growth_rate(t, x) if t.size else math.nan
+
+
+def lco_rule(s: DwellAnalysisSettings):
+    """The nonlinear.lco.LcoRule of these settings (the live estimator's rule)."""
+    from aeroelastic_twin.nonlinear.lco import LcoRule
+
+    return LcoRule(min_pitch_amplitude_rad=s.lco_pitch_threshold_rad, min_plunge_amplitude_m=s.lco_plunge_threshold_m,
+                   max_envelope_cv=s.lco_max_amplitude_cv, max_decay_per_s=s.lco_max_decay_per_s,
+                   min_damping=s.lco_min_damping)
+
+
+def _lco_decision(rec: DwellRecord, t0: float, t1: float, lco: dict, modes: Any,
+                  s: DwellAnalysisSettings) -> tuple[bool, str]:
+    """nonlinear.lco.lco_verdict of the window [t0, t1) (s): its characterisations ``lco``,
+    its pitch (bin-averaged to lco_rate_hz) and the least-damped identified mode."""
+    from aeroelastic_twin.nonlinear.lco import lco_verdict, segment_evidence
+
+    z = zs = math.nan
+    if modes is not None and modes.damping_ratios.size:
+        j = int(np.argmin(modes.damping_ratios))
+        z, zs = float(modes.damping_ratios[j]), float(modes.damping_std[j])
+    t, x = _window(rec.t_alpha, rec.alpha, t0, t1)
+    if t.size >= 16:
+        t, x = _decimated(t, x, s.lco_rate_hz)
+    rule = lco_rule(s)
+    return lco_verdict(segment_evidence(lco, t, x, rule, z, zs), rule)
+
+
+def analyse_dwell(rec: DwellRecord, span: DwellSpan, settings: DwellAnalysisSettings,
+                  reference: np.ndarray | None = None) -> DwellAnalysis:
+    """Characterise and identify one dwell (module docstring, step 2).
+
+    Parameters
+    ----------
+    rec : raw samples covering [span.start_s, span.end_s).
+    span : the dwell (SpeedSegmenter). settings : DwellAnalysisSettings.
+    reference : the model's two poles at the dwell's speed (1/s, ``model_reference``).
+    """
+    from aeroelastic_twin.estimation.dwell_id import identify_ssi, with_free_decay
+
+    s = settings
+    t0, t1 = _valid_window(rec, *_settled(span, s.settle_s))  # skip long gaps
+    lco, is_lco = _lco_characters(rec, t0, t1, s)
+    id_window = _valid_window(rec, *_settled(span, s.id_settle_s))
+    # identified in LCO candidates too: a clearly damped mode rules the LCO out
+    dset = s.id_settings()
+    y, _names = identification_input(rec, *id_window, s.id_rate_hz)
+    modes, note = identify_ssi(y, dset, reference)
+    if is_lco:  # a candidate: the one LCO rule of analyse and the live estimator decides
+        is_lco, why = _lco_decision(rec, t0, t1, lco, modes, s)
+        note = note if is_lco else why
+    if is_lco:
+        modes, note = None, "LCO: modes not identified"
+    if modes is not None and s.free_decay:
+        y_decay, names = identification_input(rec, span.start_s, span.end_s, s.decay_rate_hz)
+        if "h" in names:
+            modes, why = with_free_decay(y_decay, dset, modes, reference)
+            note = "; ".join(x for x in (note, why) if x)
+    return DwellAnalysis((t0, t1), id_window, lco, is_lco, modes, note)
+
+
+def model_reference(model: Any, speed: float) -> np.ndarray | None:
+    """The model's two oscillatory eigenvalues (Im > 0, 1/s) at ``speed`` (m/s), lower
+    frequency first; None without a model or when it has fewer."""
+    from aeroelastic_twin.physics.flutter import eigenvalues
+
+    if model is None or not math.isfinite(speed):
+        return None
+    lam = np.asarray(eigenvalues(model, speed))
+    osc = lam[lam.imag > 1e-6]
+    if osc.size < 2:
+        return None
+    return osc[np.argsort(osc.imag)][:2]
+
+
+# ---------------------------------------------------------------- rows of the fusion
+
+
+def usable_dwells(dwells: list[tuple[DwellSpan, bool, Any]]) -> list[tuple[DwellSpan, Any]]:
+    """The (span, modes) the flutter prediction may use, from (span, is_lco, modes) in time
+    order: up-sweep dwells with finite identified modes, up to the first limit cycle (past
+    onset the linear modes are no longer what the margin describes)."""
+    out = []
+    for span, is_lco, modes in dwells:
+        if span.direction != "up":
+            continue
+        if is_lco:
+            break
+        if modes is None or modes.eigenvalues.size < 1 or not np.all(np.isfinite(modes.eigenvalues)):
+            continue
+        out.append((span, modes))
+    return out
+
+
+def flutter_rows(dwells: list[tuple[DwellSpan, bool, Any]]) -> list:
+    """The fusion's rows (fusion.SpeedModes) of ``usable_dwells``: one per speed rounded to
+    1 mm/s, the latest dwell at a speed winning."""
+    from aeroelastic_twin.estimation.fusion import SpeedModes
+
+    by_speed: dict[float, Any] = {}
+    for span, modes in usable_dwells(dwells):
+        by_speed[round(span.speed_mps, 3)] = SpeedModes.from_estimate(span.speed_mps, modes)
+    return list(by_speed.values())
+

@@ -1,0 +1,180 @@
+"""Free decays anywhere in a dwell (estimation.dwell_id): found where they are, fitted,
+combined, against the linear model's eigenvalues.
+
+The records: the quasi-steady seed rig (config/abdelkefi2013_quasi_steady.yaml, linear
+part only: Z' = B(U) Z) at 10 m/s (0.70 of its 14.35 m/s U_f), whose plunge-like mode
+(the one that flutters) has the pole -0.213 + 16.15i 1/s. Background: the same linear
+system driven by white gusts (exact discretisation, scipy.linalg.expm), the stationary
+turbulence response, plus white sensor noise. Plucks: the free response from a release
+(h = 3 mm, h' = 0) or a hammer hit (h' = 0.05 m/s), integrated by scipy solve_ivp
+(DOP853, rtol 1e-10) and added at their instant (the system is linear: superposition).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.linalg import expm
+
+from aeroelastic_twin.estimation.dwell_id import (
+    DwellIdSettings,
+    combine_events,
+    detect_decay_events,
+    fit_decay_events,
+    identify_dwell,
+    identify_ssi,
+)
+from aeroelastic_twin.physics.model import ALPHA, H_DOT, AeroelasticModel, H
+from aeroelastic_twin.physics.parameters import load_parameters
+
+U, RATE = 10.0, 200.0
+#: the linearity test on (dwell_id.DwellIdSettings.decay_linear_sigma; see docs/estimation.md
+#: "Free decays" for the default): without it, a decay whose heavily damped mode has died
+#: before the late half is dropped by identify_free_decay_checked
+SETTINGS = DwellIdSettings(decay_linear_sigma=2.0)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return AeroelasticModel(load_parameters("abdelkefi2013_quasi_steady.yaml"))
+
+
+def _poles(model) -> np.ndarray:
+    """The model's two oscillatory poles at U (1/s), flutter mode (least damped) first."""
+    lam = np.linalg.eigvals(model.state_matrix(U))
+    lam = lam[lam.imag > 0]
+    return lam[np.argsort(-lam.real)]
+
+
+def _background(model, n: int, rng, gust_std: float = 0.02) -> np.ndarray:
+    """[h, alpha] (n, 2) of the linear rig driven by white gusts (m/s rms per sample)."""
+    B, e = model.state_matrix(U), model.gust_input(U)
+    Phi = expm(B / RATE)
+    g = np.linalg.solve(B, (Phi - np.eye(B.shape[0])) @ e)  # zero-order-hold gust column
+    Z = np.zeros(B.shape[0])
+    out = np.empty((n + 2000, 2))
+    w = gust_std * rng.standard_normal(out.shape[0])
+    for k in range(out.shape[0]):
+        Z = Phi @ Z + g * w[k]
+        out[k] = Z[H], Z[ALPHA]
+    out = out[2000:]  # past the start-up transient
+    return out + rng.standard_normal(out.shape) * np.array([2e-5, 2e-5])
+
+
+def _free_response(model, Z0: np.ndarray, n: int) -> np.ndarray:
+    """[h, alpha] (n, 2) of the linear free decay from Z0, by solve_ivp at tight tolerance."""
+    B = model.state_matrix(U)
+    t = np.arange(n) / RATE
+    sol = solve_ivp(lambda _t, z: B @ z, (0, t[-1]), Z0, method="DOP853", t_eval=t, rtol=1e-10, atol=1e-14)
+    return sol.y[[H, ALPHA]].T
+
+
+def _record(model, hits: list[tuple[float, np.ndarray]], duration: float, seed: int) -> np.ndarray:
+    """Background plus the free response of each (time s, initial state) hit."""
+    n = int(duration * RATE)
+    y = _background(model, n, np.random.default_rng(seed))
+    for t_hit, Z0 in hits:
+        k = int(t_hit * RATE)
+        y[k:] += _free_response(model, Z0, n - k)
+    return y
+
+
+def _release(model, h0: float) -> np.ndarray:
+    Z = model.zero_state()
+    Z[H] = h0
+    return Z
+
+
+def _hammer(model, v0: float) -> np.ndarray:
+    Z = model.zero_state()
+    Z[H_DOT] = v0
+    return Z
+
+
+def _reference(model) -> np.ndarray:
+    lam = _poles(model)
+    return lam[np.argsort(lam.imag)]  # analyse's order: lower frequency first
+
+
+def _ssi_input(y: np.ndarray, s: DwellIdSettings) -> np.ndarray:
+    """SSI's input: 100 Hz bin averages of the 200 Hz record from settle_s."""
+    return y[: y.shape[0] // 2 * 2].reshape(-1, 2, 2).mean(axis=1)[int(s.settle_s * s.rate_hz):]
+
+
+def _identify(model, y: np.ndarray):
+    """identify_dwell as analyse and the live estimator call it: SSI at 100 Hz from 0.5 s,
+    free decays at 200 Hz from the start."""
+    s = SETTINGS
+    return identify_dwell(_ssi_input(y, s), y, s, _reference(model))
+
+
+def _ssi(model, y: np.ndarray):
+    s = SETTINGS
+    return identify_ssi(_ssi_input(y, s), s, _reference(model))[0]
+
+
+def _flutter_mode(modes, lam):
+    j = int(np.argmin(np.abs(modes.eigenvalues - lam)))
+    methods = modes.method.split(",")  # per mode, or one name for a single fit
+    return modes.decay_rates[j], modes.decay_rate_std[j], methods[min(j, len(methods) - 1)]
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_pluck_five_seconds_into_a_dwell_gives_the_models_decay_rate(model, seed):
+    """A 3 mm release 5 s into a 40 s record (the old rule looked only at the first 2 s
+    and fell back to SSI alone): the decay is found and fitted, and the flutter mode's
+    decay rate lies within 2 of its stds of the model's eigenvalue, with a std below 10 %
+    of the rate (SSI alone over 40 s: about 30 %, docs/estimation.md)."""
+    lam = _poles(model)[0]
+    y = _record(model, [(5.0, _release(model, 3e-3))], 40.0, seed)
+    modes, note = _identify(model, y)
+    beta, std, method = _flutter_mode(modes, lam)
+    assert "free-decay" in method, note
+    assert std < 0.1 * -lam.real
+    assert abs(beta + lam.real) < 2 * std, (beta, -lam.real, std)
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_two_hits_in_one_record_are_both_found_and_combined(model, seed):
+    """A 5 mm release at 5 s and a 0.08 m/s hammer hit at 27 s in a 50 s record (larger than
+    the single pluck's, so that the linearity test has power: with 3 mm and 0.05 m/s its
+    limit sits at the decay rate on seed 5): two events starting at
+    the hits (within a period of the 2.57 Hz mode), the first ending before the second;
+    the two fits combined by inverse variance give the flutter mode's decay rate within
+    2 of their std of the model's, with a smaller std than either hit alone; and the
+    dwell's modes use them (a smaller std than SSI alone).
+
+    On seeds 5-16 the combined events' z = (identified - model) / std had an rms of 1.3;
+    SSI of the same record, with which identify_dwell combines them, is not independent
+    of them (same background), so the final estimate is not tested against its std."""
+    lam = _poles(model)[0]
+    y = _record(model, [(5.0, _release(model, 5e-3)), (27.0, _hammer(model, 0.08))], 50.0, seed=seed)
+    s = SETTINGS
+    period = int(RATE * 2 * np.pi / lam.imag)
+    events = detect_decay_events(y, RATE, period, s, n_cap=int(19 * RATE))
+    assert len(events) == 2
+    assert [abs(e.start / RATE - t) < period / RATE for e, t in zip(events, (5.0, 27.0))] == [True, True]
+    assert events[0].end <= events[1].start
+    modes, note = _identify(model, y)
+    assert "2 free decays" in note and "free-decay" in modes.method.split(",")[0], note
+    ssi = _ssi(model, y)
+    events, fits, _ = fit_decay_events(y, s, ssi, _reference(model))
+    both, birge = combine_events(fits, ssi)
+    beta, std, _ = _flutter_mode(both, lam)
+    assert abs(beta + lam.real) < 2 * std, (beta, -lam.real, std)
+    assert std < min(_flutter_mode(f, lam)[1] for f in fits)
+    assert _flutter_mode(modes, lam)[1] < _flutter_mode(ssi, lam)[1]
+
+
+def test_stationary_response_with_spikes_and_stuck_bursts_has_no_event(model):
+    """No hit: the stationary response with 4 bursts of 6 stuck full-scale samples on
+    pitch and 4 single plunge spikes of 20x its std (as session.quality would leave them
+    unmasked online) gives no event."""
+    y = _record(model, [], 60.0, seed=6)
+    rng = np.random.default_rng(0)
+    for k in rng.integers(1000, y.shape[0] - 10, 4):
+        y[k:k + 6, 1] = np.pi
+    for k in rng.integers(1000, y.shape[0] - 10, 4):
+        y[k, 0] += 20 * y[:, 0].std()
+    period = int(RATE / 2.57)
+    assert detect_decay_events(y, RATE, period, SETTINGS, n_cap=int(19 * RATE)) == []
