@@ -22,8 +22,9 @@ Steps
 4. *Fusion*: inverse-variance mean of the used methods, sigma_i = (high - low) / 3.92;
    the fused sigma is widened by the Birge ratio of the methods about the mean (they
    share data, so disagreement means model-form error, not luck).
-5. *Constraint*: the rig was measured stable (decaying) at the highest stable speed
-   U_s, so the flutter speed lies above it: a method whose estimate is at or below U_s is
+5. *Constraint*: the rig was measured stable (the flutter mode decaying by more than
+   ``stable_decay_sigmas`` of its decay-rate std) at the highest stable speed U_s, so the
+   flutter speed lies above it: a method whose estimate is at or below U_s is
    not used, and bands are truncated below at U_s.
 
 No usable method gives a NaN headline with a stated reason, never a number.
@@ -81,6 +82,8 @@ class FusionSettings:
     narrow_half_width : the headline has a ``narrow_band`` when its upper 95 % half-width
         is at most this fraction of U_f; wider gets a 'wide band' warning. On tuning
         seeds 0-39 the 11 sessions at or under 5 % had |error| <= 4.1 %: not a guarantee.
+    stable_decay_sigmas : a speed counts as flown stable (the constraint U_s) when the
+        flutter mode's identified decay rate exceeds this many of its stds (-).
     """
 
     max_frequency_jump: float = 0.08
@@ -98,6 +101,7 @@ class FusionSettings:
     seed: int = 0
     band_calibration: float = 0.85
     narrow_half_width: float = 0.05
+    stable_decay_sigmas: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -220,6 +224,12 @@ def _tracks(rows: Sequence[SpeedModes], max_jump: float) -> list[dict[int, int]]
     return tracks
 
 
+def _measured_decaying(r: SpeedModes, j: int, s: FusionSettings) -> bool:
+    """Pole j of row r decays by more than ``stable_decay_sigmas`` of its decay-rate std."""
+    std = r.decay_rate_std[j] if r.decay_rate_std.size > j else NAN
+    return bool(-r.eigenvalues[j].real > s.stable_decay_sigmas * (std if math.isfinite(std) else 0.0))
+
+
 def _point_ok(r: SpeedModes, j: int, s: FusionSettings) -> str:
     """'' when pole j of row r passes the checks, else the reason."""
     lam = r.eigenvalues[j]
@@ -277,8 +287,10 @@ def fuse_flutter_predictions(rows: Sequence[SpeedModes], rho: float, *, params: 
     tracks = _tracks(rows, s.max_frequency_jump)
     tracks.sort(key=lambda tr: _track_key(rows, tr), reverse=True)
     flutter_tr = tracks[0]
-    # the rig was stable where the flutter mode was seen decaying
-    stable = [rows[i].speed_mps for i, j in flutter_tr.items() if rows[i].eigenvalues[j].real < 0]
+    # the rig was stable where the flutter mode was seen decaying, beyond its std: an
+    # LCO growing at 1.002 U_f identifies as decaying by a fraction of its std (bench_independent
+    # seed 107: the band was cut at 9.908 m/s above the true 9.888)
+    stable = [rows[i].speed_mps for i, j in flutter_tr.items() if _measured_decaying(rows[i], j, s)]
     U_s = max(stable + extra_stable, default=NAN)
     methods: list[MethodResult] = []
     notes: list[str] = []

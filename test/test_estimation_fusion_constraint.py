@@ -1,0 +1,32 @@
+"""The fusion's stability constraint (estimation/fusion.py, step 5): only a speed at which
+the flutter mode was measured decaying bounds the flutter speed from below.
+
+Rows are the exact poles of abdelkefi2013 (physics.flutter, MODEL.md's Table 2 rig:
+U_f = 10.902 m/s) at 8, 9 and 10 m/s, plus one at 1.002 U_f where an LCO grows too slowly
+to tell: identified as decaying by a fraction of its std (bench_independent seed 107 cut
+its band at 9.908 m/s, above the true 9.888)."""
+from __future__ import annotations
+
+import numpy as np
+
+from aeroelastic_twin.estimation.fusion import SpeedModes, fuse_flutter_predictions
+from aeroelastic_twin.physics.flutter import eigenvalues, oscillatory_eigenvalues
+from aeroelastic_twin.physics.model import AeroelasticModel
+from aeroelastic_twin.physics.parameters import load_parameters
+
+
+def _row(params, U: float, decay_std: float, decay_shift: float = 0.0) -> SpeedModes:
+    lam = oscillatory_eigenvalues(eigenvalues(AeroelasticModel(params), U))[0] - decay_shift
+    return SpeedModes(U, lam, np.full(2, decay_std), np.full(2, 0.002), np.full(2, 0.001), np.ones(2))
+
+
+def test_a_speed_decaying_within_its_std_is_not_a_stable_speed():
+    params = load_parameters("abdelkefi2013.yaml")
+    rows = [_row(params, U, 0.02) for U in (8.0, 9.0, 10.0)]
+    near = _row(params, 10.925, 0.05, decay_shift=0.03)  # 1.002 U_f, read ~0.03 1/s decaying
+    assert near.eigenvalues.real.max() < 0
+    fused = fuse_flutter_predictions(rows + [near], params.rho, params=params)
+    assert fused.highest_stable_speed_mps == 10.0
+    assert fused.low_mps < 10.902  # the truth is not cut off
+    clear = _row(params, 10.925, 0.002, decay_shift=0.03)  # the same decay, over 10 of its stds
+    assert fuse_flutter_predictions(rows + [clear], params.rho, params=params).highest_stable_speed_mps == 10.925
