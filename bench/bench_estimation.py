@@ -68,18 +68,16 @@ def main() -> None:
     print(f"load at default rates: {per_s * 100:.1f} % of one core (target < 10 %)")
     print(f"last estimate: f = {e.frequencies_hz.round(3)} Hz, zeta = {e.damping_ratios.round(4)}, "
           f"level {e.level}")
-    # A speed change closes the dwell: it is identified again as ``analyse`` does
-    # (estimation.dwell_id) and the fusion (model-based margin included) runs at the
-    # next update. Both are one-off costs per dwell, compared with the median update.
+    # Closing a dwell: once final (about 6.5 s into the next dwell, or at the end of input)
+    # it is analysed as ``analyse`` does (estimation.dwell_analysis) and the fusion (the
+    # model-based margin included) runs. ``finish`` closes it now: a one-off cost per dwell.
     c0 = time.perf_counter()
-    est.add_speed(np.array([total]), np.array([6.0]))
+    fin = est.finish(total)
     c1 = time.perf_counter()
-    est.update(total + 1.0)
-    c2 = time.perf_counter()
     med = float(np.median(identifying))
-    print(f"dwell end: re-identification {(c1 - c0) * 1e3:.0f} ms ({(c1 - c0) / med:.1f}x the median "
-          f"update), next update with the fusion of {len(est.dwells)} dwell(s) {(c2 - c1) * 1e3:.0f} ms "
-          f"({(c2 - c1) / med:.1f}x)")
+    print(f"dwell close (analyse_dwell + fusion of {len(est.dwells)} dwell(s)): {(c1 - c0) * 1e3:.0f} ms "
+          f"({(c1 - c0) / med:.1f}x the median update); final estimate "
+          f"{'none' if fin is None else f'{fin.predicted_flutter_speed_mps:.3f} m/s'}")
 
 
 if __name__ == "__main__":
