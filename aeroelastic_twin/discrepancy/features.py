@@ -517,10 +517,6 @@ def experiment_features(exp: MeasuredExperiment, *, n_windows: int = 4) -> list[
     return out
 
 
-def features_by_name(features: Iterable[Feature]) -> dict[str, Feature]:
-    return {f.name: f for f in features}
-
-
 # --------------------------------------------------------------------------------------
 # summary files
 def _opt_float(d: dict, key: str) -> float:

@@ -374,15 +374,6 @@ def _lco_characters(rec: DwellRecord, t0: float, t1: float, s: DwellAnalysisSett
     return lco, is_lco
 
 
-def _rms_trend_per_s(rec: DwellRecord, t0: float, t1: float) -> float:
-    """Growth rate (1/s) of the pitch RMS over [t0, t1) (nonlinear.lco.rms_growth_rate, the
-    live estimator's measure); NaN without pitch data."""
-    from aeroelastic_twin.nonlinear.lco import rms_growth_rate
-
-    t, x = _window(rec.t_alpha, rec.alpha, t0, t1)
-    return rms_growth_rate(t, x) if t.size else math.nan
-
-
 def lco_rule(s: DwellAnalysisSettings):
     """The nonlinear.lco.LcoRule of these settings (the live estimator's rule)."""
     from aeroelastic_twin.nonlinear.lco import LcoRule

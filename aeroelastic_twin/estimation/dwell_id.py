@@ -448,14 +448,3 @@ def identify_dwell(y_id: np.ndarray, y_decay: np.ndarray | None, settings: Dwell
         modes, why = with_free_decay(y_decay, s, modes, reference)
         note = "; ".join(x for x in (note, why) if x)
     return modes, note
-
-
-def clearly_damped(modes: ModalEstimate, min_damping: float) -> bool:
-    """The least-damped identified mode decays: damping ratio above ``min_damping`` (-)
-    and above 1.5 standard deviations (a limit cycle identifies as ~0 with a tiny std).
-    Tells the turbulence-driven response of a stable mode from an LCO."""
-    if modes.damping_ratios.size == 0:
-        return False
-    j = int(np.argmin(modes.damping_ratios))
-    z, zs = float(modes.damping_ratios[j]), float(modes.damping_std[j])
-    return z > min_damping and (not np.isfinite(zs) or z > 1.5 * zs)

@@ -25,7 +25,7 @@ amplitudes and frequencies. Each rule below finds one kind and can be turned off
 
 Masked samples are replaced by a cubic spline through the valid ones where the gap is at
 most ``max_fill_s`` long; longer gaps are removed, and the analysis uses the longest stretch
-without such a gap (``valid_span``). Counts, fractions and the time spans of what was
+without such a gap (``estimation.dwell_analysis.valid_span``). Counts, fractions and the time spans of what was
 masked are reported per channel (``ChannelQuality``); a clean record yields no warning.
 """
 from __future__ import annotations
@@ -40,7 +40,6 @@ from typing import Any
 import numpy as np
 
 from aeroelastic_twin.errors import ParameterError
-from aeroelastic_twin.estimation.dwell_analysis import valid_span  # noqa: F401  (one copy: live and offline)
 
 RULES = ("nan", "wrap", "stuck", "rail", "spike")
 #: Name of the sidecar file written into an imported bag folder.
@@ -367,15 +366,6 @@ def fill_gaps(t: np.ndarray, x: np.ndarray, valid: np.ndarray, max_fill_s: float
         x[short] = CubicSpline(t[valid], x[valid])(t[short])
         keep |= short
     return x, keep
-
-
-def valid_window(session: Any, t0: float, t1: float, max_gap_s: float = 0.1) -> tuple[float, float]:
-    """[t0, t1) narrowed to the longest stretch where neither pitch nor plunge has a gap
-    over ``max_gap_s`` (s), e.g. where a long NaN run was removed."""
-    for sig in (session.pitch, session.plunge):
-        if len(sig) > 1:
-            t0, t1 = valid_span(sig.t, t0, t1, max_gap_s)
-    return t0, t1
 
 
 MIN_CYCLES = 3.0
