@@ -31,12 +31,12 @@ from typing import Any
 import numpy as np
 
 from aeroelastic_twin.errors import DataError, ParameterError, SolverError
-from aeroelastic_twin.estimation.dwell_analysis import model_reference
+from aeroelastic_twin.estimation.dwell_analysis import DwellAnalysisSettings, model_reference
 from aeroelastic_twin.session.data import Segment, SessionData
 
 
 @dataclass(frozen=True)
-class AnalysisSettings:
+class AnalysisSettings(DwellAnalysisSettings):
     """Settings of the session analysis (SI units).
 
     Attributes
@@ -71,26 +71,9 @@ class AnalysisSettings:
     decay_max_s : longest decay fitted (s).
     """
 
-    settle_s: float = 5.0
-    id_settle_s: float = 0.5
-    min_segment_s: float = 6.0
-    speed_tolerance_mps: float = 0.05
-    speed_relative_tolerance: float = 0.002
-    id_rate_hz: float = 100.0
-    lco_rate_hz: float = 250.0
-    block_rows: int = 30
-    id_segments: int = 8
-    lco_pitch_threshold_rad: float = 0.005
-    lco_max_amplitude_cv: float = 0.2
-    lco_plunge_threshold_m: float = 0.002
+    # the dwell fields and their defaults are DwellAnalysisSettings' (one copy, live and offline)
     prediction_method: str = "zimmerman-weissenburger"
     rho: float = 1.225
-    lco_min_damping: float = 0.002
-    lco_max_decay_per_s: float = 0.01
-    free_decay: bool = True
-    decay_rate_hz: float = 200.0
-    decay_min_ratio: float = 4.0
-    decay_max_s: float = 30.0
 
     def __post_init__(self) -> None:
         units = {"settle_s": "s", "id_settle_s": "s", "min_segment_s": "s", "speed_tolerance_mps": "m/s",
