@@ -10,12 +10,16 @@ Edge module (imports rclpy); the core never imports it.
   value of the wrong type or out of range stops the node with one line naming the
   parameter, the value, the allowed range and the unit.
 - :func:`run_node` spins a node until SIGINT or SIGTERM with its own signal handlers, then
-  calls the node's ``close()``, destroys it and shuts rclpy down, in that order: exit 0.
+  calls the node's ``close()``, shuts the executor down, destroys the node and shuts rclpy
+  down, in that order, the last three within a time limit: exit 0.
 """
 from __future__ import annotations
 
 import argparse
+import faulthandler
+import gc
 import math
+import os
 import signal
 import sys
 import threading
@@ -272,6 +276,13 @@ def _spin(node: Node, executor: Any, stop: StopFlag) -> None:
         executor.spin_once(timeout_sec=timeout)
 
 
+#: Wall seconds the ROS teardown (executor, node, context) may take after the node's own
+#: close() has run. Beyond it the process exits with the node's exit code and one warning
+#: line: its output is closed already, so nothing is lost. (A recorder closed its bag and
+#: then never exited, once in ~1000 CI runs, with the EventsExecutor.)
+TEARDOWN_LIMIT_S = 10.0
+
+
 def run_node(make_node: Callable[[], Node], args: Sequence[str] | None, *,
              events_executor: bool = False) -> int:
     """Create a node, spin it until SIGINT/SIGTERM or it finishes, then close cleanly.
@@ -284,39 +295,82 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None, *,
 
     rclpy's own signal handlers are off: they shut the context down at once, while a
     callback may still be publishing ("publisher's context is invalid"). Ours only set a
-    flag; the context is shut down last, after close() and destroy_node().
+    flag. Teardown order: the node's close() (its files are safe from here on), the
+    executor's shutdown, destroy_node(), the context; the last three under
+    :data:`TEARDOWN_LIMIT_S`.
     """
     stop = StopFlag()
     previous = stop.install()
     rclpy.init(args=list(args) if args is not None else None,
                signal_handler_options=SignalHandlerOptions.NO)
-    node: Node | None = None
+    # The node and its executor are held here only, so that _teardown releases them (their
+    # destructors delete DDS entities) under its time limit, not at interpreter exit.
+    held: dict[str, Any] = {}
+    code = 1  # until the node has run
     try:
-        node = make_node()
+        held["node"] = make_node()
         if events_executor:
             from rclpy.experimental import EventsExecutor
-            executor = EventsExecutor()
+            held["executor"] = EventsExecutor()
         else:
-            executor = SingleThreadedExecutor()
-        executor.add_node(node)
+            held["executor"] = SingleThreadedExecutor()
+        held["executor"].add_node(held["node"])
         try:
-            _spin(node, executor, stop)
+            _spin(held["node"], held["executor"], stop)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
-        return int(getattr(node, "exit_code", 0))
+        code = int(getattr(held["node"], "exit_code", 0))
+        return code
     finally:
         try:
-            if node is not None:
-                close = getattr(node, "close", None)
-                try:
-                    if close is not None:
-                        close()
-                finally:
-                    node.destroy_node()
+            close = getattr(held.get("node"), "close", None)
+            if close is not None:
+                close()
+                del close  # a bound method: it holds the node
         finally:
-            rclpy.try_shutdown()
+            _teardown(held, code)
             for s, h in previous.items():
                 signal.signal(s, h)
+
+
+def _teardown(held: dict[str, Any], code: int) -> None:
+    """Shut the executor down, destroy the node, shut the context down and release them all
+    (``held`` is emptied), within TEARDOWN_LIMIT_S.
+
+    A watchdog thread ends the process with ``code`` and one line naming the step that hung
+    if the limit passes. It needs the GIL, which rclpy releases while it waits; should a
+    step hang holding it, faulthandler dumps every thread's stack and exits (code 1) at
+    twice the limit, so the hang is never silent.
+    """
+    stage = ["executor shutdown"]
+    done = threading.Event()
+
+    def watchdog() -> None:
+        if not done.wait(TEARDOWN_LIMIT_S):
+            print(f"warning: ROS teardown hung in {stage[0]} for {TEARDOWN_LIMIT_S:g} s; exiting "
+                  f"with code {code} (the node's output was closed before)", file=sys.stderr, flush=True)
+            sys.stdout.flush()
+            os._exit(code)
+
+    threading.Thread(target=watchdog, name="teardown-watchdog", daemon=True).start()
+    faulthandler.dump_traceback_later(2 * TEARDOWN_LIMIT_S, exit=True)
+    try:
+        if "executor" in held:
+            # Before destroy_node: the executor drops its callbacks on the node's entities,
+            # so no DDS listener calls into an entity being destroyed.
+            held["executor"].shutdown(timeout_sec=TEARDOWN_LIMIT_S / 2)
+        stage[0] = "destroy_node"
+        if "node" in held:
+            held["node"].destroy_node()
+        stage[0] = "rclpy shutdown"
+        rclpy.try_shutdown()
+        stage[0] = "release"
+        held.clear()
+        rclpy.get_default_context().destroy()
+        gc.collect()
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+        done.set()
 
 
 def guarded_main(fn: Callable[[], int]) -> int:
