@@ -208,10 +208,9 @@ def analyse_segment(session: SessionData, seg: Segment, settings: AnalysisSettin
                     reference: np.ndarray | None = None) -> SegmentResult:
     """Characterise and identify one segment: ``estimation.dwell_analysis.analyse_dwell``,
     the live estimator's analysis of a closed dwell (see the module docstring)."""
-    from aeroelastic_twin.estimation.dwell_analysis import DwellAnalysisSettings, DwellSpan, analyse_dwell
+    from aeroelastic_twin.estimation.dwell_analysis import DwellAnalysisSettings, analyse_dwell
 
-    span = DwellSpan(seg.speed_mps, seg.start_s, seg.end_s, seg.direction, seg.index)
-    r = analyse_dwell(_record(session), span, DwellAnalysisSettings.of(settings), reference)
+    r = analyse_dwell(_record(session), seg, DwellAnalysisSettings.of(settings), reference)
     return SegmentResult(seg, r.window_s, r.id_window_s, r.lco, r.is_lco, r.modes, r.note)
 
 
@@ -289,8 +288,7 @@ def dwell_segments(session: SessionData, settings: AnalysisSettings) -> list[Seg
 
     session.require("airspeed")
     a = session.airspeed.cleaned()
-    spans = split_dwells(a.t, a["U"], session.end_s, DwellAnalysisSettings.of(settings))
-    return [Segment(d.speed_mps, d.start_s, d.end_s, d.direction, d.index) for d in spans]
+    return split_dwells(a.t, a["U"], session.end_s, DwellAnalysisSettings.of(settings))
 
 
 def _forecast(results: list[SegmentResult], fused: Any) -> Any:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from aeroelastic_twin.errors import DataError
+from aeroelastic_twin.estimation.dwell_analysis import DwellSpan
 from aeroelastic_twin.interface import ACCEL, PITCH, PLUNGE, SENSORS, SPEED
 
 #: Signals of a session: name -> (topic it comes from, value fields with their units).
@@ -83,26 +84,9 @@ class Signal:
         return Signal(self.topic, t[order], {k: v[keep][order] for k, v in self.values.items()})
 
 
-@dataclass(frozen=True)
-class Segment:
-    """A constant-speed part of a session.
-
-    Attributes
-    ----------
-    speed_mps : mean airspeed over the segment (m/s). start_s, end_s : time span (s).
-    direction : 'up' if the speed rose to reach this segment, 'down' if it fell ('up' for
-        the first). index : position in the session (0, 1, ...).
-    """
-
-    speed_mps: float
-    start_s: float
-    end_s: float
-    direction: str
-    index: int
-
-    @property
-    def duration_s(self) -> float:
-        return self.end_s - self.start_s
+#: A constant-speed part of a session (speed_mps, start_s, end_s, direction 'up'/'down',
+#: index): the dwell of estimation.dwell_analysis, one type for the offline and live splits.
+Segment = DwellSpan
 
 
 @dataclass(frozen=True)
