@@ -108,3 +108,43 @@ def test_speed_split_is_the_same_in_any_blocks():
     assert set(seen) == {0, 1}  # the last dwell is final only once the record ends
     seg.close()
     assert [d for d, _ in seg.dwells(160.0)] == whole
+
+
+def test_a_slow_sweep_is_cut_into_windows_the_same_in_any_blocks():
+    """A 90 s ramp 8 -> 9.2 m/s (1.5 % per 20 s window) between two dwells: before, no run of
+    it lasted min_segment_s (6 s) and the whole sweep was dropped. Now 4 windows of 20 s from
+    its start, each at its mean speed (the ramp's value at the window's middle, to the
+    pitot noise), flagged ``sweep``, between the dwells; the streaming split gives the same,
+    and a final window never changes. A 20 s fast ramp (8 -> 12 m/s, 40 % in a window) gives
+    none."""
+    from aeroelastic_twin.estimation.dwell_analysis import DwellAnalysisSettings, SpeedSegmenter, split_dwells
+
+    rng = np.random.default_rng(11)
+    t = np.arange(0.0, 200.0, 0.05)
+    corners = ([0, 40, 130, 200], [8.0, 8.0, 9.2, 9.2])
+    U = np.interp(t, *corners) + 0.012 * rng.standard_normal(t.size)
+    s = DwellAnalysisSettings()
+    whole = split_dwells(t, U, 200.0, s)
+    sweep = [d for d in whole if d.sweep]
+    assert [d.sweep for d in whole] == [False, True, True, True, True, False]
+    assert all(d.direction == "up" for d in whole)
+    assert [d.index for d in whole] == list(range(6))
+    for d in sweep:
+        assert d.end_s - d.start_s == pytest.approx(s.sweep_window_s)
+        assert 40.0 <= d.start_s and d.end_s <= 130.0
+        middle = np.interp(0.5 * (d.start_s + d.end_s), *corners)
+        assert d.speed_mps == pytest.approx(middle, abs=0.02)
+    seg, k, seen = SpeedSegmenter(s), 0, {}
+    while k < t.size:
+        n = int(rng.integers(1, 60))
+        seg.add(t[k:k + n], U[k:k + n])
+        k += n
+        for d, final in seg.dwells(float(t[min(k, t.size) - 1])):
+            if final:
+                assert seen.setdefault(d.index, d) == d  # final means final
+    assert set(seen) == set(range(5))
+    seg.close()
+    assert [d for d, _ in seg.dwells(200.0)] == whole
+
+    fast = np.interp(t, [0, 40, 60, 200], [8.0, 8.0, 12.0, 12.0]) + 0.012 * rng.standard_normal(t.size)
+    assert not any(d.sweep for d in split_dwells(t, fast, 200.0, s))

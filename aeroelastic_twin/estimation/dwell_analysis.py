@@ -7,7 +7,12 @@
    a running median over ``SPEED_MEDIAN_S`` (pitot noise alone would split a dwell),
    runs anchored at their first sample (a sample further than ``speed_tolerance_mps +
    speed_relative_tolerance * U`` from the anchor starts a new run), runs shorter than
-   ``min_segment_s`` dropped (ramps), adjacent runs at the same speed joined.
+   ``min_segment_s`` dropped (ramps), adjacent runs at the same speed joined. A stretch
+   between dwells at least ``sweep_window_s`` long (a slow sweep, or a constant speed whose
+   pitot noise chops it into short runs) is cut into windows of that length from its start;
+   a window whose smoothed speed changes by at most ``sweep_max_change`` of its mean is
+   analysed as a dwell at that mean (quasi-steady: over 20 s a 10 % change moves the flutter
+   mode's damping less than its identification error).
 2. ``analyse_dwell`` characterises and identifies one dwell from the raw pitch and plunge
    samples: LCO characterisation (lco.characterize) from ``settle_s``, SSI from
    ``id_settle_s`` and the free decay from the dwell's start (estimation.dwell_id).
@@ -56,6 +61,8 @@ class DwellAnalysisSettings:
     decay_rate_hz: float = 200.0
     decay_min_ratio: float = 4.0
     decay_max_s: float = 30.0
+    sweep_window_s: float = 20.0
+    sweep_max_change: float = 0.10
 
     @classmethod
     def of(cls, settings: Any) -> DwellAnalysisSettings:
@@ -75,13 +82,15 @@ class DwellAnalysisSettings:
 @dataclass(frozen=True)
 class DwellSpan:
     """One dwell: mean (smoothed) airspeed (m/s), start and end (s), 'up' or 'down' (the
-    speed rose or fell from the previous dwell; 'up' for the first), position (0, 1, ...)."""
+    speed rose or fell from the previous dwell; 'up' for the first), position (0, 1, ...),
+    and whether it is a window of a slow sweep rather than a constant speed."""
 
     speed_mps: float
     start_s: float
     end_s: float
     direction: str
     index: int
+    sweep: bool = False
 
     @property
     def duration_s(self) -> float:
@@ -208,6 +217,33 @@ class SpeedSegmenter:
         other.close()
         return other
 
+    def _sweep_windows(self, a: float, b: float, fixed_until: float
+                       ) -> list[tuple[float, float, float, bool, bool]]:
+        """Windows (speed, start, end, final, True) of the stretch [a, b) (s) between dwells:
+        pieces of sweep_window_s from ``a`` whose smoothed speed changes by at most
+        sweep_max_change of its mean, with at least half the expected airspeed samples. A
+        window is final once it ends at or before ``fixed_until`` (s): no run that can
+        still become a dwell starts before it."""
+        s = self.settings
+        width = s.sweep_window_s
+        if width <= 0 or b - a < width:
+            return []
+        t = np.asarray(self._t[:len(self._smooth)])
+        sm = np.asarray(self._smooth)
+        spacing = float(np.median(np.diff(t[:SPEED_SPACING_SAMPLES + 1]))) if t.size > 1 else math.inf
+        out = []
+        for k in range(int((b - a) // width)):
+            w0, w1 = a + k * width, a + (k + 1) * width
+            i0, i1 = np.searchsorted(t, [w0, w1])
+            if i1 - i0 < 0.5 * width / spacing:
+                continue  # an airspeed gap, not a sweep
+            v = sm[i0:i1]
+            mean = float(np.mean(v))
+            if float(np.max(v) - np.min(v)) > s.sweep_max_change * abs(mean):
+                continue  # too fast a change to be one speed
+            out.append((mean, w0, w1, self._closed or w1 <= fixed_until, True))
+        return out
+
     def dwells(self, end_s: float) -> list[tuple[DwellSpan, bool]]:
         """The dwells up to ``end_s`` (s, the record's end) and whether each is final."""
         if not self._smooth:
@@ -226,16 +262,25 @@ class SpeedSegmenter:
                     continue
             spans.append((run.speed_mps, run.start_s, run.end_s))
             groups.append([run])
-        out = []
+        marked = []  # (speed, start, end, final, sweep) of the dwells and sweep windows in time order
+        record_end = max(end_s, self._t[-1])
+        latest_start = self._t[self._starts[-1]]  # the open run (it may still become a dwell)
+        previous_end = self._t[0]
         for k, (speed, start, end) in enumerate(spans):
-            direction = "up" if k == 0 or speed >= spans[k - 1][0] else "down"
+            marked += self._sweep_windows(previous_end, start, latest_start)
             if self._closed:
                 final = True
             elif k + 1 < len(groups):
                 final = self._cannot_join(groups[k + 1][0], speed, end)
             else:
                 final = False
-            out.append((DwellSpan(speed, start, end, direction, k), final))
+            marked.append((speed, start, end, final, False))
+            previous_end = end
+        marked += self._sweep_windows(previous_end, record_end, latest_start)
+        out = []
+        for k, (speed, start, end, final, sweep) in enumerate(marked):
+            direction = "up" if k == 0 or speed >= marked[k - 1][0] else "down"
+            out.append((DwellSpan(speed, start, end, direction, k, sweep), final))
         return out
 
 
@@ -423,12 +468,22 @@ def analyse_dwell(rec: DwellRecord, span: DwellSpan, settings: DwellAnalysisSett
     if is_lco:  # a candidate: the one LCO rule of analyse and the live estimator decides
         is_lco, why = _lco_decision(rec, t0, t1, lco, modes, s)
         note = note if is_lco else why
+    if is_lco and span.sweep:
+        # On a sweep the random response of the flutter mode grows steadily as its damping
+        # falls (a ramp to 0.92 U_f passed every test of the rule): not told apart from an
+        # LCO's onset there, so neither claimed nor used as a stable speed.
+        is_lco, modes = False, None
+        note = ("sweep window: a growing oscillation (a limit cycle, or the random response "
+                "rising toward flutter; not told apart on a sweep): not used")
     if is_lco:
         modes, note = None, "LCO: modes not identified"
     if modes is not None and s.free_decay:
         y_decay, names = identification_input(rec, span.start_s, span.end_s, s.decay_rate_hz)
         if "h" in names:
-            modes, why = with_free_decay(y_decay, dset, modes, reference)
+            try:
+                modes, why = with_free_decay(y_decay, dset, modes, reference)
+            except DataError as exc:  # the free decays add to the SSI modes; their failure keeps them
+                why = f"free decays not used: {exc}"
             note = "; ".join(x for x in (note, why) if x)
     return DwellAnalysis((t0, t1), id_window, lco, is_lco, modes, note)
 

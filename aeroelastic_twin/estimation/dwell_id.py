@@ -322,10 +322,11 @@ def _fit_event(part: np.ndarray, s: DwellIdSettings, modes: ModalEstimate, refer
         for lam0 in (init, init[np.argsort(-init.real)][:1]):
             try:
                 fit = identify_free_decay_checked(part, rate, lam0)
+                # its linear re-fit can fail where the checked fit did not (a sweep window
+                # of seed 4 in docs/estimation.md "Slow sweeps" ended the whole analysis)
+                return _with_background_std(fit, part, background, rate, s), ""
             except DataError as exc:
                 last = str(exc)
-                continue
-            return _with_background_std(fit, part, background, rate, s), ""
     return None, last
 
 

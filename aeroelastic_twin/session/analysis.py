@@ -69,6 +69,9 @@ class AnalysisSettings(DwellAnalysisSettings):
     decay_rate_hz : rate of the decay fit (Hz). decay_min_ratio : a hit is present when the
         plunge in the first 2 s exceeds this multiple of the tail's amplitude (sqrt 2 RMS).
     decay_max_s : longest decay fitted (s).
+    sweep_window_s : a stretch between dwells at least this long (a slow sweep) is cut into
+        windows of this length (s; 0: off). sweep_max_change : a window is analysed as a
+        dwell at its mean speed if its speed changes by at most this fraction of it (-).
     """
 
     # the dwell fields and their defaults are DwellAnalysisSettings' (one copy, live and offline)
@@ -78,7 +81,8 @@ class AnalysisSettings(DwellAnalysisSettings):
     def __post_init__(self) -> None:
         units = {"settle_s": "s", "id_settle_s": "s", "min_segment_s": "s", "speed_tolerance_mps": "m/s",
                  "speed_relative_tolerance": "-", "lco_pitch_threshold_rad": "rad",
-                 "lco_plunge_threshold_m": "m", "lco_max_amplitude_cv": "-"}
+                 "lco_plunge_threshold_m": "m", "lco_max_amplitude_cv": "-", "sweep_window_s": "s",
+                 "sweep_max_change": "-"}
         for key, unit in units.items():
             v = getattr(self, key)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
@@ -120,7 +124,7 @@ class SegmentResult:
         s = self.segment
         return {
             "index": s.index, "speed_mps": s.speed_mps, "start_s": s.start_s, "end_s": s.end_s,
-            "direction": s.direction, "window_s": list(self.window_s),
+            "direction": s.direction, "sweep": s.sweep, "window_s": list(self.window_s),
             "id_window_s": list(self.id_window_s), "is_lco": self.is_lco,
             "modes": self.modes.to_dict() if self.modes is not None else None,
             "lco": self.lco, "note": self.note,
