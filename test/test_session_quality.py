@@ -357,3 +357,43 @@ def test_pitch_reset_to_rest_mid_swing_is_masked(sim: dict) -> None:
     assert _rel(lco, ref, "alpha", "rms") < 0.02 and _rel(lco, ref, "alpha", "amplitude") < 0.02
     assert _rel(before, ref, "alpha", "rms") > 0.03
     assert any("stuck" in w for w in warnings), warnings
+
+
+def test_spikes_beside_quantised_holds_mask_only_the_spikes() -> None:
+    """A 16384-count encoder on a 2 mrad, 2.5 Hz motion holds each count for several
+    samples at 1 kHz; 200 spikes of 0.3 rad. Before: a spike beside a hold was taken for a
+    jump into a stuck run and 15 % of such a record was masked as stuck (a simulated
+    session, docs/bags.md); now exactly the spikes are masked."""
+    rng = np.random.default_rng(SEED)
+    t = np.arange(0.0, 60.0, 1e-3)
+    q = 2 * np.pi / 16384
+    x = q * np.round((0.002 * np.sin(2 * np.pi * 2.5 * t) + 2e-4 * rng.standard_normal(t.size)) / q)
+    k = rng.choice(t.size, 200, replace=False)
+    x[k] += rng.choice([-1.0, 1.0], 200) * 0.3
+    _, rep = check_channel(t, x, angle=True)
+    assert rep.counts.get("stuck", 0) == 0, rep.counts
+    assert rep.counts["spike"] == 200 and set(np.flatnonzero(~rep.valid)) == set(k)
+
+
+def test_a_clipped_limit_cycle_amplitude_is_called_a_reconstruction() -> None:
+    """abdelkefi2013 at 11.5 m/s in its limit cycle (40 s, gust 0.01 m/s), its pitch clipped
+    at 0.7 of its largest value (a rail every cycle): masked and filled, the amplitude comes
+    out 3.6 % below the clean record's, so analyse says it is a reconstruction and that the
+    truth may be larger. The clean record and one with a few spikes say nothing of the kind."""
+    _, model, _ = seed_rig()
+    d = dwell(model, 11.5, 40.0, h0=0.0, alpha0=0.03, gust_mps=0.01, rate_hz=500.0, seed=3)
+    t = d["t"]
+    limit = 0.7 * float(np.max(np.abs(d["alpha"][t > 10])))
+
+    def notes(alpha):
+        session = SessionData.from_arrays(pitch=(t, alpha, np.gradient(alpha, t)),
+                                          plunge=(t, d["h"], np.gradient(d["h"], t)),
+                                          airspeed=(t[::25], np.full(t[::25].size, 11.5)))
+        result = analyse_session(session)
+        assert [r.is_lco for r in result.segments] == [True]
+        return [n for n in result.notes if "reconstruction" in n]
+
+    clipped = notes(np.clip(d["alpha"], -limit, limit))
+    assert len(clipped) == 1 and "pitch" in clipped[0] and "rail" in clipped[0], clipped
+    assert notes(d["alpha"]) == []
+    assert notes(spikes(d["alpha"], 20, np.random.default_rng(SEED))) == []

@@ -240,13 +240,14 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
     quality_rules : session.quality.QualityRules masking invalid samples (defaults if None).
     """
     from aeroelastic_twin.progress import progress
-    from aeroelastic_twin.session.quality import session_quality, short_record_check
+    from aeroelastic_twin.session.quality import lco_reconstruction_notes, session_quality, short_record_check
 
     settings = settings or AnalysisSettings()
     if params is not None:
         settings = replace(settings, rho=float(params.rho))
     session.require("pitch", "airspeed")
-    masked, data_quality, quality_notes = session_quality(session, quality_rules)
+    reports: dict[str, Any] = {}
+    masked, data_quality, quality_notes = session_quality(session, quality_rules, reports_out=reports)
     clean = masked.cleaned()
     segs = dwell_segments(clean, settings)
     seg_settings = settings
@@ -267,6 +268,7 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
         results.append(analyse_segment(clean, seg, seg_settings, reference=ref))
     if seg_settings is not settings:
         quality_notes = quality_notes + short_record_check(results, session.source, settings.min_segment_s)
+    quality_notes = quality_notes + lco_reconstruction_notes(results, session, reports)
     predictions, notes, fused = _predictions(results, settings, params)
     forecast = _forecast(results, fused)
     onset, bracket, lowest_down = _onset(results)

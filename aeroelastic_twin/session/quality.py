@@ -236,13 +236,19 @@ def _held_while_moving(x: np.ndarray, runs: np.ndarray, ok: np.ndarray, rules: Q
         return out
     limit = max(rules.stuck_jump_k * float(np.median(moving)), 3.0 * _quantum(x[ok]))
     idx = np.flatnonzero(ok)
+
+    def lone(j: int, other: int) -> bool:
+        # a neighbour that itself jumped from its other side is a glitch (a spike beside a
+        # hold: 200 spikes in a quantised record had 15 % of it masked as stuck)
+        return 0 <= other < x.size and ok[other] and abs(x[j] - x[other]) > limit
+
     for a, b in zip(starts[long], ends[long]):  # the run is x[a:b]
         k = int(np.searchsorted(idx, a))
         before = idx[k - 1] if k > 0 and a - idx[k - 1] <= 3 else None
         k = int(np.searchsorted(idx, b))
         after = idx[k] if k < idx.size and idx[k] - (b - 1) <= 3 else None
-        step_in = abs(x[a] - x[before]) if before is not None else 0.0
-        step_out = abs(x[after] - x[b - 1]) if after is not None else 0.0
+        step_in = abs(x[a] - x[before]) if before is not None and not lone(before, before - 1) else 0.0
+        step_out = abs(x[after] - x[b - 1]) if after is not None and not lone(after, after + 1) else 0.0
         if max(step_in, step_out) > limit:
             out[a:b] = True
     return out
@@ -469,12 +475,14 @@ def read_sidecar(bag: str | Path) -> dict[str, Any] | None:
     return doc if isinstance(doc, dict) else None
 
 
-def session_quality(session: Any, rules: QualityRules | None = None
+def session_quality(session: Any, rules: QualityRules | None = None, *,
+                    reports_out: dict[str, ChannelQuality] | None = None
                     ) -> tuple[Any, dict[str, dict[str, Any]], list[str]]:
     """What every analysis calls: the import report of the bag (if any) merged with the
     rules run on the samples read, the masked session, and the warnings.
 
-    Returns (masked session, data_quality by topic, warnings).
+    Returns (masked session, data_quality by topic, warnings); the ChannelQuality of each
+    checked channel (by channel name) go into ``reports_out`` if given.
     """
     stored = read_sidecar(session.source) if session.source else None
     # The pitch encoder's position is an angle by the sensor interface (rad), wherever the
@@ -494,7 +502,42 @@ def session_quality(session: Any, rules: QualityRules | None = None
         quality.setdefault(topic, {})["analysis"] = rep.to_dict()
         if rep.warning():
             warnings.append(rep.warning())
+        if reports_out is not None:
+            reports_out[rep.channel] = rep
     return masked, quality, warnings
+
+
+#: An LCO amplitude read from a window in which more than this fraction of a channel's
+#: samples were masked (and filled) is called a reconstruction (a few spikes, 0.2 %, are not;
+#: an encoder clipped at 0.74 of the amplitude masks 23 % of each cycle).
+RECONSTRUCTED_FRACTION = 0.02
+
+
+def lco_reconstruction_notes(results: list, session: Any, reports: Mapping[str, ChannelQuality]) -> list[str]:
+    """One warning per LCO segment whose amplitude comes from a window with more than
+    RECONSTRUCTED_FRACTION of a channel's samples masked: the amplitude is then the fit
+    through what was filled, and at a rail (a clipped sensor) a lower bound of the truth."""
+    out = []
+    for r in results:
+        if not r.is_lco:
+            continue
+        t0, t1 = r.window_s
+        for name, key, unit in (("pitch", "alpha", "rad"), ("plunge", "h", "m")):
+            rep = reports.get(name)
+            if rep is None or not rep.masked or rep.valid.size != len(getattr(session, name)):
+                continue
+            t = getattr(session, name).t  # as checked: rep.valid is aligned with it (any order)
+            inside = (t >= t0) & (t < t1)
+            frac = float(np.mean(~rep.valid[inside])) if inside.any() else 0.0
+            if frac <= RECONSTRUCTED_FRACTION:
+                continue
+            amp = float((r.lco.get(key) or {}).get("amplitude", float("nan")))
+            clipped = (" the sensor was at its rail (clipped), so the true amplitude may be larger;"
+                       if rep.counts.get("rail") else "")
+            out.append(f"LCO at {r.segment.speed_mps:.2f} m/s: {100 * frac:.0f} % of the {name} samples in its "
+                       f"window ({t0:.1f}-{t1:.1f} s) were invalid and filled;{clipped} its {name} amplitude "
+                       f"{amp:.4g} {unit} is a reconstruction, not a measurement")
+    return out
 
 
 # ---------------------------------------------------------------- live
