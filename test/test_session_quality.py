@@ -397,3 +397,25 @@ def test_a_clipped_limit_cycle_amplitude_is_called_a_reconstruction() -> None:
     assert len(clipped) == 1 and "pitch" in clipped[0] and "rail" in clipped[0], clipped
     assert notes(d["alpha"]) == []
     assert notes(spikes(d["alpha"], 20, np.random.default_rng(SEED))) == []
+
+
+def test_streaming_checker_tells_a_clipped_limit_cycle() -> None:
+    """Live, a pitch clipped at 0.7 of a 0.03 rad, 2.5 Hz limit cycle (a 16384-count encoder
+    at 1 kHz): the samples are kept (they are real readings) and counted ``at_rail`` in the
+    last window, so the estimator can say the amplitude is a lower bound; the unclipped
+    cycle, a rest and a plucked decay count none (the offline rail rule's thresholds)."""
+    rng = np.random.default_rng(SEED)
+    t = np.arange(0.0, 20.0, 1e-3)
+    q = 2 * np.pi / 16384
+    cycle = 0.03 * np.sin(2 * np.pi * 2.5 * t) + 1e-4 * rng.standard_normal(t.size)
+    decay = 0.03 * np.exp(-0.3 * t) * np.sin(2 * np.pi * 2.5 * t)
+    cases = {"clipped": np.clip(cycle, -0.021, 0.021), "cycle": cycle, "rest": np.zeros(t.size), "decay": decay}
+    counts = {}
+    for name, x in cases.items():
+        chk = StreamingChecker(min_width=0.5, angle=True)
+        kept = np.array([chk.take(v) for v in q * np.round(x / q)])
+        assert np.isfinite(kept).all(), name
+        counts[name] = chk.at_rail
+        assert chk.status()["at_rail"] == str(chk.at_rail)
+    assert counts["clipped"] > 0.2 * 2000, counts  # ~47 % of a cycle is above 0.7 of its peak
+    assert counts["cycle"] == counts["rest"] == counts["decay"] == 0, counts

@@ -468,6 +468,12 @@ class EstimatorNode(Node):
         if masked:  # invalid samples since the last status: say so, at least WARN
             st.level = bytes([max(st.level[0], interface.level_code(WARN))])
             st.message += "; invalid samples masked: " + ", ".join(masked)
+        clipped = [f"{topic} ({b.checker.at_rail} of the last {b.checker.recent} samples)"
+                   for topic, b in self.buffers.items() if b.checker is not None and b.checker.at_rail]
+        if clipped:  # a sensor at its rail: the measured amplitude is a lower bound
+            st.level = bytes([max(st.level[0], interface.level_code(WARN))])
+            st.message += ("; at its rail (clipped): " + ", ".join(clipped)
+                           + ": a measured LCO amplitude is a lower bound")
         st.values = self._status_values(e, fresh != OK, ages)
         return st
 
@@ -505,6 +511,8 @@ class EstimatorNode(Node):
                 keys[f"{topic} {kind}_samples"] = n
             if b.checker is not None and b.checker.angle:
                 keys[f"{topic} unwrapped_samples"] = b.checker.wrapped  # repaired, not refused
+            if b.checker is not None:
+                keys[f"{topic} at_rail_samples"] = b.checker.at_rail  # kept; clipped readings
         return [KeyValue(key=k, value=x if isinstance(x, str) else f"{float(x):.6g}")
                 for k, x in keys.items()]
 

@@ -552,6 +552,9 @@ class StreamingChecker:
     the limit cycle): e.g. 0.5 rad for pitch, 0.1 m for plunge. Counts per rule for
     /diagnostics. ``angle``: the channel is an angle (rad); :meth:`take` brings a sample
     that wrapped at 2*pi back within pi of the recent median (the offline ``wrap`` rule).
+    ``at_rail``: samples of the last window held at its extreme value by a rail (the offline
+    ``rail`` rule, re-run with the range): kept, since they are real readings, but an
+    amplitude read from them is a lower bound (a clipped sensor).
     """
 
     def __init__(self, *, min_width: float, range_k: float = 12.0, warmup: int = 200,
@@ -567,6 +570,8 @@ class StreamingChecker:
         self.total = 0
         self.angle, self.wrapped = angle, 0
         self._ref = math.nan  # the angle's reference: first sample, then the recent median
+        self.at_rail = 0
+        self._rules = QualityRules()
 
     def take(self, x: float) -> float:
         """The sample to keep: ``x``, or for an angle ``x`` brought within pi of the
@@ -606,11 +611,17 @@ class StreamingChecker:
             half = max(self.range_k * 1.4826 * float(np.median(np.abs(b - med))), self.min_width)
             self._lo, self._hi = med - half, med + half
             self._ref = med
+            self.at_rail = int(_rail(b, np.ones(b.size, bool), self._rules).sum())
         return True
 
     @property
     def rejected(self) -> int:
         return sum(self.counts.values())
+
+    @property
+    def recent(self) -> int:
+        """Accepted samples in the window (what ``at_rail`` counts in)."""
+        return len(self._buf)
 
     def status(self) -> dict[str, str]:
         """Key/value pairs for a diagnostic_msgs KeyValue list."""
@@ -618,4 +629,5 @@ class StreamingChecker:
                **{f"rejected_{k}": str(v) for k, v in self.counts.items()}}
         if self.angle:
             out["unwrapped"] = str(self.wrapped)
+        out["at_rail"] = str(self.at_rail)
         return out
