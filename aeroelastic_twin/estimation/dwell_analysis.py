@@ -21,6 +21,7 @@
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, fields
 from typing import Any
@@ -228,9 +229,11 @@ class SpeedSegmenter:
         width = s.sweep_window_s
         if width <= 0 or b - a < width:
             return []
-        t = np.asarray(self._t[:len(self._smooth)])
-        sm = np.asarray(self._smooth)
-        spacing = float(np.median(np.diff(t[:SPEED_SPACING_SAMPLES + 1]))) if t.size > 1 else math.inf
+        n = len(self._smooth)
+        spacing = float(np.median(np.diff(self._t[:min(n, SPEED_SPACING_SAMPLES + 1)]))) if n > 1 else math.inf
+        # the stretch's samples only: the live core asks at every update, the record grows
+        lo, hi = bisect.bisect_left(self._t, a, 0, n), bisect.bisect_left(self._t, b, 0, n)
+        t, sm = np.asarray(self._t[lo:hi]), np.asarray(self._smooth[lo:hi])
         out = []
         for k in range(int((b - a) // width)):
             w0, w1 = a + k * width, a + (k + 1) * width
