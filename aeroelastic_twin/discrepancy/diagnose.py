@@ -293,6 +293,16 @@ def _decide(problem: Problem, ev_base: ModelEvaluation, base_res: CandidateResul
     ranking = (base_res, *ranked)
     if not passing:
         why = refused[0][1] if refused else "no candidate passed the score test"
+        z_all = residuals(problem.measured, ev_base, list(problem.measured), use_proxy=False)
+        if gap_train < 1.0 and z_all.size and float(np.max(np.abs(z_all))) < 3.0:
+            # above none_gap but within the sigmas everywhere (RMS z < 1, no feature beyond
+            # 3 sigma): nothing disagrees beyond noise, so 'unexplained' would be false
+            # (bench_discrepancy_independent: exact models read 0.04-0.34, a hidden effect too
+            # weak to decide on 0.52 with its best candidate short of the AIC margin)
+            return StepOutcome(problem.base, ev_base, base_res, ranking, gap_train, gap_score, None, NONE,
+                               f"model agrees within noise: training gap {gap_train:.2f} < 1 and no feature "
+                               f"beyond 3 sigma (largest |z| {float(np.max(np.abs(z_all))):.1f}); not decisive: "
+                               f"{why}", problem.base, ev_base)
         return StepOutcome(problem.base, ev_base, base_res, ranking, gap_train, gap_score, None, UNEXPLAINED,
                            f"model disagrees beyond noise (training gap {gap_train:.2f}) and no plausible "
                            f"candidate explains it: {why}", problem.base, ev_base)
@@ -305,9 +315,13 @@ def _decide(problem: Problem, ev_base: ModelEvaluation, base_res: CandidateResul
     updated = cand.apply(problem.base, theta).replace(name=f"{problem.base.name}+{win.name}")
     ev_new = evaluate(updated, problem.exp, problem.measured, problem.settings)
     gap_after = overall_gap(residuals(problem.measured, ev_new, list(problem.score_names), use_proxy=False))
+    if problem.heldout and gap_score < 1.0 < gap_train:  # nothing held out to explain: say the training share
+        share = (f"held-out within noise; {100 * explained_fraction(gap_train, win.gap_train):.0f} % of the "
+                 f"training excess explained (gap {gap_train:.2f} -> {win.gap_train:.2f})")
+    else:
+        share = f"{100 * explained_fraction(gap_score, gap_after):.0f} % of the excess above noise explained"
     reason = (f"{win.name}: AIC {base_res.aic - win.aic:.1f} below the baseline (evidence ratio "
-              f"e^{0.5 * (base_res.aic - win.aic):.0f}); {label} gap {gap_score:.2f} -> {gap_after:.2f}, "
-              f"{100 * explained_fraction(gap_score, gap_after):.0f} % of the excess above noise explained")
+              f"e^{0.5 * (base_res.aic - win.aic):.0f}); {label} gap {gap_score:.2f} -> {gap_after:.2f}, {share}")
     return StepOutcome(problem.base, ev_base, base_res, ranking, gap_train, gap_score, win, win.name, reason,
                        updated, ev_new)
 
@@ -321,6 +335,19 @@ def _refusal(r: CandidateResult, base: CandidateResult, gap_score: float, proble
         return f"{r.name} lowers AIC by only {base.aic - r.aic:.1f} (< {margin})"
     after = r.gap_heldout if problem.heldout else r.gap_train
     label = "held-out" if problem.heldout else "training"
+    if problem.heldout and gap_score < 1.0 < base.gap_train:
+        # The held-out speeds agree within noise while the training ones do not (an effect
+        # seen only at some speeds: dry friction or free-play while an LCO grows through
+        # small amplitudes, not in the settled LCO held out; bench_discrepancy_independent
+        # seed 0): there is nothing held out to explain, so the candidate must keep the
+        # held-out speeds within noise and explain the training excess.
+        if not after < 1.0:
+            return f"{r.name} pushes the held-out gap beyond noise ({gap_score:.2f} -> {after:.2f})"
+        share = explained_fraction(base.gap_train, r.gap_train)
+        if share < problem.settings.min_explained:
+            return (f"{r.name} explains only {100 * share:.0f} % of the training excess above noise "
+                    f"(gap {base.gap_train:.2f} -> {r.gap_train:.2f}; < {100 * problem.settings.min_explained:.0f} %)")
+        return ""
     if problem.heldout and not after < gap_score:
         return f"{r.name} does not lower the held-out gap ({after:.2f} vs {gap_score:.2f})"
     share = explained_fraction(gap_score, after)

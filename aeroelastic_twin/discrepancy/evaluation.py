@@ -112,7 +112,10 @@ def _start_state(model: AeroelasticModel, seg: MeasuredSegment, offset: float) -
         return model.initial_state(h=seg.pluck_h_m)
     if seg.start_state is not None:
         h, hd, a, ad = seg.start_state
-        return model.initial_state(h=h, h_dot=hd, alpha=a - offset, alpha_dot=ad)
+        Z = model.initial_state(h=h, h_dot=hd, alpha=a - offset, alpha_dot=ad)
+        if model.unsteady and seg.lead_in is not None:
+            Z[4:6] = lag_states(model, seg.speed_mps, seg.lead_in[0], seg.lead_in[1], seg.lead_in[2] - offset)
+        return Z
 
     def first(t: np.ndarray, x: np.ndarray) -> tuple[float, float]:
         if t.size < 3:
@@ -124,6 +127,38 @@ def _start_state(model: AeroelasticModel, seg: MeasuredSegment, offset: float) -
     h, hd = first(seg.t_h, seg.h)
     a, ad = first(seg.t_alpha, seg.alpha)
     return model.initial_state(h=h, h_dot=hd, alpha=a - offset, alpha_dot=ad)
+
+
+def lag_states(model: AeroelasticModel, U: float, t: np.ndarray, h: np.ndarray, alpha: np.ndarray
+               ) -> tuple[float, float]:
+    """(xbar, xbar') at the end of a measured motion h(t) (m), alpha(t) (rad) on a uniform
+    grid t (s), at speed U (m/s): the model's lag equation (row 2 of M1 p'' + D1 p' + K1 p = 0)
+    driven by the motion, from rest at t[0].
+
+    A replay started in mid-oscillation with the lag states at rest (after a pluck or hit
+    during an LCO) began with the wrong circulation: on bristol_model1 with k_a1 x 1.3 the
+    true model then fell onto the other LCO (2.47 Hz for the measured 2.15 Hz, z = 98;
+    bench_discrepancy_independent seed 0). With y = xbar' - g, g = -(D20 h + D21 alpha)/m,
+    the motion enters without derivatives (y' = -(D22 (y + g) + K20 h + K21 alpha + K22 xbar)/m),
+    and a zero-order hold of the exact exponential steps it.
+    """
+    _, D1, K1 = model.matrices(U)
+    m = 1.0  # M1[2, 2]: the lag row has unit mass and no coupling mass (aerodynamics.py)
+    A = np.array([[0.0, 1.0], [-K1[2, 2] / m, -D1[2, 2] / m]])
+    B = np.array([[1.0, 0.0, 0.0], [-D1[2, 2] / m, -K1[2, 0] / m, -K1[2, 1] / m]])
+    g = -(D1[2, 0] * h + D1[2, 1] * alpha) / m
+    u = np.stack([g, h, alpha], axis=1)
+    dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+    if dt <= 0:
+        return 0.0, 0.0
+    from scipy.linalg import expm
+
+    E = expm(np.block([[A, B], [np.zeros((3, 5))]]) * dt)  # [x; u]' = [A B; 0 0] [x; u]
+    Phi, Gam = E[:2, :2], E[:2, 2:]
+    x = np.array([0.0, -g[0]])  # xbar = xbar' = 0
+    for k in range(u.shape[0] - 1):
+        x = Phi @ x + Gam @ u[k]
+    return float(x[0]), float(x[1] + g[-1])
 
 
 def replay(params: RigParameters, segments: list[MeasuredSegment],
@@ -222,8 +257,13 @@ def _replay_features(ev: ModelEvaluation, params: RigParameters, exp: MeasuredEx
             rep = replay(params, [exp.segments[i] for i in idx], settings)
         ev.replayed = rep
         for i, seg in zip(idx, rep):
-            if f"seg{i:02d}" in wanted_segments:
-                ev.values.update((f.name, f.value) for f in segment_features(seg, i, n_windows=settings.n_windows))
+            tag = f"seg{i:02d}"
+            if tag in wanted_segments:
+                # noise-free replay: no SNR gate, damping over the measured window pair
+                pairs = {sig: measured[f"{tag}.{sig}.damping"].windows for sig in ("h", "alpha")
+                         if f"{tag}.{sig}.damping" in measured}
+                ev.values.update((f.name, f.value) for f in segment_features(
+                    seg, i, n_windows=settings.n_windows, min_snr=0.0, damping_windows=pairs))
         if want_hyst:
             feats = hysteresis_features(replace(exp, segments=tuple(rep)), n_windows=settings.n_windows)
             ev.values.update((f.name, f.value) for f in feats)

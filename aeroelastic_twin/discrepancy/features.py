@@ -83,6 +83,8 @@ class MeasuredSegment:
     branch : 'stable' or 'unstable' for controlled LCOs (None otherwise).
     direction : 'up' or 'down' for a sweep, or None.
     label : free text (file name, time in session).
+    lead_in : (t s, h m, alpha rad) of the measured motion before t = 0 (t < 0, one uniform
+        grid), or None: the replay starts the aerodynamic lag states from it (evaluation).
     """
 
     speed_mps: float
@@ -96,6 +98,7 @@ class MeasuredSegment:
     branch: str | None = None
     direction: str | None = None
     label: str = ""
+    lead_in: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.speed_mps, (int, float)) and math.isfinite(self.speed_mps)
@@ -222,6 +225,7 @@ class Feature:
     sigma: float
     scale: float
     window: int = -1
+    windows: tuple[int, int] | None = None  # damping: the two windows it compares
 
 
 @dataclass(frozen=True)
@@ -269,7 +273,7 @@ def fit_window(t: np.ndarray, x: np.ndarray, f_min: float = 0.3, f_max: float = 
     tc = t - 0.5 * (t[0] + t[-1])  # centred: fitted values are those at mid-window
     T = float(tc[-1] - tc[0])
     f0, _prominence = spectral_frequency(x, 1.0 / float(np.median(np.diff(tc))), f_min)
-    if not math.isfinite(f0) or f0 > f_max:
+    if not math.isfinite(f0) or f0 > f_max or f0 < f_min:  # (the peak's interpolation can fall below f_min)
         return WindowFit(float(x.mean()), 0.0, math.nan, (0.0, 0.0, 0.0), float(x.std()), 0.0)
 
     def rss(f: float) -> float:
@@ -286,6 +290,10 @@ def fit_window(t: np.ndarray, x: np.ndarray, f_min: float = 0.3, f_max: float = 
         if den > 0:
             f = f + float(np.clip(0.5 * (e[0] - e[2]) / den, -1.0, 1.0)) * step
         step *= 0.25
+    if not (f_min <= f <= f_max):
+        # a window of a motion lost in the noise (a decay into free-play) refined a 0.5 Hz
+        # peak to -0.014 Hz, where the harmonics are a constant: amplitude 7.9e7 rad
+        f = f0
     A = _harmonic_design(tc, f)
     c, *_ = np.linalg.lstsq(A, x, rcond=None)
     r = x - A @ c
@@ -308,20 +316,30 @@ def _windows(t: np.ndarray, n_windows: int, skip_s: float) -> list[np.ndarray]:
 
 
 def segment_features(seg: MeasuredSegment, index: int, *, n_windows: int = 4,
-                     skip_s: float = 0.25, signals: Sequence[str] = SIGNALS) -> list[Feature]:
+                     skip_s: float = 0.25, signals: Sequence[str] = SIGNALS, min_snr: float = MIN_SNR,
+                     damping_windows: dict[str, tuple[int, int]] | None = None) -> list[Feature]:
     """Windowed features of one free (or controlled) segment, see the module docstring.
 
-    Windows whose first harmonic is below MIN_SNR times the fit residual give only a
-    ``mean`` feature (an amplitude lost in noise carries no frequency or shape).
+    Windows whose first harmonic is below ``min_snr`` times the fit residual give only a
+    ``mean`` feature (an amplitude lost in noise carries no frequency or shape); the damping
+    is taken between the first and last such window (``Feature.windows``). The model side
+    (a noise-free replay) passes ``min_snr=0`` and the measured ``damping_windows`` (signal
+    -> window pair), so that every measured feature has a model value defined the same way:
+    a window of a growing LCO that the measurement keeps at SNR 5.1 and the replay drops at
+    4.9 was a 'missing' frequency at z = 122 (independent bench seed 0, bristol_model1).
     """
     out: list[Feature] = []
     tag = f"seg{index:02d}"
     U = seg.speed_mps
+    all_fits = {}
     for sig in signals:
         t, x = seg.signal(sig)
-        if t.size < 64:
-            continue
-        fits = [fit_window(t[i], x[i]) for i in _windows(t, n_windows, skip_s) if i.size >= 16]
+        if t.size >= 64:
+            all_fits[sig] = [fit_window(t[i], x[i]) for i in _windows(t, n_windows, skip_s) if i.size >= 16]
+    eps = _start_error(seg, all_fits, min_snr)
+    for sig in signals:
+        t, x = seg.signal(sig)
+        fits = all_fits.get(sig)
         if not fits:
             continue
         ref = max(max(f.amplitude for f in fits), 1e-12)
@@ -331,10 +349,13 @@ def segment_features(seg: MeasuredSegment, index: int, *, n_windows: int = 4,
             base = f"{tag}.{sig}"
             out.append(Feature(f"{base}.mean.w{w}", "mean", sig, U, f.mean,
                                noise + REL_FLOOR["mean"] * ref, ref, w))
-            if f.snr < MIN_SNR:
+            if not f.snr >= min_snr or not math.isfinite(f.frequency_hz):
                 continue
             s_amp = noise + REL_FLOOR["amplitude"] * f.amplitude
-            out.append(Feature(f"{base}.amplitude.w{w}", "amplitude", sig, U, f.amplitude, s_amp, ref, w))
+            # the replay starts from the measured state, noise and all: every amplitude of the
+            # replay scales with its error (hypot: independent of the window's own noise)
+            s_amp_start = math.hypot(s_amp, eps * f.amplitude)
+            out.append(Feature(f"{base}.amplitude.w{w}", "amplitude", sig, U, f.amplitude, s_amp_start, ref, w))
             T = cyc / f.frequency_hz
             s_f = (s_amp / f.amplitude) * math.sqrt(3.0) / (math.pi * T) + REL_FLOOR["frequency"] * f.frequency_hz
             out.append(Feature(f"{base}.frequency.w{w}", "frequency", sig, U, f.frequency_hz, s_f,
@@ -344,8 +365,12 @@ def segment_features(seg: MeasuredSegment, index: int, *, n_windows: int = 4,
                 out.append(Feature(f"{base}.{kind}.w{w}", kind, sig, U, ratio,
                                    s_amp / f.amplitude + REL_FLOOR[kind], 1.0, w))
         if not seg.controlled:
-            good = [(w, f) for w, f in enumerate(fits) if f.snr >= MIN_SNR]
-            if len(good) >= 2:
+            good = [(w, f) for w, f in enumerate(fits) if f.snr >= min_snr and math.isfinite(f.frequency_hz)]
+            if damping_windows is not None:
+                pair = damping_windows.get(sig)
+                good = [] if pair is None or max(pair) >= len(fits) else [(pair[0], fits[pair[0]]),
+                                                                           (pair[1], fits[pair[1]])]
+            if len(good) >= 2 and good[0][1].amplitude > 0 and good[-1][1].amplitude > 0:
                 (w0, f0), (w1, f1) = good[0], good[-1]
                 dt = (w1 - w0) * (t[-1] - t[0] - skip_s) / n_windows
                 omega = 2 * math.pi * 0.5 * (f0.frequency_hz + f1.frequency_hz)
@@ -353,8 +378,23 @@ def segment_features(seg: MeasuredSegment, index: int, *, n_windows: int = 4,
                 s = (math.hypot(f0.residual_rms / f0.amplitude, f1.residual_rms / f1.amplitude)
                      / (omega * dt) + REL_FLOOR["damping"] * abs(zeta) + 1e-4)
                 out.append(Feature(f"{tag}.{sig}.damping", "damping", sig, U, zeta, s,
-                                   max(abs(zeta), 1e-3)))
+                                   max(abs(zeta), 1e-3), windows=(w0, w1)))
     return out
+
+
+def _start_error(seg: MeasuredSegment, fits: dict[str, list[WindowFit]], min_snr: float) -> float:
+    """Relative error (-) of a measured start state, which the replay inherits: the sensor
+    noise (first window's fit residual) over the first window's amplitude, h and alpha in
+    quadrature; 0 for a pluck given exactly or a controlled record.
+
+    A 5 ms mean of AR(1) plunge noise (7e-5 m, phi 0.9-0.995) barely averages: after a
+    3.4 mm release the replay of the exact model started 2-3 % high and read amplitudes 3-5 %
+    off at z up to 4 (independent bench seed 101), against the 1 % amplitude floor."""
+    if seg.controlled or seg.pluck_h_m is not None or seg.start_state is None:
+        return 0.0
+    terms = [f[0].residual_rms / f[0].amplitude for f in fits.values()
+             if f and f[0].amplitude > 0 and f[0].snr >= max(min_snr, MIN_SNR)]
+    return float(math.sqrt(sum(x * x for x in terms)))
 
 
 def _late_amplitude(seg: MeasuredSegment, sig: str, n_windows: int, skip_s: float
@@ -592,10 +632,13 @@ def experiment_from_session(session: Any, *, controlled: bool | None = None, bra
                             min_duration_s: float = 2.0, name: str | None = None) -> MeasuredExperiment:
     """Constant-speed segments of a recorded session as a MeasuredExperiment.
 
-    ``session`` is a :class:`aeroelastic_twin.session.data.SessionData`. A free segment
-    starts at its last pluck or hit (``last_excitation``) and from the measured state there
-    (h, h' from the plunge topic and alpha, alpha' from the encoder, averaged over the first
-    5 ms), with the plunge transducer's zero offset removed (``_about_rest``). (Rates from
+    ``session`` is a :class:`aeroelastic_twin.session.data.SessionData`. Touching runs at
+    one speed are one dwell (``_merged_dwells``). A free segment starts at its last pluck or
+    hit (``last_excitation``) and from the measured state there (h, h' from the plunge topic
+    and alpha, alpha' from the encoder, averaged over the first 5 ms) and keeps the 3 s of
+    motion before it (``lead_in``: the replay's lag states), with the plunge transducer's
+    zero offset removed (``_about_rest``, from the session's quiet stretches when it has
+    them). (Rates from
     quadratics fitted over 20 ms of the positions were tried: on two independent-bench
     sessions they made the diagnosis worse, a null case named a false coefficient change.)
     ``controlled`` marks LCOs held by control-based continuation; None guesses it from the source name ('cbc' in it),
@@ -611,7 +654,7 @@ def experiment_from_session(session: Any, *, controlled: bool | None = None, bra
     if branch is None and controlled:
         branch = "unstable" if "unstable" in low else "stable"
     segs = []
-    for seg in s.segments(min_duration_s=min_duration_s):
+    for seg in _merged_dwells(s.segments(min_duration_s=min_duration_s)):
         start_s = seg.start_s
         p = s.pitch.window(start_s, seg.end_s)
         h = s.plunge.window(start_s, seg.end_s)
@@ -620,7 +663,10 @@ def experiment_from_session(session: Any, *, controlled: bool | None = None, bra
         if not controlled:
             # the model replays a free response: from the last pluck or hit in the segment
             ref = h if len(h) >= 64 else p
-            start_s = last_excitation(ref.t, ref[next(iter(ref.values))], start_s + 0.5)
+            key = "h" if ref is h else "alpha"
+            rate = ref.values.get(key + "_dot")
+            start_s = last_excitation(ref.t, ref[key], start_s + 0.5, rate=rate, jumps_after_s=start_s,
+                                      latest_s=seg.end_s - min_duration_s)
             if start_s > seg.start_s and seg.end_s - start_s >= min_duration_s:
                 p, h = s.pitch.window(start_s, seg.end_s), s.plunge.window(start_s, seg.end_s)
             else:
@@ -637,21 +683,27 @@ def experiment_from_session(session: Any, *, controlled: bool | None = None, bra
             seg.speed_mps, p.t - start_s, p["alpha"], h.t - start_s, h["h"],
             start_state=None if controlled else start, controlled=bool(controlled),
             branch=branch if controlled else None, direction=seg.direction,
-            label=f"{Path(src).name or 'session'} {start_s:.1f}-{seg.end_s:.1f} s"))
+            label=f"{Path(src).name or 'session'} {start_s:.1f}-{seg.end_s:.1f} s",
+            lead_in=None if controlled else _lead_in(s, start_s)))
     if not segs:
         raise DataError(f"session {src or '(arrays)'}: no constant-speed segment of at least "
                         f"{min_duration_s} s with pitch or plunge samples.")
-    segs = _about_rest(segs, src or "session")
+    segs = _about_rest(segs, src or "session", None if controlled else _quiet_rest(s.plunge["h"], s.plunge.t))
     return MeasuredExperiment(segments=tuple(segs), name=name or (Path(src).name or "session"), source=src)
 
 
-def last_excitation(t: np.ndarray, x: np.ndarray, after_s: float, rise: float = 3.0) -> float:
+def last_excitation(t: np.ndarray, x: np.ndarray, after_s: float, rise: float = 3.0,
+                    rate: np.ndarray | None = None, jumps_after_s: float | None = None,
+                    latest_s: float = math.inf) -> float:
     """Start (s) of the free response after the last pluck or hit later than ``after_s``:
     the peak right after the last half-period bin whose peak |x - median| exceeds ``rise``
     times the largest of the 4 bins before it (a release jumps there at once, a hammer hit
     within a quarter period; half periods of the record's dominant frequency), or the sample
     after the last step 10 times the 99.5th percentile of the steps (a release while the rig
-    oscillates); ``t[0]`` when there is neither."""
+    oscillates), or the first sample after the last discontinuity (:func:`discontinuities`:
+    a jump of x or of its slope, or of ``rate`` (the measured x', when given), later than
+    ``jumps_after_s`` (default ``after_s``) and not after ``latest_s``: a pluck or hit during
+    an LCO that neither raises the envelope 3x nor steps far); ``t[0]`` when there is none."""
     if t.size < 64:
         return float(t[0]) if t.size else math.nan
     y = np.abs(x - np.median(x))
@@ -674,7 +726,98 @@ def last_excitation(t: np.ndarray, x: np.ndarray, after_s: float, rise: float = 
     jumps = np.flatnonzero((step > 10.0 * float(np.percentile(step, 99.5))) & (t[1:] > after_s))
     if jumps.size and t[jumps[-1] + 1] > start:
         start = float(t[jumps[-1] + 1])
+    found = discontinuities(t, x, f, rate)
+    found = found[(found > (after_s if jumps_after_s is None else jumps_after_s)) & (found <= latest_s)]
+    if found.size:
+        # the same event seen by the envelope rule up to ~3/4 period later (at the peak
+        # after a hit): start at the jump, where the state is known best (lag states of the
+        # motion before, the rates just after)
+        same = found[(found <= start) & (found >= start - 0.75 / f)]
+        if found[-1] > start:
+            start = float(found[-1])
+        elif same.size:
+            start = float(same[0])
     return start
+
+
+#: A discontinuity stands this many robust standard deviations above the record's own
+#: scatter of the statistic (tuning seeds 0-2 of bench_discrepancy_independent: plucks and
+#: hits score 8-370, smooth motion and noise at most 5.5).
+JUMP_SCORE = 8.0
+
+
+def _jump_statistic(x: np.ndarray, w: int, period: int) -> tuple[np.ndarray, np.ndarray]:
+    """Level and slope jumps at each sample i (the first after a jump): a quadratic fitted to
+    the ``w`` samples before i extrapolated to i, against one fitted to the ``w`` samples from
+    i; each over its local robust scale (1.4826 x the largest median |jump| of the 5 blocks
+    of ``period`` samples around i), so a smooth motion (whose third derivative leaves a
+    bias growing with the amplitude: a growing LCO) and coloured noise set their own scale
+    and a jump (2w samples wide) does not set its own."""
+    n = x.size
+    out = []
+    kernels = []
+    for tau in (np.arange(-w, 0, dtype=float), np.arange(0, w, dtype=float)):
+        A = np.stack([np.ones_like(tau), tau, tau * tau], axis=1)
+        kernels.append(np.linalg.pinv(A))
+    X = np.lib.stride_tricks.sliding_window_view(x, w)
+    for row in (0, 1):
+        left, right = X @ kernels[0][row], X @ kernels[1][row]
+        J = np.zeros(n)
+        J[w:n - w + 1] = right[w:] - left[:n - 2 * w + 1]
+        a = np.abs(J)
+        nb = max(1, n // period)
+        med = np.array([np.median(a[k * period:(k + 1) * period if k < nb - 1 else n]) for k in range(nb)])
+        pad = np.concatenate([[med[0]] * 2, med, [med[-1]] * 2])
+        local = np.max(np.lib.stride_tricks.sliding_window_view(pad, 5), axis=1)
+        scale = 1.4826 * np.repeat(local, [period] * (nb - 1) + [n - period * (nb - 1)])
+        out.append(a / np.maximum(scale, 1e-300))
+    return out[0], out[1]
+
+
+def discontinuities(t: np.ndarray, x: np.ndarray, f_hz: float, rate: np.ndarray | None = None) -> np.ndarray:
+    """Times (s, sorted) of the first samples after jumps of x, of its slope, or of ``rate``
+    (x' as measured, when it moves): a release resets x and x', a hammer hit steps x'.
+    The fits span a twentieth of the period of ``f_hz`` (at least 8 samples), where the
+    motion is a quadratic to well below the noise; a jump is a local maximum of the largest
+    score above JUMP_SCORE."""
+    fs = 1.0 / float(np.median(np.diff(t)))
+    period = max(1, int(round(fs / f_hz)))
+    w = max(8, int(round(period / 20.0)))
+    if x.size < 6 * w or x.size < 2 * period:
+        return np.zeros(0)
+    score = np.maximum(*_jump_statistic(x, w, period))
+    by_rate = np.zeros(x.size, dtype=bool)
+    if rate is not None and rate.size == x.size and np.ptp(rate) > 0:
+        rs = _jump_statistic(rate, w, period)[0]
+        by_rate = rs > score
+        score = np.maximum(score, rs)
+    peaks = []
+    for i in np.flatnonzero(score > JUMP_SCORE):
+        if peaks and i - peaks[-1] <= 2 * w:
+            if score[i] > score[peaks[-1]]:
+                peaks[-1] = i
+            continue
+        peaks.append(i)
+    # the score peaks within a few samples of the jump (a fit with the first sample after it
+    # at its end extrapolates wildly): the jump is where the two one-sided quadratics fit best,
+    # in the signal that shows it (a hit steps the rate; x only bends)
+    return np.array([t[_change_point(rate if by_rate[i] else x, i, w)] for i in peaks])
+
+
+def _change_point(x: np.ndarray, i: int, w: int) -> int:
+    """The sample c less than w from i that minimises the residuals of quadratics fitted to
+    the w samples before c and the w samples from c (at c = i +- w neither window would
+    straddle the jump either: they are not candidates)."""
+    tau = np.arange(w, dtype=float)
+    A = np.stack([np.ones_like(tau), tau, tau * tau], axis=1)
+    proj = np.eye(w) - A @ np.linalg.pinv(A)  # residual maker of a quadratic fit
+
+    def sse(c: int) -> float:
+        a, b = x[c - w:c], x[c:c + w]
+        return float(np.sum((proj @ a) ** 2) + np.sum((proj @ b) ** 2))
+
+    cands = [c for c in range(i - w + 1, i + w) if c - w >= 0 and c + w <= x.size]
+    return min(cands, key=sse) if cands else i
 
 
 def _late_rest(x: np.ndarray) -> float | None:
@@ -689,7 +832,67 @@ def _late_rest(x: np.ndarray) -> float | None:
     return rest if spread_late < 0.5 * spread_early else None
 
 
-def _about_rest(segs: list[MeasuredSegment], src: str) -> list[MeasuredSegment]:
+#: Measured motion kept before a free segment's start (s): the aerodynamic lag states it
+#: drives forget their own start within it (slowest pole c2 U / b: 1.8-15 1/s on the rigs).
+LEAD_IN_S = 3.0
+
+
+def _lead_in(s: Any, start_s: float, rate_hz: float = 500.0) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(t s < 0, h m, alpha rad) of the motion before ``start_s`` on a uniform grid of
+    ``rate_hz`` (the plunge and pitch records interpolated), or None without 0.2 s of both."""
+    p = s.pitch.window(start_s - LEAD_IN_S, start_s)
+    h = s.plunge.window(start_s - LEAD_IN_S, start_s)
+    if len(p) < 16 or len(h) < 16:
+        return None
+    t0 = max(float(p.t[0]), float(h.t[0]))
+    t1 = min(float(p.t[-1]), float(h.t[-1]))
+    if t1 - t0 < 0.2:
+        return None
+    grid = np.arange(t1, t0, -1.0 / rate_hz)[::-1]
+    return grid - start_s, np.interp(grid, h.t, h["h"]), np.interp(grid, p.t, p["alpha"])
+
+
+def _merged_dwells(dwells: list) -> list:
+    """Consecutive constant-speed runs that touch (one ends where the next starts) at speeds
+    within the split's own tolerance (0.05 m/s + 0.5 %) as one dwell: a noisy airspeed
+    sample can cut a dwell in two (independent bench seed 2), and the second part would be
+    replayed from a state in mid-oscillation with no pluck to start from."""
+    out: list = []
+    for d in dwells:
+        if out:
+            p = out[-1]
+            if abs(d.start_s - p.end_s) < 1e-6 and abs(d.speed_mps - p.speed_mps) <= 0.05 + 0.005 * p.speed_mps:
+                w0, w1 = p.end_s - p.start_s, d.end_s - d.start_s
+                out[-1] = replace(p, end_s=d.end_s, speed_mps=(w0 * p.speed_mps + w1 * d.speed_mps) / (w0 + w1))
+                continue
+        out.append(d)
+    return out
+
+
+def _quiet_rest(h: np.ndarray, t: np.ndarray, block_s: float = 0.5) -> float | None:
+    """The plunge reading at rest from the quiet stretches of the whole session (m), or None.
+
+    Blocks of ``block_s`` whose standard deviation is within 2x the quietest block's are at
+    rest (sensor noise only), if the session moves at least 20x more somewhere: e.g. the rig
+    at rest before its first pluck. Their median is the transducer's zero at every speed
+    (the model's equilibrium is h = 0). An LCO session never settles, and the median of its
+    records is off by the LCO's own mean plunge (bristol_model1 with its quadratic spring:
+    1.3 mm), which started every replay off by as much (independent bench seed 0)."""
+    if t.size < 64:
+        return None
+    fs = 1.0 / float(np.median(np.diff(t)))
+    n = int(block_s * fs)
+    if n < 16 or t.size < 4 * n:
+        return None
+    blocks = h[: (h.size // n) * n].reshape(-1, n)
+    sd = blocks.std(axis=1)
+    quiet = sd <= 2.0 * sd.min()
+    if not sd.max() > 20.0 * sd.min():
+        return None
+    return float(np.median(blocks[quiet]))
+
+
+def _about_rest(segs: list[MeasuredSegment], src: str, quiet_rest: float | None = None) -> list[MeasuredSegment]:
     """Free segments with the plunge transducer's zero offset removed (the model's
     equilibrium is h = 0 at every speed: a symmetric section, no static load). The offset is
     the median rest value of the segments that settle; without one, the median of every free
@@ -704,16 +907,20 @@ def _about_rest(segs: list[MeasuredSegment], src: str) -> list[MeasuredSegment]:
     if not free:
         return segs
     rests = [r for g in free if (r := _late_rest(g.h)) is not None]
-    offset = float(np.median(rests)) if rests else float(np.median(np.concatenate([g.h for g in free])))
+    if quiet_rest is not None:
+        offset, how = quiet_rest, "the session's quiet stretches at rest"
+    elif rests:
+        offset, how = float(np.median(rests)), "rest of the settled records"
+    else:
+        offset, how = float(np.median(np.concatenate([g.h for g in free]))), "median: no record settles"
     motion = max(float(np.std(g.h)) for g in free)
     if not abs(offset) > 0.02 * motion:  # nothing that matters (or no motion to compare with)
         return segs
-    warnings.warn(f"{src}: plunge offset {offset:.4g} m removed from the free records "
-                  f"({'rest of the settled records' if rests else 'median: no record settles'})",
-                  stacklevel=2)
+    warnings.warn(f"{src}: plunge offset {offset:.4g} m removed from the free records ({how})", stacklevel=2)
     return [g if g.controlled or not g.h.size else
             replace(g, h=g.h - offset, start_state=None if g.start_state is None else
-                    (g.start_state[0] - offset, *g.start_state[1:]))
+                    (g.start_state[0] - offset, *g.start_state[1:]),
+                    lead_in=None if g.lead_in is None else (g.lead_in[0], g.lead_in[1] - offset, g.lead_in[2]))
             for g in segs]
 
 

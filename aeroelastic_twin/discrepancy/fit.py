@@ -144,23 +144,31 @@ def screen(problem: Problem, item: tuple[Candidate, np.ndarray, np.ndarray]) -> 
         chis = [obj.chi2(g) for g in grid]
         k = int(np.argmin(chis))
         return Screened(cand, max(chi0 - chis[k], 0.0), grid[k], obj.cache)
-    lin = _linear_optimum(obj, cand, start, r0)
-    if lin is None:
-        return Screened(cand, 0.0, start, obj.cache)
-    theta, J = lin
-    # The score is the predicted chi^2 drop at the clipped linear optimum (no extra replay).
-    r = r0 + J * float(theta[0] - start[0])
-    return Screened(cand, max(chi0 - float(r @ r), 0.0), theta, obj.cache)
+    best = Screened(cand, 0.0, start, obj.cache)
+    # A missing effect is probed at its fit scale and at a tenth of it: a saturating effect
+    # (dry friction: a moment of 0.1 of the scale already halves a growing LCO's amplitude,
+    # bench_discrepancy_independent seed 0) is linear only near zero, and the secant from the
+    # scale predicted no drop, so the right effect was screened out.
+    for step in (_probe_step(cand), 0.1) if cand.family[0] == "effect" else (_probe_step(cand),):
+        lin = _linear_optimum(obj, cand, start, r0, step)
+        if lin is None:
+            continue
+        theta, J = lin
+        # The score is the predicted chi^2 drop at the clipped linear optimum (no extra replay).
+        r = r0 + J * float(theta[0] - start[0])
+        if chi0 - float(r @ r) > best.score:
+            best = Screened(cand, chi0 - float(r @ r), theta, obj.cache)
+    return best
 
 
 def _probe_step(cand: Candidate) -> float:
     return 0.3 if cand.family[0] == "present" else 1.0
 
 
-def _linear_optimum(obj: Objective, cand: Candidate, start: np.ndarray, r0: np.ndarray
+def _linear_optimum(obj: Objective, cand: Candidate, start: np.ndarray, r0: np.ndarray, step: float
                     ) -> tuple[np.ndarray, np.ndarray] | None:
-    """(clipped optimum, Jacobian) of the residuals linearised by one probe (None: no effect)."""
-    step = _probe_step(cand)
+    """(clipped optimum, Jacobian) of the residuals linearised by one probe of ``step``
+    (scaled units; None: no effect)."""
     r1 = obj(start + step)
     if np.max(np.abs(r1)) >= PENALTY_Z:  # too strong: probe gentler
         step *= 0.2

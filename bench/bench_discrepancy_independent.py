@@ -1,0 +1,214 @@
+"""Confusion table of `diagnose` on sessions of the independent simulator (bench_independent).
+
+The discrepancy workflow was tuned on sessions of the project's own simulator
+(test/discrepancy_data.py). This bench diagnoses sessions of bench_independent's second
+implementation of MODEL.md (its own integrator, sample clocks, coloured noise, plunge
+offset, encoder quantisation) against the prior model of the rig, with
+
+* ``exact``: nothing hidden (the model is right: the answer must be ``none``);
+* a changed coefficient of an effect the model has: ``cubic x1.5`` (k_a2), ``quad x1.3``
+  (k_a1): the answer must name that effect;
+* an effect the model lacks: ``freeplay`` (pitch free-play, half-width ``FREEPLAY_FRACTION``
+  of the rig's pluck-response pitch amplitude) and ``friction`` (pitch Coulomb friction);
+  the answer must name it.
+
+Kinds: ``lco`` (3 dwells at 1.03-1.09 U_f, plucked 1 s into each dwell, while the rig
+oscillates from the second dwell on) and ``below`` (3 dwells at 0.6-0.9 U_f, plucked
+decays). Every dwell is plucked (the seed's release or hammer hit, 3-5 mm); no random
+forcing (the replay cannot know an unmeasured input). The seed draws everything else
+(noise, clocks, encoder, offset; bench_independent.draw_spec). The hidden effects are
+added to bench_independent's equations here (``HiddenRig``), not taken from the project's
+effect code.
+
+Seeds 0-2 are the tuning seeds (looked at while fixing: 0-1 in the campaign, 2 for the
+discontinuity detector); report seeds start at 100 (docs/discrepancy.md has both tables).
+
+    .venv/bin/python bench/bench_discrepancy_independent.py [--seeds 100 101] [--rigs abdelkefi2013.yaml]
+        [--kinds lco below] [--truths exact cubic ...] [--json F]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import warnings
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bench_independent as bi  # noqa: E402
+
+from aeroelastic_twin.discrepancy.diagnose import diagnose  # noqa: E402
+from aeroelastic_twin.discrepancy.evaluation import DiagnoseSettings  # noqa: E402
+from aeroelastic_twin.discrepancy.features import experiment_from_session  # noqa: E402
+
+#: truth label -> (what is changed in the independent equations, the name expected)
+TRUTHS = {
+    "exact": ({}, "none"),
+    "cubic": ({"k_a2_factor": 1.5}, "pitch_cubic_stiffness"),
+    "quad": ({"k_a1_factor": 1.3}, "pitch_quadratic_stiffness"),
+    "freeplay": ({"freeplay": True}, "pitch_freeplay"),
+    "friction": ({"friction": True}, "pitch_coulomb_friction"),
+}
+#: free-play half-width as a fraction of a typical pitch amplitude of the rig's plucks
+#: (abdelkefi2013 ~0.02 rad, bristol_model1 ~0.01 rad), and the friction moment as a fraction of k_a0 times it.
+FREEPLAY_FRACTION = 0.2
+FRICTION_FRACTION = 0.01
+PITCH_SCALE_RAD = {"abdelkefi2013.yaml": 0.02, "bristol_model1.yaml": 0.01}
+#: smoothing of sign(alpha') in the friction moment (rad/s), far below the pitch rates
+FRICTION_SMOOTHING = 0.01
+
+
+class HiddenRig(bi.IndependentRig):
+    """bench_independent's equations plus the hidden changes of ``HiddenRig.change``:
+    factors on k_a1, k_a2; pitch free-play (no spring moment inside +-delta: the linear
+    spring acts on alpha -+ delta outside); pitch Coulomb friction M_f tanh(alpha'/eps)."""
+
+    change: dict = {}
+
+    def __init__(self, p: dict, aero: str = "unsteady"):
+        p = dict(p)
+        p["k_a1"] *= self.change.get("k_a1_factor", 1.0)
+        p["k_a2"] *= self.change.get("k_a2_factor", 1.0)
+        super().__init__(p, aero)
+        self.delta = float(self.change.get("delta", 0.0))
+        self.M_f = float(self.change.get("M_f", 0.0))
+
+    def _moment(self, Z: np.ndarray) -> np.ndarray:
+        a, ad = Z[1], Z[self.n + 1]
+        m = self.p["k_a1"] * a**2 + self.p["k_a2"] * a**3
+        if self.delta > 0:
+            m = m - self.p["k_a0"] * np.clip(a, -self.delta, self.delta)
+        if self.M_f > 0:
+            m = m + self.M_f * np.tanh(ad / FRICTION_SMOOTHING)
+        return m
+
+    def rhs(self, Z, U, force):
+        dZ = self.matrix(U) @ Z
+        dZ[self.n:] += np.multiply.outer(self.spring_column, self._moment(Z)) + np.multiply.outer(
+            self.force_column, force)
+        return dZ
+
+    def rhs_many(self, Z, U, force):
+        dZ = sum(U**k * (A @ Z) for k, A in enumerate(self.A))
+        dZ[self.n:] += np.multiply.outer(self.spring_column, self._moment(Z)) + np.multiply.outer(
+            self.force_column, force)
+        return dZ
+
+
+def case_spec(seed: int, rig: str, kind: str, dwell_s: float = 20.0) -> dict:
+    """The seed's session with a plucked 3-dwell schedule of ``kind`` on ``rig`` (dwells of
+    ``dwell_s``)."""
+    spec = bi.draw_spec(seed)
+    rng = np.random.default_rng(55_000 + seed)
+    if kind == "lco":
+        fr = [1.03, 1.06, 1.09]
+        delay = [1.0] * 3
+    else:
+        fr = sorted(float(f) for f in rng.uniform([0.55, 0.7, 0.82], [0.65, 0.8, 0.92]))
+        delay = [float(d) for d in rng.uniform(0.5, 3.0, 3)]
+    spec.update(rig=rig, kind=kind, fractions=fr, dwells_s=[float(dwell_s)] * 3, ramps_s=[2.0] * 3,
+                excitation="plucks", pluck_on=[True] * 3, pluck_m=[float(x) for x in rng.uniform(0.003, 0.005, 3)],
+                pluck_delay_s=delay, glitches=0, forcing_m=0.0,
+                factors={"c_a": 1.0, "c_h": 1.0, "k_a0": 1.0, "k_h": 1.0})
+    return spec
+
+
+def simulate_case(seed: int, rig: str, kind: str, truth: str, dwell_s: float = 20.0):
+    """(bench_independent.simulate's result, prior RigParameters, the hidden change) of one
+    case: the independent equations with the hidden change."""
+    spec = case_spec(seed, rig, kind, dwell_s)
+    change = dict(TRUTHS[truth][0])
+    prior, _ = bi.hidden_truth(spec)
+    scale = PITCH_SCALE_RAD[rig]
+    if change.pop("freeplay", False):
+        change["delta"] = FREEPLAY_FRACTION * scale
+    if change.pop("friction", False):
+        change["M_f"] = FRICTION_FRACTION * prior.k_a0 * scale
+    HiddenRig.change = change
+    orig = bi.IndependentRig
+    bi.IndependentRig = HiddenRig
+    try:
+        sim = bi.simulate(spec)
+    finally:
+        bi.IndependentRig = orig
+        HiddenRig.change = {}
+    return sim, prior, change
+
+
+def outcome_class(named: str, expected: str) -> str:
+    """'none', 'unexplained', 'right' (the expected effect alone or in a pair) or 'other'."""
+    if named in ("none", "unexplained"):
+        return named
+    return "right" if expected in named.split("+") else "other"
+
+
+def run_case(seed: int, rig: str, kind: str, truth: str, jobs: int = 1) -> dict:
+    t0 = time.perf_counter()
+    sim, prior, change = simulate_case(seed, rig, kind, truth)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the plunge-offset notice
+        exp = experiment_from_session(sim["session"])
+        d = diagnose(prior, exp, DiagnoseSettings(n_jobs=jobs))
+    expected = TRUTHS[truth][1]
+    got = outcome_class(d.missing_effect, expected)
+    ok = got == "none" if expected == "none" else got == "right"
+    params = {f"{e}.{k}": round(v, 6) for e, ps in d.parameters.items() for k, v in ps.items()}
+    return {"seed": seed, "rig": rig.split(".")[0], "kind": kind, "truth": truth, "hidden": change,
+            "named": d.missing_effect, "class": got, "ok": bool(ok), "gap_train": d.gap_train_before,
+            "gap_before": d.gap_before, "gap_after": d.gap_after, "parameters": params,
+            "reason": d.reason.splitlines()[0][:160], "segments": len(exp.segments),
+            "wall_s": time.perf_counter() - t0}
+
+
+def confusion(rows: list[dict]) -> str:
+    cols = ("none", "right", "other", "unexplained")
+    lines = [f"{'truth':10s} {'expected':26s} " + " ".join(f"{c:>11s}" for c in cols) + f" {'correct':>8s}"]
+    for truth in TRUTHS:
+        sel = [r for r in rows if r["truth"] == truth]
+        if not sel:
+            continue
+        counts = [sum(r["class"] == c for r in sel) for c in cols]
+        lines.append(f"{truth:10s} {TRUTHS[truth][1]:26s} " + " ".join(f"{n:11d}" for n in counts)
+                     + f" {sum(r['ok'] for r in sel):4d}/{len(sel)}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101], help="report seeds from 100; 0-2 tuning")
+    ap.add_argument("--rigs", nargs="+", default=list(bi.RIGS))
+    ap.add_argument("--kinds", nargs="+", default=["lco", "below"], choices=["lco", "below"])
+    ap.add_argument("--truths", nargs="+", default=list(TRUTHS), choices=list(TRUTHS))
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes of each diagnosis")
+    ap.add_argument("--json", help="write the rows here")
+    args = ap.parse_args(argv)
+    rows = []
+    t0 = time.perf_counter()
+    for seed in args.seeds:
+        for rig in args.rigs:
+            for kind in args.kinds:
+                for truth in args.truths:
+                    r = run_case(seed, rig, kind, truth, args.jobs)
+                    rows.append(r)
+                    print(f"seed {seed:4d} {r['rig']:14s} {kind:5s} {truth:9s} -> {r['named']:48s} "
+                          f"{'ok ' if r['ok'] else 'BAD'} gap train {r['gap_train']:6.2f} score "
+                          f"{r['gap_before']:6.2f} -> {r['gap_after']:6.2f} {r['parameters']} "
+                          f"({r['wall_s']:.0f} s) | {r['reason'][:110]}", flush=True)
+    print(f"\n{len(rows)} diagnoses in {time.perf_counter() - t0:.0f} s; seeds {args.seeds}")
+    print(confusion(rows))
+    for kind in args.kinds:
+        sel = [r for r in rows if r["kind"] == kind]
+        if sel:
+            print(f"\nkind {kind}:\n{confusion(sel)}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1, default=lambda x: None if isinstance(x, float) and math.isnan(x) else x)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
