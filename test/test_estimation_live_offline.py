@@ -84,6 +84,22 @@ def test_each_closed_dwell_is_the_offline_segment(session_both_ways):
         assert closed <= nxt.segment.start_s + 6.0 + 0.5 + 1.0  # + the 1 s update period
 
 
+def _split_in_blocks(seg, t, U, end_s: float, rng, largest: int):
+    """Feed ``seg`` the airspeed in random blocks of 1..largest samples, checking that a
+    dwell once final never changes; (final dwells by index, the dwells to ``end_s`` (s)
+    after close())."""
+    k, seen = 0, {}
+    while k < t.size:
+        n = int(rng.integers(1, largest))
+        seg.add(t[k:k + n], U[k:k + n])
+        k += n
+        for d, final in seg.dwells(float(t[min(k, t.size) - 1])):
+            if final:
+                assert seen.setdefault(d.index, d) == d  # final means final
+    seg.close()
+    return seen, [d for d, _ in seg.dwells(end_s)]
+
+
 def test_speed_split_is_the_same_in_any_blocks():
     """The streaming split fed in random blocks gives the dwells of the whole record, and a
     dwell it calls final never changes afterwards. Airspeed at 20 Hz with 0.012 m/s noise (a
@@ -97,17 +113,9 @@ def test_speed_split_is_the_same_in_any_blocks():
     s = DwellAnalysisSettings()
     whole = split_dwells(t, U, 160.0, s)
     assert [round(d.speed_mps, 1) for d in whole] == [8.0, 9.0, 10.0]  # 9 and 9.03 joined
-    seg, k, seen = SpeedSegmenter(s), 0, {}
-    while k < t.size:
-        n = int(rng.integers(1, 40))
-        seg.add(t[k:k + n], U[k:k + n])
-        k += n
-        for d, final in seg.dwells(float(t[min(k, t.size) - 1])):
-            if final:
-                assert seen.setdefault(d.index, d) == d  # final means final
+    seen, closed = _split_in_blocks(SpeedSegmenter(s), t, U, 160.0, rng, 40)
     assert set(seen) == {0, 1}  # the last dwell is final only once the record ends
-    seg.close()
-    assert [d for d, _ in seg.dwells(160.0)] == whole
+    assert closed == whole
 
 
 def test_a_slow_sweep_is_cut_into_windows_the_same_in_any_blocks():
@@ -134,17 +142,9 @@ def test_a_slow_sweep_is_cut_into_windows_the_same_in_any_blocks():
         assert 40.0 <= d.start_s and d.end_s <= 130.0
         middle = np.interp(0.5 * (d.start_s + d.end_s), *corners)
         assert d.speed_mps == pytest.approx(middle, abs=0.02)
-    seg, k, seen = SpeedSegmenter(s), 0, {}
-    while k < t.size:
-        n = int(rng.integers(1, 60))
-        seg.add(t[k:k + n], U[k:k + n])
-        k += n
-        for d, final in seg.dwells(float(t[min(k, t.size) - 1])):
-            if final:
-                assert seen.setdefault(d.index, d) == d  # final means final
+    seen, closed = _split_in_blocks(SpeedSegmenter(s), t, U, 200.0, rng, 60)
     assert set(seen) == set(range(5))
-    seg.close()
-    assert [d for d, _ in seg.dwells(200.0)] == whole
+    assert closed == whole
 
     fast = np.interp(t, [0, 40, 60, 200], [8.0, 8.0, 12.0, 12.0]) + 0.012 * rng.standard_normal(t.size)
     assert not any(d.sweep for d in split_dwells(t, fast, 200.0, s))
