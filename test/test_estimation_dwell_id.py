@@ -8,8 +8,11 @@ system driven by white gusts (exact discretisation, scipy.linalg.expm), the stat
 turbulence response, plus white sensor noise. Plucks: the free response from a release
 (h = 3 mm, h' = 0) or a hammer hit (h' = 0.05 m/s), integrated by scipy solve_ivp
 (DOP853, rtol 1e-10) and added at their instant (the system is linear: superposition).
+One test flies 0.9 U_f (12.92 m/s), where the pole is -0.117 + 16.97i 1/s.
 """
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 import pytest
@@ -23,7 +26,10 @@ from aeroelastic_twin.estimation.dwell_id import (
     fit_decay_events,
     identify_dwell,
     identify_ssi,
+    paired_poles,
 )
+from aeroelastic_twin.estimation.modal_id import ModalEstimate, combine_estimates
+from aeroelastic_twin.physics.flutter import flutter_speed
 from aeroelastic_twin.physics.model import ALPHA, H_DOT, AeroelasticModel, H
 from aeroelastic_twin.physics.parameters import load_parameters
 
@@ -178,3 +184,55 @@ def test_stationary_response_with_spikes_and_stuck_bursts_has_no_event(model):
         y[k, 0] += 20 * y[:, 0].std()
     period = int(RATE / 2.57)
     assert detect_decay_events(y, RATE, period, SETTINGS, n_cap=int(19 * RATE)) == []
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_near_flutter_free_decay_std_covers_the_linear_decay_rate(model, seed, monkeypatch):
+    """A 3 mm release 2 s into a 40 s record at 0.9 U_f (physics.flutter), in its own
+    gust-driven background, fitted with analyse's settings (no linearity test) but the
+    linear value (decay_zero_amplitude False, not the default: docs/estimation.md): the
+    flutter mode's decay rate lies within 2 of its stds of the model's eigenvalue.
+
+    The decay shows ~3.5 e-foldings in its 30 s cap. The old code reported the decay rate
+    extrapolated to zero amplitude through the two halves with the linear fit's std:
+    z = -2.5, -2.9, -0.5 on seeds 1-3 (the linear fit: -0.6, -1.7, +0.1). Seeds 0 and 4-7
+    give no finite std (identify_free_decay_checked: a half's two-pole fit is singular)
+    and are not used."""
+    speed = 0.9 * flutter_speed(model).flutter_speed_mps
+    monkeypatch.setattr(sys.modules[__name__], "U", speed)
+    lam = _poles(model)[0]
+    y = _background(model, int(40 * RATE), np.random.default_rng(seed))
+    y[int(2 * RATE):] += _free_response(model, _release(model, 3e-3), y.shape[0] - int(2 * RATE))
+    s = DwellIdSettings(decay_zero_amplitude=False)
+    ssi = identify_ssi(_ssi_input(y, s), s, _reference(model))[0]
+    _events, fits, why = fit_decay_events(y, s, ssi, _reference(model))
+    assert fits and fits[0] is not None, why
+    beta, std, _ = _flutter_mode(fits[0], lam)
+    assert np.isfinite(std) and std < 0.3 * -lam.real
+    assert abs(beta + lam.real) < 2 * std, (beta, -lam.real, std)
+
+
+def _estimate(lam: np.ndarray, decay_std: np.ndarray, method: str) -> ModalEstimate:
+    lam = np.asarray(lam, dtype=complex)
+    decay_std = np.asarray(decay_std, dtype=float)
+    return ModalEstimate(eigenvalues=lam, frequencies_hz=lam.imag / (2 * np.pi), damping_ratios=-lam.real / np.abs(lam),
+                         frequency_std_hz=np.full(lam.size, 0.01), damping_std=decay_std / np.abs(lam),
+                         decay_rate_std=decay_std, mode_shapes=np.ones((2, lam.size), complex),
+                         stability=np.ones(lam.size), sample_rate_hz=200.0, duration_s=36.0, method=method)
+
+
+def test_close_modes_one_decay_pole_per_mode():
+    """bench_campaign seed 1019 (bristol_model1, 0.77 U_f, 2.4 and 2.7 Hz modes): SSI gave
+    -0.463 +/- 0.121 and -3.656 +/- 0.858 1/s, the pluck's fit -0.143 +/- 0.102 and a second
+    pole -0.175 +/- 0.041 (not the pitch-like mode: the hidden rig's poles are
+    -0.417 + 15.084i and -2.774 + 17.113i, bench_campaign.hidden_rig). Both decay poles are
+    nearer the flutter mode; combined twice, it read 0.197 +/- 0.036 1/s (z -6). Paired one
+    to one, the flutter mode combines SSI with the first decay pole alone (inverse-variance
+    std 0.078 1/s) and lies within 2 stds of the truth; the pitch-like mode stays SSI's."""
+    ssi = _estimate([-0.463 + 15.120j, -3.656 + 16.850j], [0.121, 0.858], "ssi-cov")
+    decay = _estimate([-0.143 + 14.881j, -0.175 + 16.047j], [0.102, 0.041], "free-decay")
+    both = combine_estimates(ssi, paired_poles(decay, ssi))
+    std = both.decay_rate_std
+    assert std[0] == pytest.approx(1 / np.hypot(1 / 0.121, 1 / 0.102), rel=1e-9)
+    assert abs(both.decay_rates[0] - 0.417) < 2 * std[0]
+    assert both.eigenvalues[1] == ssi.eigenvalues[1] and std[1] == 0.858

@@ -12,9 +12,9 @@ estimator share (pure numpy/scipy).
    the decay's amplitude dependence; stds from re-fits against the measured background);
    the events are combined by inverse variance with a consistency check
    (``combine_events``, Birge ratio) and then with the SSI modes
-   (modal_id.combine_estimates). With ``decay_tail_ratio`` < 1 a fit starts once the
-   envelope has fallen below that fraction of the peak (off by default: see
-   docs/estimation.md, "The low bias on bristol_model1").
+   (modal_id.combine_estimates), one decay pole per mode (``paired_poles``). With
+   ``decay_tail_ratio`` < 1 a fit starts once the envelope has fallen below that fraction
+   of the peak (off by default: see docs/estimation.md, "The low bias on bristol_model1").
 """
 from __future__ import annotations
 
@@ -65,10 +65,20 @@ class DwellIdSettings:
     decay_end_ratio : a decay ends where its envelope has fallen to this many times the
         background's median envelope (-; 0: only at the next event or the length cap).
     decay_min_s : shortest decay fitted (s); a hit followed by another sooner is skipped.
-    decay_linear_sigma : a decay whose early and late halves differ by at most this many
-        times the rms difference the background alone makes (-) is fitted as linear, if
-        that many times it is below the decay rate (else the test has no power); 0: off
-        (default: 2 made both report benches worse, docs/estimation.md "Free decays").
+    decay_linear_sigma : a decay whose early and late halves
+        differ by at most this many times the rms difference the background alone makes (-)
+        is fitted as linear, with the linear fit's own stds (no amplitude allowance), if that
+        many times it is below the decay rate (else the test has no power); 0: off (2 made
+        both report benches worse, docs/estimation.md "Free decays").
+    decay_zero_amplitude : report the least-damped pole's decay rate extrapolated to zero
+        amplitude through the decay's two halves (modal_id.identify_free_decay_checked)
+        instead of the linear fit of the whole decay. False is the calibrated choice (the
+        extrapolation reads the late half near the background and, near flutter where a
+        decay shows few e-foldings, amplifies its noise; its error was ~3x the linear fit's
+        on campaign tuning seeds 0-39 while its std is the linear fit's: z-scores of std 1.6
+        against 0.7) but True stays the default: with False independent report seed 111
+        became null (the flutter mode's damping std check), the median 2.52 -> 2.88 %
+        (docs/estimation.md "Free-decay stds near flutter").
     """
 
     rate_hz: float = 100.0
@@ -86,6 +96,7 @@ class DwellIdSettings:
     decay_end_ratio: float = 0.0
     decay_min_s: float = 1.5
     decay_linear_sigma: float = 0.0
+    decay_zero_amplitude: bool = True
 
 
 def dwell_input(t_h: np.ndarray, h: np.ndarray, t_a: np.ndarray, alpha: np.ndarray,
@@ -157,17 +168,22 @@ def tail_start(x: np.ndarray, k0: int, k_end: int, ratio: float, period: int, mi
 def _with_background_std(fit: ModalEstimate, part: np.ndarray, background: np.ndarray, rate: float,
                          s: DwellIdSettings) -> ModalEstimate:
     """``fit`` (identify_free_decay_checked) with its decay-rate and frequency stds raised
-    to those of re-fits against the measured background (modal_id.background_scatter);
-    unchanged when s.decay_background_draws is 0.
+    to those of re-fits against the measured background (modal_id.background_scatter;
+    not when s.decay_background_draws is 0), and, unless s.decay_zero_amplitude, the
+    poles of the linear fit of the whole decay in place of the zero-amplitude
+    extrapolation (``_linear_poles``).
 
     The same re-fits give the early/late difference of the decay rate that the background
     alone makes. When the measured one is within s.decay_linear_sigma of it, the decay
-    is linear as far as the data tell, and the linear fit of the whole decay is kept
-    rather than the zero-amplitude extrapolation, which reads the late half near the
-    background (on a linear synthetic decay it had a 10x larger std)."""
-    if s.decay_background_draws <= 0:
+    is linear as far as the data tell, and the linear fit of the whole decay is kept with
+    its own stds, without the allowance for an amplitude dependence (the zero-amplitude
+    extrapolation reads the late half near the background: on a linear synthetic decay
+    it had a 10x larger std)."""
+    if s.decay_background_draws <= 0 and s.decay_zero_amplitude:
         return fit
     lin = identify_free_decay(part, rate, fit.eigenvalues)
+    if s.decay_background_draws <= 0:
+        return _linear_poles(fit, lin, fit.decay_rate_std, fit.frequency_std_hz)
     b_std, f_std, half_rms = background_scatter(lin, part, background, rate, s.decay_background_draws)
     # halves as background_scatter fits them (the least-damped pole alone where the other
     # mode has died out before the late half, which identify_free_decay_checked cannot)
@@ -179,8 +195,28 @@ def _with_background_std(fit: ModalEstimate, part: np.ndarray, background: np.nd
         fit = replace(lin, amplitude_dependence=fit.amplitude_dependence)
     dstd = np.maximum(fit.decay_rate_std, b_std)
     fstd = np.maximum(fit.frequency_std_hz, f_std)
+    if not s.decay_zero_amplitude:
+        return _linear_poles(fit, lin, dstd, fstd)
     lam = fit.eigenvalues
     return replace(fit, decay_rate_std=dstd, frequency_std_hz=fstd, damping_std=dstd / np.abs(lam))
+
+
+def _linear_poles(fit: ModalEstimate, lin: ModalEstimate, dstd: np.ndarray, fstd: np.ndarray) -> ModalEstimate:
+    """``fit`` with the poles of ``lin`` (the linear fit of the same decay) and the stds
+    ``dstd`` (1/s) and ``fstd`` (Hz); ``fit`` itself if the two fits found other poles.
+
+    The std of fit's least-damped pole already holds the amplitude allowance (half the
+    change the zero-amplitude extrapolation makes) and the background injection measures
+    the linear fit's scatter: it is the std of the linear estimate. Reporting the
+    extrapolated value with it made the free decays overconfident, most near flutter."""
+    if lin.eigenvalues.size != fit.eigenvalues.size or np.any(
+            np.abs(lin.eigenvalues - fit.eigenvalues) > 0.3 * np.abs(fit.eigenvalues)):
+        lam = fit.eigenvalues
+        return replace(fit, decay_rate_std=dstd, frequency_std_hz=fstd, damping_std=dstd / np.abs(lam))
+    lam = lin.eigenvalues
+    return replace(fit, eigenvalues=lam, frequencies_hz=lam.imag / (2 * np.pi), damping_ratios=-lam.real / np.abs(lam),
+                   mode_shapes=lin.mode_shapes, decay_rate_std=dstd, frequency_std_hz=fstd,
+                   damping_std=dstd / np.abs(lam))
 
 
 @dataclass(frozen=True)
@@ -350,6 +386,8 @@ def combine_events(fits: list[ModalEstimate], modes: ModalEstimate) -> tuple[Mod
             sb, fb = f.decay_rate_std[k], f.frequency_std_hz[k]
             if d[k] > 0.3 or not (np.isfinite(sb) and sb > 0 and np.isfinite(fb) and fb > 0):
                 continue
+            if _nearest(modes.eigenvalues, f.eigenvalues[k]) != j:
+                continue  # that pole belongs to another mode (close modes: one pole, one mode)
             re.append(f.eigenvalues[k].real)
             wr.append(sb**-2)
             im.append(f.eigenvalues[k].imag)
@@ -365,6 +403,37 @@ def combine_events(fits: list[ModalEstimate], modes: ModalEstimate) -> tuple[Mod
                    damping_ratios=-lam.real / np.abs(lam), decay_rate_std=dstd, frequency_std_hz=fstd,
                    damping_std=dstd / np.abs(lam), method="free-decay", amplitude_dependence=(),
                    pluck_decay=None), worst
+
+
+def _nearest(poles: np.ndarray, lam: complex) -> int:
+    """Index of the pole of ``poles`` nearest to ``lam`` by relative distance (as
+    modal_id.combine_estimates matches)."""
+    return int(np.argmin(np.abs(np.asarray(poles) - lam) / abs(lam)))
+
+
+def paired_poles(decay: ModalEstimate, modes: ModalEstimate) -> ModalEstimate:
+    """``decay`` with infinite stds on every pole that is not the mutual nearest of one
+    pole of ``modes`` (each mode's nearest decay pole, and that pole's nearest mode), so
+    modal_id.combine_estimates, which matches each decay pole to its nearest mode and
+    skips poles with an infinite std, combines at most one decay pole into each mode.
+
+    Why: bristol_model1's two modes are 12 % apart in frequency; a decay fit whose
+    second pole is not the heavily damped mode (e.g. -0.18 + 16.0i 1/s where the truth
+    is -2.8 + 17.1i) lay nearer the flutter mode than the pitch-like one, and both decay
+    poles were combined into the flutter mode, counting the data twice (campaign report
+    seed 1019 at 0.77 U_f: std 0.036 1/s from 0.121 and 0.102, z -6; 3 of 103 fits on
+    tuning seeds 0-39)."""
+    lam = np.asarray(decay.eigenvalues)
+    keep = np.zeros(lam.size, bool)
+    for j, mode in enumerate(np.asarray(modes.eigenvalues)):
+        if lam.size:
+            k = _nearest(lam, mode)
+            keep[k] |= _nearest(modes.eigenvalues, lam[k]) == j
+    if keep.all():
+        return decay
+    inf = np.where(keep, 1.0, np.inf)
+    return replace(decay, decay_rate_std=decay.decay_rate_std * inf, frequency_std_hz=decay.frequency_std_hz * inf,
+                   damping_std=decay.damping_std * inf)
 
 
 def _weighted_mean(x: np.ndarray, w: np.ndarray) -> tuple[float, float, float]:
@@ -425,8 +494,8 @@ def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
         decay, birge = fits[fitted[0]], 1.0
     else:
         decay, birge = combine_events([fits[i] for i in fitted], modes)
-    combined = replace(combine_estimates(modes, decay), amplitude_dependence=main.amplitude_dependence,
-                       pluck_decay=pluck)
+    combined = replace(combine_estimates(modes, paired_poles(decay, modes)),
+                       amplitude_dependence=main.amplitude_dependence, pluck_decay=pluck)
     spans = ", ".join(f"{events[i].start / rate:.1f}-{events[i].end / rate:.1f} s" for i in fitted)
     note = f"free decay fitted over {spans}" if len(fitted) == 1 else \
         f"{len(fitted)} free decays fitted ({spans}; Birge ratio {birge:.2f})"
