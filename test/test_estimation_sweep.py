@@ -5,8 +5,8 @@ Session: the project's simulator (``aeroelastic-twin simulate``) on abdelkefi201
 plunge plucks every 20 s, Dryden turbulence 0.03 m/s, seed 1. Reference: the config's
 linear flutter speed (physics.flutter, 10.90 m/s; docs/model.md). Before the sweep windows
 (estimation.dwell_analysis) the ramp held no run of min_segment_s and the answer was null
-("identified modes at 1 speed"). Seeds 1-9 of this schedule: -3.0 .. +4.2 %, the truth
-inside the band in 9 of 9 (docs/estimation.md "Slow sweeps"); seed 1 is the +4.2 %.
+("identified modes at 1 speed"). Seeds 1-9 of this schedule: -3.1 .. +4.3 %, the truth
+inside the band in 9 of 9 (docs/estimation.md "Slow sweeps"); seed 1 is the +4.3 %.
 """
 from __future__ import annotations
 
