@@ -633,7 +633,7 @@ def experiment_from_session(session: Any, *, controlled: bool | None = None, bra
     """Constant-speed segments of a recorded session as a MeasuredExperiment.
 
     ``session`` is a :class:`aeroelastic_twin.session.data.SessionData`. Touching runs at
-    one speed are one dwell (``_merged_dwells``). A free segment starts at its last pluck or
+    one speed are one dwell (``SessionData.segments``). A free segment starts at its last pluck or
     hit (``last_excitation``) and from the measured state there (h, h' from the plunge topic
     and alpha, alpha' from the encoder, averaged over the first 5 ms) and keeps the 3 s of
     motion before it (``lead_in``: the replay's lag states), with the plunge transducer's
@@ -654,7 +654,7 @@ def experiment_from_session(session: Any, *, controlled: bool | None = None, bra
     if branch is None and controlled:
         branch = "unstable" if "unstable" in low else "stable"
     segs = []
-    for seg in _merged_dwells(s.segments(min_duration_s=min_duration_s)):
+    for seg in s.segments(min_duration_s=min_duration_s):
         start_s = seg.start_s
         p = s.pitch.window(start_s, seg.end_s)
         h = s.plunge.window(start_s, seg.end_s)
@@ -850,23 +850,6 @@ def _lead_in(s: Any, start_s: float, rate_hz: float = 500.0) -> tuple[np.ndarray
         return None
     grid = np.arange(t1, t0, -1.0 / rate_hz)[::-1]
     return grid - start_s, np.interp(grid, h.t, h["h"]), np.interp(grid, p.t, p["alpha"])
-
-
-def _merged_dwells(dwells: list) -> list:
-    """Consecutive constant-speed runs that touch (one ends where the next starts) at speeds
-    within the split's own tolerance (0.05 m/s + 0.5 %) as one dwell: a noisy airspeed
-    sample can cut a dwell in two (independent bench seed 2), and the second part would be
-    replayed from a state in mid-oscillation with no pluck to start from."""
-    out: list = []
-    for d in dwells:
-        if out:
-            p = out[-1]
-            if abs(d.start_s - p.end_s) < 1e-6 and abs(d.speed_mps - p.speed_mps) <= 0.05 + 0.005 * p.speed_mps:
-                w0, w1 = p.end_s - p.start_s, d.end_s - d.start_s
-                out[-1] = replace(p, end_s=d.end_s, speed_mps=(w0 * p.speed_mps + w1 * d.speed_mps) / (w0 + w1))
-                continue
-        out.append(d)
-    return out
 
 
 def _quiet_rest(h: np.ndarray, t: np.ndarray, block_s: float = 0.5) -> float | None:

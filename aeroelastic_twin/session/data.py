@@ -194,8 +194,11 @@ class SessionData:
         A segment is a run of airspeed samples that stay within ``tolerance_mps +
         relative_tolerance * U`` of the run's first sample (m/s) and lasts at least
         ``min_duration_s`` (s); ramps break into short runs and are dropped. A segment ends at
-        the next airspeed sample (or at the session end). Direction is 'up' or 'down' by the
-        change of speed from the previous segment.
+        the next airspeed sample (or at the session end). A kept run that starts where the
+        previous segment ends, at a speed within the same tolerance of it, extends it (one
+        noisy airspeed sample would otherwise cut a dwell in two, and discrepancy's replay of
+        the second part would start mid-oscillation with no pluck: independent bench seed 2).
+        Direction is 'up' or 'down' by the change of speed from the previous segment.
         """
         if tolerance_mps < 0 or relative_tolerance < 0:
             raise DataError(f"segment tolerance {tolerance_mps} m/s (+{relative_tolerance} U) "
@@ -220,6 +223,13 @@ class SessionData:
             if end - start < min_duration_s:
                 continue
             speed = float(np.mean(u[i0:i1]))
+            last = out[-1] if out else None
+            if (last is not None and abs(start - last.end_s) < 1e-6
+                    and abs(speed - last.speed_mps) <= tolerance_mps + relative_tolerance * last.speed_mps):
+                w0, w1 = last.end_s - last.start_s, end - start
+                previous = (w0 * last.speed_mps + w1 * speed) / (w0 + w1)
+                out[-1] = Segment(previous, last.start_s, end, last.direction, last.index)
+                continue
             if previous is None:
                 direction = "up"
             else:
