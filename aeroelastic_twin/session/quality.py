@@ -611,7 +611,7 @@ class StreamingChecker:
             half = max(self.range_k * 1.4826 * float(np.median(np.abs(b - med))), self.min_width)
             self._lo, self._hi = med - half, med + half
             self._ref = med
-            if self._accepted % 500 == 0:  # ~0.14 ms a run: every 500 samples, 0.3 us a sample
+            if self._accepted % 500 == 0:  # ~0.14 ms a run (bench_estimator_intake: 2.5 us a sample in all)
                 self.at_rail = int(_rail(b, np.ones(b.size, bool), self._rules).sum())
         return True
 
