@@ -84,12 +84,29 @@ def _children(pid: int) -> list[int]:
 
 
 def _alive(pid: int) -> bool:
-    """Running and not a zombie."""
+    """Any thread of the process still running. The leader thread alone is not enough: it
+    turns zombie first while the other threads are still exiting and still hold the sockets
+    (measured: the rerun server's leader read "Z" with its port open in 13 of 20 SIGTERMs)."""
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
     except OSError:
         return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+    for task in tasks:
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:
+            continue
+        if stat.rsplit(")", 1)[1].split()[0] != "Z":
+            return True
+    return False
+
+
+def _port_refuses(port: int) -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=2).close()
+    except ConnectionRefusedError:
+        return True
+    return False
 
 
 def _listening_port() -> tuple[socket.socket, int]:
@@ -306,11 +323,10 @@ def test_served_logger_takes_its_rerun_server_with_it(ros_env, repo_root, tmp_pa
     code = _stop(log, sig)
     assert code == (0 if sig == signal.SIGINT else -signal.SIGKILL)
     deadline = time.monotonic() + 10
-    while any(_alive(p) for p in servers) and time.monotonic() < deadline:
+    while (any(_alive(p) for p in servers) or not _port_refuses(port)) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(_alive(p) for p in servers), f"orphan rerun server(s) {servers} after {sig.name}"
-    with pytest.raises(ConnectionRefusedError):  # nothing listens on the port any more
-        socket.create_connection(("127.0.0.1", port), timeout=2).close()
+    assert _port_refuses(port), f"port {port} still accepts 10 s after {sig.name}"
     if sig == signal.SIGINT:
         assert "Traceback" not in (tmp_path / "rr.log").read_text()
 
