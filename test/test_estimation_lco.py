@@ -159,3 +159,44 @@ def test_offline_analysis_takes_a_ring_down_near_flutter_for_no_lco():
     assert not by_speed[10.5].is_lco, by_speed[10.5].note
     assert by_speed[11.5].is_lco and res.lco_onset_speed_mps == pytest.approx(11.5, abs=0.05)
     assert res.fused.low_mps > 10.5 - 1e-9  # flown stable at 10.5: the band lies above it
+
+
+def test_live_amplitude_of_a_clipped_pitch_is_fitted_to_the_samples_off_the_rail():
+    """The live estimator's measured amplitude (``_measured_amplitudes``, last 8 s) of a
+    pitch encoder clipped at 0.7 of the cycle's amplitude: before, the amplitude read from
+    the clipped samples (0.0692 rad, 0.71 of the clean 0.0970 rad, flagged only by the
+    node's at_rail count); now the fit of ``analyse`` (lco_prediction.clipped_amplitude) to the samples off
+    the rail, within 3 % of the clean record's live amplitude, and the message says it was
+    reconstructed. Reference: the same estimator fed the unclipped record. bristol_model1 at
+    1.06 U_f on its large cycle (RigSimulator, 40 s settling then 30 s fed; gust 0.01 m/s)."""
+    from aeroelastic_twin.physics.model import ALPHA
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.simulator import RigSimulator
+
+    params = load_parameters("bristol_model1.yaml")
+    pred = LcoPredictor(params)
+    U = round(1.06 * pred.flutter_speed_mps, 2)
+    Z0 = pred.model.zero_state()
+    Z0[ALPHA] = 0.1
+    sim = RigSimulator(params, schedule=SpeedSchedule.constant(U, 70.0), turbulence_intensity_mps=0.01,
+                       seed=5, initial_state=Z0)
+    sim.run(40.0)
+    b = sim.run(30.0)
+
+    def live(alpha):
+        est = OnlineEstimator(params, EstimatorConfig(update_period_s=5.0))
+        last = None
+        for t0 in np.arange(b.t[0], b.t[-1], 0.5):
+            for t, v, add in ((b.t, alpha, est.add_pitch), (b.accel_t, b.plunge, est.add_plunge),
+                              (b.airspeed_t, b.airspeed, est.add_speed)):
+                sel = (t >= t0) & (t < t0 + 0.5)
+                add(t[sel], v[sel])
+            last = est.update(float(t0 + 0.5)) or last
+        return last
+
+    clean = live(b.pitch)
+    A, m = clean.lco_measured_pitch_amplitude_rad, float(np.mean(b.pitch))
+    assert A > 0.05 and "clipped" not in clean.message
+    clipped = live(np.clip(b.pitch, m - 0.7 * A, m + 0.7 * A))
+    assert clipped.lco_measured_pitch_amplitude_rad == pytest.approx(A, rel=0.03)
+    assert "pitch clipped (at a rail)" in clipped.message and "reconstructed" in clipped.message

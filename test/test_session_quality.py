@@ -8,9 +8,10 @@ masking, LCO amplitude and frequency must stay within 2 % of it, the warning mus
 rule that fired, and with the rules off the fault must move the amplitude by more than
 2 % (so that each case tests something). The rule thresholds were chosen on
 CBC_stable_v15_6 with injection seed 1 and simulation seed 1; the cases here use another
-file and other seeds. Rails are tested on the Bristol record only: on the simulated,
-turbulence-modulated limit cycle a rail clips only the largest cycles and masking does not
-bring the amplitude back within 2 % (docs/bags.md). A clean record must give no warning:
+file and other seeds. Rails (a clipped sensor) are kept as read, and the amplitude is
+fitted to the samples off the rail: on the Bristol record and on simulated settled limit
+cycles of both rigs (bench_sensor_faults.py), where it must come back within its band of
+the clean record's. A gain step and dropouts must be named. A clean record must give no warning:
 all nine shipped files and clean simulated sessions (turbulence and noise, below and above
 flutter).
 """
@@ -151,7 +152,11 @@ def test_bristol_fault_masked(fault: str, mat: dict, clean: dict, tmp_path: Path
     topic = "encoder/pitch" if sig == "alpha" else "plunge"
     assert any(topic in w and word in w for w in warnings), warnings
     before, _ = analyse_data(tmp_path, mat, data, QualityRules.none())
-    assert _rel(before, clean, sig, "amplitude") > 0.02, fault  # the fault matters unmasked
+    # the fault matters unmasked: the amplitude read from the samples as they are (where
+    # the LCO analysis sees a rail, a full-scale burst's too, it fits the samples off it,
+    # which needs no rule: 'amplitude_read' is the reading)
+    read = "amplitude_read" if "amplitude_read" in before[sig] else "amplitude"
+    assert abs(before[sig][read] / clean[sig]["amplitude"] - 1) > 0.02, fault
 
 
 def test_bristol_nan_stretches(mat: dict, clean: dict, tmp_path: Path) -> None:
@@ -375,28 +380,131 @@ def test_spikes_beside_quantised_holds_mask_only_the_spikes() -> None:
     assert rep.counts["spike"] == 200 and set(np.flatnonzero(~rep.valid)) == set(k)
 
 
-def test_a_clipped_limit_cycle_amplitude_is_called_a_reconstruction() -> None:
-    """abdelkefi2013 at 11.5 m/s in its limit cycle (40 s, gust 0.01 m/s), its pitch clipped
-    at 0.7 of its largest value (a rail every cycle): masked and filled, the amplitude comes
-    out 3.6 % below the clean record's, so analyse says it is a reconstruction and that the
-    truth may be larger. The clean record and one with a few spikes say nothing of the kind."""
-    _, model, _ = seed_rig()
-    d = dwell(model, 11.5, 40.0, h0=0.0, alpha0=0.03, gust_mps=0.01, rate_hz=500.0, seed=3)
-    t = d["t"]
-    limit = 0.7 * float(np.max(np.abs(d["alpha"][t > 10])))
+def settled_lco(rig: str, fraction: float, seed: int, duration_s: float = 30.0):
+    """A RigSimulator block of ``duration_s`` at ``fraction`` of U_f in the rig's limit
+    cycle (abdelkefi2013: from the normal form's cycle; bristol_model1: from 0.1 rad onto
+    its large cycle), after 40 s of settling (bench_sensor_faults.simulate); gust 0.01 m/s."""
+    from aeroelastic_twin.estimation.lco_prediction import LcoPredictor
+    from aeroelastic_twin.physics.model import ALPHA
+    from aeroelastic_twin.physics.parameters import load_parameters
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.simulator import RigSimulator
 
-    def notes(alpha):
-        session = SessionData.from_arrays(pitch=(t, alpha, np.gradient(alpha, t)),
-                                          plunge=(t, d["h"], np.gradient(d["h"], t)),
-                                          airspeed=(t[::25], np.full(t[::25].size, 11.5)))
-        result = analyse_session(session)
-        assert [r.is_lco for r in result.segments] == [True]
-        return [n for n in result.notes if "reconstruction" in n]
+    params = load_parameters(rig)
+    pred = LcoPredictor(params)
+    U = round(fraction * pred.flutter_speed_mps, 2)
+    wave = pred.normal_form.waveform(U)
+    Z0 = wave[0] if wave is not None else pred.model.zero_state()
+    if wave is None:
+        Z0[ALPHA] = 0.1
+    sim = RigSimulator(params, schedule=SpeedSchedule.constant(U, 40.0 + duration_s),
+                       turbulence_intensity_mps=0.01, seed=seed, initial_state=Z0)
+    sim.run(40.0)
+    return sim.run(duration_s)
 
-    clipped = notes(np.clip(d["alpha"], -limit, limit))
-    assert len(clipped) == 1 and "pitch" in clipped[0] and "rail" in clipped[0], clipped
-    assert notes(d["alpha"]) == []
-    assert notes(spikes(d["alpha"], 20, np.random.default_rng(SEED))) == []
+
+def block_session(b, pitch=None, plunge=None, plunge_t=None) -> SessionData:
+    pitch = b.pitch if pitch is None else pitch
+    plunge = b.plunge if plunge is None else plunge
+    keep = slice(None) if plunge_t is None else plunge_t
+    return SessionData.from_arrays(pitch=(b.t, pitch, b.pitch_rate),
+                                   plunge=(b.accel_t[keep], plunge[keep], b.plunge_rate[keep]),
+                                   airspeed=(b.airspeed_t, b.airspeed))
+
+
+def test_spike_bursts_are_masked_whole() -> None:
+    """Bursts of 3-5 adjacent glitched samples hold a 5-sample running median, so before
+    only their edges (or nothing) were masked: bench_sensor_faults.py report seed 129, 46
+    bursts on the pitch, flagged but the LCO amplitude 15 % high. The second pass (an
+    11-sample median, bursts between neighbours that agree) masks them whole; a clean
+    2.5 Hz cycle, with a dropout's jump in it, has nothing masked."""
+    rng = np.random.default_rng(SEED)
+    t = np.arange(0.0, 30.0, 1e-3)
+    x = 0.03 * np.sin(2 * np.pi * 2.5 * t) + 1e-4 * rng.standard_normal(t.size)
+    bad = np.zeros(t.size, bool)
+    y = x.copy()
+    for i in rng.choice(np.arange(100, t.size - 100, 500), 40, replace=False):
+        n = int(rng.integers(3, 6))
+        y[i:i + n] += rng.choice([-1.0, 1.0]) * 0.3
+        bad[i:i + n] = True
+    _, rep = check_channel(t, y)
+    assert set(np.flatnonzero(~rep.valid)) == set(np.flatnonzero(bad)), rep.counts
+    keep = (t < 10.0) | (t > 10.3)  # samples missing: the cycle jumps across the gap
+    _, rep = check_channel(t[keep], x[keep])
+    assert rep.valid.all() and len(rep.gaps_s) == 1, rep.counts
+
+
+def test_a_clipped_limit_cycle_amplitude_is_fitted_to_the_samples_off_the_rail() -> None:
+    """bristol_model1 at 1.06 U_f in its large cycle (0.097 rad, a 12 % second harmonic), the
+    pitch clipped at 0.7 of its amplitude about the mean (half of each cycle at the rail):
+    before, the rail was masked and spline-filled and the amplitude came out 4.4 % low,
+    called a reconstruction; clipped at 0.45 the gaps (over 0.1 s) were dropped, the window
+    shrank to 0.07 s and the LCO was lost. Now it is the harmonic fit to the samples off the
+    rail (estimation.lco_prediction.clipped_amplitude): -0.3 %, within its 1.96 std (1 %) of
+    the clean record's, with a note saying so; clipped at 0.45 (a third of the samples left)
+    it is null with the reason, and the LCO is still found.
+    Reference: the same analysis of the unclipped record (bench_sensor_faults.py: the fit's
+    thresholds were chosen on its tuning seeds 0-11, this is seed 5)."""
+    b = settled_lco("bristol_model1.yaml", 1.06, seed=5)
+    clean = analyse_session(block_session(b), show_progress=False)
+    (ref,) = clean.segments
+    A, m = ref.lco["alpha"]["amplitude"], ref.lco["alpha"]["mean"]
+    assert not [n for n in clean.notes if "clipped" in n or "rail" in n]
+
+    def clipped(level: float):
+        res = analyse_session(block_session(b, pitch=np.clip(b.pitch, m - level * A, m + level * A)),
+                              show_progress=False)
+        (seg,) = res.segments
+        return seg, [n for n in res.notes if "pitch clipped (at a rail)" in n]
+
+    seg, notes = clipped(0.7)
+    a = seg.lco["alpha"]
+    assert seg.is_lco
+    assert abs(a["amplitude"] - A) <= 1.96 * a["amplitude_std"], (a["amplitude"], a["amplitude_std"], A)
+    assert a["amplitude_std"] < 0.02 * A and a["amplitude_read"] < 0.75 * A
+    assert len(notes) == 1 and "reconstructed by a harmonic fit" in notes[0] and "% of the samples" in notes[0], notes
+    seg, notes = clipped(0.45)
+    assert seg.is_lco and math.isnan(seg.lco["alpha"]["amplitude"])
+    assert len(notes) == 1 and "amplitude null: only" in notes[0], notes
+
+
+def test_a_gain_step_of_one_sensor_is_named() -> None:
+    """The fault campaign's unflagged class (bench_sensor_faults.py tuning seeds 12, 13, 30,
+    31): a sensor whose gain changes mid-dwell moved the LCO amplitude by its step (8-14 %)
+    without a word, since ``characterize`` reads the cycles after the step as the settled
+    cycle. The pitch/plunge ratio of the cycle amplitudes steps where a real cycle's does
+    not (one mode shape): abdelkefi2013 at 1.05 U_f, pitch gain +8 % at 15 s of 30 s, is
+    named (the pitch, about +8 %); the clean record and a plunge offset step are not."""
+    b = settled_lco("abdelkefi2013.yaml", 1.05, seed=7)
+
+    def step_notes(session):
+        return [n for n in analyse_session(session, show_progress=False).notes if "cycle amplitude steps" in n]
+
+    gain = np.where(b.t >= b.t[0] + 15.0, 1.08, 1.0)
+    (note,) = step_notes(block_session(b, pitch=b.pitch * gain))
+    assert "pitch: its cycle amplitude steps by +" in note and "pitch sensor's gain" in note, note
+    assert 6.0 < float(note.split("steps by ")[1].split(" %")[0]) < 10.0, note
+    assert step_notes(block_session(b)) == []
+    offset = np.where(b.accel_t >= b.accel_t[0] + 15.0, 0.002, 0.0)
+    assert step_notes(block_session(b, plunge=b.plunge + offset)) == []
+
+
+def test_dropouts_are_reported() -> None:
+    """Samples that never arrived leave no NaN to mask, only missing stamps; the analysis
+    keeps the longest stretch without a gap over 0.1 s, so before, 0.01-0.76 s dropouts
+    moved the LCO amplitude by up to 2.7 % in silence (bench_sensor_faults.py tuning seeds
+    8, 26). Now the channel's warning names the gaps; jitter of 0.5 ms on the 1 kHz stamps
+    (values unmoved) is none."""
+    b = settled_lco("abdelkefi2013.yaml", 1.05, seed=7, duration_s=20.0)
+    keep = np.ones(b.accel_t.size, bool)
+    for start in (2.0, 7.5, 13.0):
+        keep[(b.accel_t >= b.accel_t[0] + start) & (b.accel_t < b.accel_t[0] + start + 0.3)] = False
+    res = analyse_session(block_session(b, plunge_t=keep), show_progress=False)
+    (w,) = [n for n in res.notes if "gaps in the stamps" in n]
+    assert w.startswith("data quality: plunge: 3 gaps in the stamps") and "the longest 0.30" in w, w
+    jittered = replace(block_session(b), pitch=replace(block_session(b).pitch, t=b.t + np.random.default_rng(SEED)
+                                                        .normal(0.0, 5e-4, b.t.size)))
+    assert not [n for n in analyse_session(jittered, show_progress=False).notes if "gaps" in n]
 
 
 def test_streaming_checker_tells_a_clipped_limit_cycle() -> None:

@@ -394,17 +394,22 @@ def _decimated(t: np.ndarray, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray
 def _lco_characters(rec: DwellRecord, t0: float, t1: float, s: DwellAnalysisSettings
                     ) -> tuple[dict[str, dict[str, Any]], bool]:
     """Pitch and plunge over [t0, t1) (s) as oscillations (lco.characterize), and whether
-    one is a sustained oscillation above its threshold (an LCO candidate)."""
+    one is a sustained oscillation above its threshold (an LCO candidate).
+
+    A signal at its rail (lco_prediction.rail_mask on the raw samples) gets the amplitude
+    fitted to its samples off the rail (``clipped_amplitude``: 'amplitude', NaN when it
+    cannot be told, 'amplitude_std', 'amplitude_read', 'clipped_note'); a step of one
+    sensor's gain (``mark_gain_step``) a 'step_note'."""
+    from aeroelastic_twin.estimation.lco_prediction import clipped_amplitude, mark_gain_step, rail_mask
     from aeroelastic_twin.nonlinear.lco import characterize
 
     lco: dict[str, dict[str, Any]] = {}
-    is_lco = False
-    thresholds = {"alpha": s.lco_pitch_threshold_rad, "h": s.lco_plunge_threshold_m}
+    found = {}  # key -> (raw stamps, raw values, LcoCharacter, rail mask)
     for key, t, x in rec.channels():
-        tw, xw = _window(t, x, t0, t1)
-        if tw.size < 16:
+        tr, xr = _window(t, x, t0, t1)  # the raw samples: a rail is exact only in them
+        if tr.size < 16:
             continue
-        tw, xw = _decimated(tw, xw, s.lco_rate_hz)
+        tw, xw = _decimated(tr, xr, s.lco_rate_hz)
         try:
             c = characterize(tw, xw)
         except DataError as exc:
@@ -416,9 +421,28 @@ def _lco_characters(rec: DwellRecord, t0: float, t1: float, s: DwellAnalysisSett
         d["cycle_amplitude_cv"] = (float(np.std(amps) / np.mean(amps))
                                    if amps.size >= 2 and np.mean(amps) > 0 else math.nan)  # 2: short records
         lco[key] = d
+        found[key] = (tr, xr, c, rail_mask(xr))
+    for key, (tr, xr, c, rail) in found.items():
+        if rail.any() and c.state != "none":
+            # a sensor at its rail: the amplitude read is a lower bound; the cycle fitted to
+            # the samples off the rail (from the settled cycles on) is the measurement
+            after = tr >= c.settle_time
+            fit = clipped_amplitude(tr[after], xr[after], ~rail[after], c.frequency_hz, read=c.amplitude)
+            lco[key].update(fit.to_dict())
+            lco[key]["clipped_note"] = fit.note(*(("pitch", "rad") if key == "alpha" else ("plunge", "m")))
+    is_lco = False
+    thresholds = {"alpha": s.lco_pitch_threshold_rad, "h": s.lco_plunge_threshold_m}
+    for key, (_tr, _xr, c, _rail) in found.items():
+        d = lco[key]
         sustained = d["cycle_amplitude_cv"] <= s.lco_max_amplitude_cv
-        if c.state in ("steady", "growing") and sustained and c.amplitude >= thresholds[key]:
+        # clipped: the fitted amplitude, or when null the amplitude read (a lower bound)
+        amp = d["amplitude"] if math.isfinite(d["amplitude"]) else c.amplitude
+        if c.state in ("steady", "growing") and sustained and amp >= thresholds[key]:
             is_lco = True
+    if len(found) == 2 and not any(rail.any() for *_, rail in found.values()):
+        # a step of one sensor's gain (not told on a clipped signal: its cycle amplitudes
+        # hold still at the rail while the other's follow the cycle)
+        mark_gain_step(lco, {k: (c.cycle_times, c.cycle_amplitudes) for k, (_tr, _xr, c, _r) in found.items()})
     return lco, is_lco
 
 
@@ -445,7 +469,11 @@ def _lco_decision(rec: DwellRecord, t0: float, t1: float, lco: dict, modes: Any,
     if t.size >= 16:
         t, x = _decimated(t, x, s.lco_rate_hz)
     rule = lco_rule(s)
-    return lco_verdict(segment_evidence(lco, t, x, rule, z, zs), rule)
+    # a clipped signal whose reconstruction is null (too much clipped) is judged on the
+    # amplitude read, a lower bound (as it was made a candidate)
+    read = {k: {**d, "amplitude": d["amplitude_read"]} if "amplitude_read" in d and not math.isfinite(d["amplitude"])
+            else d for k, d in lco.items()}
+    return lco_verdict(segment_evidence(read, t, x, rule, z, zs), rule)
 
 
 def analyse_dwell(rec: DwellRecord, span: DwellSpan, settings: DwellAnalysisSettings,

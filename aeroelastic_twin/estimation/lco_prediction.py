@@ -14,6 +14,9 @@ a subcritical warning down to the fold speed, and calibration on measured amplit
   signal (equivalent to correcting the cubic coefficient Re c1, the part of the normal
   form least well known from a model, while keeping the growth rate mu(U) of the linear
   model); later predictions use the calibrated factors.
+- The measured amplitudes that calibrate it, from faulty sensors: a clipped signal's cycle
+  fitted to its samples off the rail (:func:`clipped_amplitude`), and a step of one sensor's
+  gain named (:func:`mark_gain_step`); used by ``analyse`` and the live estimator alike.
 """
 from __future__ import annotations
 
@@ -137,3 +140,249 @@ class LcoPredictor:
             kh = plunge_amplitude_m / raw.plunge_amplitude_m
         self.calibration = Calibration(float(speed_mps), float(kp), float(kh))
         return self.calibration
+
+
+# -- amplitudes of clipped records ----------------------------------------------------
+# A sensor at its rail (saturated) reads its limit on every cycle's peak, so an amplitude
+# read from the samples is a lower bound. The cycle is periodic, so the samples off the
+# rail determine it: a least-squares Fourier fit to them alone, block by block, gives the
+# peaks the sensor did not see. The same function serves ``analyse`` (dwell_analysis) and
+# the live estimator (online.py).
+
+#: Fewest samples off the rail, as a fraction of the window's, for a reconstruction: with
+#: less, the gaps hold most of each cycle and the harmonics trade against the peak
+#: (tuning seeds 0-7 of bench/bench_sensor_faults.py: with 19-30 % left the pitch erred up
+#: to 8.7 %; docs/estimation.md "LCO amplitudes from faulty sensors").
+MIN_VALID_FRACTION = 0.4
+#: Largest RMS residual of the fit to the valid samples over the fitted amplitude: above,
+#: the waveform is not periodic enough for its peaks to be inferred from its flanks (the
+#: clipped cycles of the tuning seeds: 0.002-0.07).
+MAX_RESIDUAL_RATIO = 0.1
+#: Most harmonics fitted besides the mean. The rigs' pitch cycles hold 7-12 % of a second
+#: and 3-5 % of a third harmonic, the plunge almost none: the number is chosen per record
+#: (``clipped_amplitude``), since too few bias the peak and too many swing in the gaps.
+MAX_HARMONICS = 6
+#: Fraction of the valid samples, those nearest the rail (farthest from the block's mid
+#: range), held out to choose the number of harmonics: the fit must extrapolate toward the
+#: rail, and those are the samples that test it.
+HOLDOUT_FRACTION = 0.2
+#: Relative floor of the std: the fit's half range and lco.characterize's per-cycle peaks
+#: differ by 0.0-0.4 % on unclipped records; with it 245 of 246 clipped records of the
+#: tuning seeds 0-11 hold the clean amplitude within 1.96 std (without: 206).
+STD_FLOOR = 0.005
+#: Cycles per fitted block: the phase and amplitude of a turbulence-modulated cycle
+#: wander over tens of cycles, so each block gets its own coefficients.
+BLOCK_CYCLES = 4
+
+
+def rail_mask(x: np.ndarray, valid: np.ndarray | None = None, band: float = 0.05,
+              min_count: int = 10) -> np.ndarray:
+    """Samples held at the record's extreme value when that is a rail (saturation): the
+    extreme is held on more samples than lie in the ``band`` (fraction of the spread) just
+    inside it (a sine dwells less there than at its peak quantum; a clipped one more), on
+    at least ``min_count``, in at least 3 separate runs (a rest at the extreme is one run).
+    ``valid`` : samples to consider (default all)."""
+    x = np.asarray(x, dtype=np.float64)
+    valid = np.isfinite(x) if valid is None else valid & np.isfinite(x)
+    out = np.zeros(x.size, bool)
+    v = x[valid]
+    if v.size < 10:
+        return out
+    lo, hi = float(v.min()), float(v.max())
+    u = np.unique(v)
+    quantum = float(np.min(np.diff(u))) if u.size > 1 else 0.0
+    width = band * (hi - lo)
+    if width < 3.0 * quantum:  # a few counts of motion (a rest): no rail can be told apart
+        return out
+    for edge, inside in ((hi, (v < hi) & (v >= hi - width)), (lo, (v > lo) & (v <= lo + width))):
+        at = valid & (x == edge)
+        n_at = int(at.sum())
+        runs = int(np.count_nonzero(np.diff(np.r_[0, at.astype(np.int8)]) == 1))
+        if n_at >= max(min_count, 1) and n_at > int(inside.sum()) and runs >= 3:
+            out |= at
+    return out
+
+
+@dataclass(frozen=True)
+class ClippedAmplitude:
+    """The amplitude of a clipped oscillation from its samples off the rail.
+
+    amplitude : half peak-to-peak of the fitted cycle, mean over the blocks (the signal's
+        unit); NaN when it cannot be told (``reason``). std : its standard deviation (the
+        block amplitudes' spread over sqrt(blocks)). read : the amplitude read from all
+        samples (a lower bound). valid_fraction : of the window's samples, those off the
+        rail. residual_ratio : RMS residual of the fit over the amplitude. blocks : fitted.
+        harmonics : the number fitted besides the mean.
+    """
+
+    amplitude: float
+    std: float
+    read: float
+    valid_fraction: float
+    residual_ratio: float
+    blocks: int
+    reason: str = ""
+    harmonics: int = 0
+
+    def note(self, name: str, unit: str) -> str:
+        """One line for the warnings: reconstructed (from what) or null (why)."""
+        if math.isfinite(self.amplitude):
+            return (f"{name} clipped (at a rail): amplitude {self.amplitude:.4g} +- {self.std:.2g} {unit} "
+                    f"reconstructed by a harmonic fit to the {100 * self.valid_fraction:.0f} % of the samples "
+                    f"off the rail (read from all samples: {self.read:.4g} {unit}, a lower bound)")
+        return (f"{name} clipped (at a rail): amplitude null: {self.reason} (read from all samples: "
+                f"{self.read:.4g} {unit}, a lower bound)")
+
+    def to_dict(self) -> dict:
+        return {"amplitude": self.amplitude, "amplitude_std": self.std, "amplitude_read": self.read,
+                "reconstructed_fraction": self.valid_fraction, "fit_residual_ratio": self.residual_ratio,
+                "fit_blocks": self.blocks, "fit_harmonics": self.harmonics, "clipped_reason": self.reason}
+
+
+def _cycle_half_range(coef: np.ndarray, n: int) -> float:
+    """Half peak-to-peak of sum_k a_k cos(k phi) + b_k sin(k phi), k = 1..n, over a cycle."""
+    phi = np.linspace(0.0, 2 * np.pi, 720, endpoint=False)
+    y = sum(coef[2 * k - 1] * np.cos(k * phi) + coef[2 * k] * np.sin(k * phi) for k in range(1, n + 1))
+    return 0.5 * float(np.max(y) - np.min(y))
+
+
+def _design(w: np.ndarray, n: int) -> np.ndarray:
+    A = np.empty((w.size, 2 * n + 1))
+    A[:, 0] = 1.0
+    for k in range(1, n + 1):
+        A[:, 2 * k - 1], A[:, 2 * k] = np.cos(k * w), np.sin(k * w)
+    return A
+
+
+def clipped_amplitude(t: np.ndarray, x: np.ndarray, valid: np.ndarray, frequency_hz: float, *,
+                      read: float = math.nan, harmonics: int | None = None) -> ClippedAmplitude:
+    """Amplitude of a periodic oscillation x(t) from its ``valid`` samples only (module
+    section above).
+
+    t : (N,) stamps (s, increasing; need not be uniform). x : (N,) signal. valid : (N,)
+    True off the rail. frequency_hz : the cycle's fundamental (Hz; the mean crossings, which
+    lie off the rail, give it). read : the amplitude read from all samples (reported).
+    harmonics : fitted besides the mean; None chooses 1..MAX_HARMONICS by hold-out: each
+    block is fitted without its HOLDOUT_FRACTION of valid samples nearest the rail, and the
+    number that predicts those best (summed over blocks) wins.
+    Blocks of BLOCK_CYCLES cycles are fitted at that frequency (own mean, phase and
+    amplitude each); the answer is their mean half peak-to-peak. Its std combines the
+    blocks' spread over sqrt(blocks) and the change to the runner-up number of harmonics
+    (the fit's model error, which the spread does not see).
+    """
+    t = np.asarray(t, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    valid = np.asarray(valid, bool) & np.isfinite(x)
+    frac = float(np.mean(valid)) if x.size else 0.0
+
+    def null(reason: str, ratio: float = math.nan, blocks: int = 0) -> ClippedAmplitude:
+        return ClippedAmplitude(math.nan, math.nan, read, frac, ratio, blocks, reason)
+
+    if not (math.isfinite(frequency_hz) and frequency_hz > 0) or t.size < 16:
+        return null("no cycle frequency to fit")
+    if frac < MIN_VALID_FRACTION:
+        return null(f"only {100 * frac:.0f} % of the samples are off the rail (at least "
+                    f"{100 * MIN_VALID_FRACTION:.0f} % needed to fit the cycle)")
+    span = float(t[-1] - t[0])
+    # blocks of BLOCK_CYCLES cycles; a short window (a cycle that settled late) still gets
+    # two blocks of 2 cycles or more, so that their spread gives a std
+    n_blocks = max(int(span * frequency_hz // BLOCK_CYCLES), 2)
+    if span * frequency_hz < 2 * n_blocks:
+        return null(f"the window ({span:.2f} s) holds fewer than 4 cycles")
+    width = span / n_blocks
+    orders = [harmonics] if harmonics is not None else list(range(1, MAX_HARMONICS + 1))
+    amps: dict[int, list[float]] = {n: [] for n in orders}
+    held = dict.fromkeys(orders, 0.0)
+    res2, wsum = dict.fromkeys(orders, 0.0), 0
+    for b in range(n_blocks):
+        a, e = t[0] + b * width, t[0] + (b + 1) * width
+        sel = valid & (t >= a) & ((t < e) if b < n_blocks - 1 else (t <= e))
+        if np.count_nonzero(sel) < 4 * (2 * max(orders) + 1):
+            continue
+        w = 2 * np.pi * frequency_hz * (t[sel] - a)
+        xs = x[sel]
+        mid = 0.5 * (float(np.max(xs)) + float(np.min(xs)))
+        out = np.abs(xs - mid) >= np.quantile(np.abs(xs - mid), 1.0 - HOLDOUT_FRACTION)
+        for n in orders:
+            A = _design(w, n)
+            coef, *_ = np.linalg.lstsq(A, xs, rcond=None)
+            r = xs - A @ coef
+            amps[n].append(_cycle_half_range(coef, n))
+            res2[n] += float(r @ r)
+            if len(orders) > 1:
+                inner, *_ = np.linalg.lstsq(A[~out], xs[~out], rcond=None)
+                held[n] += float(np.sum((xs[out] - A[out] @ inner) ** 2))
+        wsum += xs.size
+    if not wsum:
+        return null("no block of the window holds enough samples off the rail")
+    ranked = sorted(orders, key=lambda n: held[n])
+    best = ranked[0]
+    amp = float(np.mean(amps[best]))
+    ratio = math.sqrt(res2[best] / wsum) / amp if amp > 0 else math.inf
+    blocks = len(amps[best])
+    spread = float(np.std(amps[best], ddof=1) / math.sqrt(blocks)) if blocks >= 2 else math.nan
+    model = abs(float(np.mean(amps[ranked[1]])) - amp) if len(ranked) > 1 else 0.0
+    if not ratio <= MAX_RESIDUAL_RATIO:
+        return null(f"the fit's residual is {100 * ratio:.0f} % of the amplitude (at most "
+                    f"{100 * MAX_RESIDUAL_RATIO:.0f} %): the waveform is not periodic", ratio, blocks)
+    std = math.hypot(spread, model, STD_FLOOR * amp)
+    return ClippedAmplitude(amp, std, read, frac, ratio, blocks, harmonics=best)
+
+
+# -- a step in one sensor's gain -------------------------------------------------------
+#: Cycles on each side of a candidate step (medians: one odd cycle does not make a step).
+STEP_CYCLES = 6
+#: Smallest step of the pitch/plunge cycle-amplitude ratio called a sensor's gain change
+#: (relative): the clean records of the fault campaign's tuning seeds (0-35) reach at most
+#: 1.2 % (turbulence), their gain steps of 8-14 % all 8.8 % or more (bench_sensor_faults.py).
+MIN_GAIN_STEP = 0.03
+
+
+def amplitude_ratio_step(t_a: np.ndarray, amp_a: np.ndarray, t_b: np.ndarray, amp_b: np.ndarray
+                         ) -> tuple[float, float, float, float]:
+    """The largest step in the ratio of two signals' cycle amplitudes (cycle mid-times s,
+    amplitudes): (relative step of the ratio, its time s, the step of a alone, of b alone),
+    NaNs when too few cycles. A limit cycle's pitch and plunge grow, decay and wander
+    together (one mode shape), so their ratio holds still while the cycle changes; a step
+    of the ratio is a sensor changing its gain. Steps compare the medians of STEP_CYCLES
+    cycles after and before each cycle."""
+    nan = (math.nan,) * 4
+    ok_a, ok_b = amp_a > 0, amp_b > 0
+    t_a, la = t_a[ok_a], np.log(amp_a[ok_a])
+    t_b, lb = t_b[ok_b], np.log(amp_b[ok_b])
+    k = STEP_CYCLES
+    if t_a.size < 2 * k + 1 or t_b.size < 2:
+        return nan
+    inside = (t_a >= t_b[0]) & (t_a <= t_b[-1])
+    t_a, la = t_a[inside], la[inside]
+    if t_a.size < 2 * k + 1:
+        return nan
+    lbi = np.interp(t_a, t_b, lb)
+    r = la - lbi
+
+    def jump(y: np.ndarray, i: int) -> float:
+        return float(np.median(y[i:i + k]) - np.median(y[i - k:i]))
+
+    steps = np.array([jump(r, i) for i in range(k, r.size - k + 1)])
+    j = int(np.argmax(np.abs(steps)))
+    i = j + k
+    return (math.expm1(steps[j]), float(0.5 * (t_a[i - 1] + t_a[i])), math.expm1(jump(la, i)),
+            math.expm1(jump(lbi, i)))
+
+
+def mark_gain_step(lco: dict, cycles: dict) -> None:
+    """Note, in the characterisation (``lco``: 'alpha', 'h' -> dict) of the signal whose
+    sensor changed its gain, the step: the pitch/plunge cycle-amplitude ratio steps by
+    MIN_GAIN_STEP or more (``amplitude_ratio_step`` of ``cycles``: key -> (cycle mid-times
+    s, amplitudes)), and the signal is the one whose own cycle amplitude stepped."""
+    step, at, own_a, own_h = amplitude_ratio_step(*cycles["alpha"], *cycles["h"])
+    if not abs(step) >= MIN_GAIN_STEP:
+        return
+    key, other = ("alpha", "h") if abs(own_a) >= abs(own_h) else ("h", "alpha")
+    names = {"alpha": "pitch", "h": "plunge"}
+    own, still = (own_a, own_h) if key == "alpha" else (own_h, own_a)
+    lco[key]["gain_step"], lco[key]["gain_step_time_s"] = own, at
+    lco[key]["step_note"] = (
+        f"{names[key]}: its cycle amplitude steps by {100 * own:+.1f} % at t = {at:.1f} s while the "
+        f"{names[other]}'s moves {100 * still:+.1f} % (the cycle's pitch and plunge change together): "
+        f"a change of the {names[key]} sensor's gain? its amplitude is not that of the cycle alone")

@@ -709,9 +709,16 @@ class OnlineEstimator:
 
         Amplitudes are half peak-to-peak per cycle (lco.characterize) once the pitch
         oscillation exceeds the LCO threshold, else sqrt(2) x RMS (a sinusoid's amplitude).
+        A channel at its rail (clipped) gets the amplitude fitted to its samples off the rail
+        (lco_prediction.clipped_amplitude, as ``analyse``), NaN when that cannot be told; the
+        amplitudes read (lower bounds) go to ``_amplitude_read``, the notes to
+        ``_amplitude_notes``.
         """
+        from aeroelastic_twin.estimation.lco_prediction import clipped_amplitude, rail_mask
+
         cfg = self.config
         amps, cv, growth = [NAN, NAN], NAN, NAN
+        self._amplitude_read, self._amplitude_notes = [NAN, NAN], []
         for j, topic in enumerate((PITCH, PLUNGE)):
             ch = self._channels[topic]
             if ch.t.size < 32 or ch.t[-1] - ch.t[0] < cfg.lco_window_s:
@@ -742,7 +749,12 @@ class OnlineEstimator:
                     tu = np.linspace(t[0], t[-1], n)
                     c = characterize(tu, np.interp(tu, t, x), settle_time=float(t[0]))
                     if c.state != "none":
-                        amps[j] = float(c.amplitude)
+                        amps[j] = self._amplitude_read[j] = float(c.amplitude)
+                        clipped = rail_mask(x)  # the raw samples: a rail is exact only in them
+                        if clipped.any():
+                            fit = clipped_amplitude(t, x, ~clipped, c.frequency_hz, read=amps[j])
+                            amps[j] = fit.amplitude
+                            self._amplitude_notes.append(fit.note(*(("pitch", "rad") if j == 0 else ("plunge", "m"))))
                 except DataError:
                     pass
         return amps[0], amps[1], cv, growth
@@ -855,12 +867,15 @@ class OnlineEstimator:
         ``speed`` (m/s), calibrated on a steady measured cycle."""
         cfg = self.config
         a_meas, h_meas, cv, growth = self._measured_amplitudes()
-        onset = self._lco_onset(a_meas, cv, growth, modes)
+        notes.extend(self._amplitude_notes)
+        # a clipped pitch whose amplitude is null: the amplitude read (a lower bound) decides
+        onset = self._lco_onset(a_meas if np.isfinite(a_meas) else self._amplitude_read[0], cv, growth, modes)
         a_pred, h_pred, fold = NAN, NAN, NAN
         subcritical = False
         if self._lco is not None and np.isfinite(speed):
             try:
-                if onset and not dropouts and abs(growth) <= cfg.lco_calibration_max_growth_per_s:
+                if onset and not dropouts and abs(growth) <= cfg.lco_calibration_max_growth_per_s \
+                        and np.isfinite(a_meas):
                     self._lco.calibrate(speed, a_meas, h_meas)  # a steady cycle only
                 lp = self._lco.predict(speed)
                 a_pred, h_pred = lp.pitch_amplitude_rad, lp.plunge_amplitude_m

@@ -19,14 +19,18 @@ amplitudes and frequencies. Each rule below finds one kind and can be turned off
 ``rail``   saturation: the record's extreme value is held on more samples than lie in the
            band ``rail_band`` of the spread just inside it (a sine dwells less there than
            at its peak quantum; a clipped one more), on at least ``rail_min_count``, in
-           at least 3 separate runs (a rest at the extreme is one run).
+           at least 3 separate runs (a rest at the extreme is one run). Counted and
+           warned, not masked: the samples are real readings, and the LCO analysis fits
+           the cycle to the samples off the rail (estimation.lco_prediction.clipped_amplitude).
 ``spike``  samples further than ``spike_k`` robust standard deviations of the residual to
-           a 5-sample running median from it (and at least ``spike_floor`` of the spread).
+           a 5-sample running median from it (and at least ``spike_floor`` of the spread);
+           then the same limit to an 11-sample running median of the samples left (bursts).
 
 Masked samples are replaced by a cubic spline through the valid ones where the gap is at
 most ``max_fill_s`` long; longer gaps are removed, and the analysis uses the longest stretch
 without such a gap (``estimation.dwell_analysis.valid_span``). Counts, fractions and the time spans of what was
-masked are reported per channel (``ChannelQuality``); a clean record yields no warning.
+masked are reported per channel (``ChannelQuality``), and so are gaps in the stamps
+(``stamp_gaps``: samples never delivered); a clean record yields no warning.
 """
 from __future__ import annotations
 
@@ -108,6 +112,8 @@ class ChannelQuality:
     spans_s : (start, end) times of the masked runs (s), merged when closer than 0.1 s.
     offset_removed : value subtracted from the channel (unit), None if none.
     valid : (samples,) True where the sample is kept.
+    gaps_s : (last stamp before, first after) of each gap in the stamps (s): spacings over
+        GAP_SPACINGS median spacings, samples the acquisition never delivered.
     """
 
     channel: str
@@ -119,10 +125,12 @@ class ChannelQuality:
     offset_removed: float | None = None
     offset_kind: str = ""
     valid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool), repr=False)
+    gaps_s: list[tuple[float, float]] = field(default_factory=list)
 
     @property
     def masked(self) -> int:
-        return int(sum(v for k, v in self.counts.items() if k != "wrap"))
+        """Samples masked (wrapped ones are repaired, those at a rail kept as read)."""
+        return int(sum(v for k, v in self.counts.items() if k not in ("wrap", "rail")))
 
     @property
     def fraction(self) -> float:
@@ -132,13 +140,21 @@ class ChannelQuality:
         """One line naming what was found, or None for a clean channel."""
         parts = []
         if self.masked:
-            what = ", ".join(f"{k} {v}" for k, v in self.counts.items() if v and k != "wrap")
+            what = ", ".join(f"{k} {v}" for k, v in self.counts.items() if v and k not in ("wrap", "rail"))
             spans = ", ".join(f"{a:.3f}-{b:.3f}" for a, b in self.spans_s[:4])
             more = f" and {len(self.spans_s) - 4} more" if len(self.spans_s) > 4 else ""
             parts.append(f"{self.masked} of {self.samples} samples ({100 * self.fraction:.2f} %) "
                          f"invalid ({what}) at t = {spans}{more} s")
         if self.counts.get("wrap"):
             parts.append(f"{self.counts['wrap']} samples wrapped at 2*pi (unwrapped)")
+        if self.gaps_s:
+            a, b = max(self.gaps_s, key=lambda g: g[1] - g[0])
+            parts.append(f"{len(self.gaps_s)} gaps in the stamps (samples missing; the longest {b - a:.3f} s "
+                         f"at t = {a:.3f}-{b:.3f} s); the analysis keeps the longest stretch without a gap "
+                         f"over {MAX_GAP_S} s")
+        if self.counts.get("rail"):
+            parts.append(f"{self.counts['rail']} samples ({100 * self.counts['rail'] / max(self.samples, 1):.2f} %) "
+                         "at a rail (clipped; kept as read, LCO amplitudes fitted to the samples off it)")
         return f"{self.topic}: " + "; ".join(parts) if parts else None
 
     def to_dict(self) -> dict[str, Any]:
@@ -147,6 +163,7 @@ class ChannelQuality:
                 "counts": {k: int(v) for k, v in self.counts.items()},
                 "spans_s": [[float(a), float(b)] for a, b in self.spans_s],
                 "offset_removed": self.offset_removed, "offset_kind": self.offset_kind,
+                "gaps_s": [[float(a), float(b)] for a, b in self.gaps_s],
                 "unit": self.unit, "warning": self.warning()}
 
     @classmethod
@@ -154,7 +171,8 @@ class ChannelQuality:
         return cls(str(d["channel"]), str(d["topic"]), str(d.get("unit", "")), int(d["samples"]),
                    {str(k): int(v) for k, v in dict(d.get("counts", {})).items()},
                    [(float(a), float(b)) for a, b in d.get("spans_s", [])],
-                   d.get("offset_removed"), str(d.get("offset_kind", "")))
+                   d.get("offset_removed"), str(d.get("offset_kind", "")),
+                   gaps_s=[(float(a), float(b)) for a, b in d.get("gaps_s", [])])
 
 
 # ---------------------------------------------------------------- the rules
@@ -255,22 +273,11 @@ def _held_while_moving(x: np.ndarray, runs: np.ndarray, ok: np.ndarray, rules: Q
 
 
 def _rail(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
-    """Samples held at the record's extreme value when that is a rail (module docstring)."""
-    out = np.zeros(x.size, bool)
-    v = x[valid]
-    if v.size < 10:
-        return out
-    lo, hi = float(v.min()), float(v.max())
-    band = rules.rail_band * (hi - lo)
-    if band < 3.0 * _quantum(v):  # a few counts of motion (a rest): no rail can be told apart
-        return out
-    for edge, inside in ((hi, (v < hi) & (v >= hi - band)), (lo, (v > lo) & (v <= lo + band))):
-        at = valid & (x == edge)
-        n_at = int(at.sum())
-        runs = _runs(at)[0].size  # a clipped oscillation meets the rail every cycle; a rest once
-        if n_at >= max(rules.rail_min_count, 1) and n_at > int(inside.sum()) and runs >= 3:
-            out |= at
-    return out
+    """Samples held at the record's extreme value when that is a rail (module docstring;
+    estimation.lco_prediction.rail_mask, the test the LCO amplitude fit uses)."""
+    from aeroelastic_twin.estimation.lco_prediction import rail_mask
+
+    return rail_mask(x, valid, rules.rail_band, rules.rail_min_count)
 
 
 def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
@@ -289,6 +296,20 @@ def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray
     if limit <= 0:
         return out
     out[idx[np.abs(r) > limit]] = True
+    # a burst of 3-5 glitched samples holds the 5-sample median: an 11-sample median of the
+    # samples left sees past it (bench_sensor_faults.py: bursts of 1-5 samples left the LCO
+    # amplitude up to 15 % off, flagged but unmasked)
+    keep = idx[np.abs(r) <= limit]
+    if keep.size >= 11:
+        r2 = x[keep] - median_filter(x[keep], size=11, mode="nearest")
+        starts, ends = _runs(np.abs(r2) > limit)
+        for a, b in zip(starts, ends):
+            # a burst: at most 5 adjacent samples, between adjacent valid neighbours that
+            # agree (the signal comes back); a step, a gap or a rail's edge does not
+            if b - a > 5 or a == 0 or b >= keep.size or keep[b] - keep[a - 1] != b - a + 1:
+                continue
+            if abs(x[keep[b]] - x[keep[a - 1]]) <= limit:
+                out[keep[a:b]] = True
     return out
 
 
@@ -343,10 +364,37 @@ def check_channel(t: np.ndarray, x: np.ndarray, rules: QualityRules | None = Non
             hit = rule(x, work, rules)
             counts[name] = counts.get(name, 0) + int(hit.sum())
             work &= ~hit
-            valid &= ~hit
+            if name != "rail":  # a rail's samples are real readings: kept, never filled
+                valid &= ~hit
     report = ChannelQuality(channel, topic, unit, int(x.size), counts, _spans(t, ~valid),
-                            valid=valid)
+                            valid=valid, gaps_s=stamp_gaps(t))
     return x, report
+
+
+#: A spacing of the stamps over this many median spacings is a gap (samples missing).
+#: Clock jitter of 0.5 ms on a 1 kHz encoder stays under 3 (bench_sensor_faults.py).
+GAP_SPACINGS = 5.0
+#: Gaps longer than this (s) split the analysis window (estimation.dwell_analysis
+#: valid_span: the longest stretch without one is analysed).
+MAX_GAP_S = 0.1
+
+
+def stamp_gaps(t: np.ndarray) -> list[tuple[float, float]]:
+    """(before, after) stamps (s) of the gaps in ``t`` (sorted): spacings over GAP_SPACINGS
+    median spacings. A dropout leaves no NaN to mask, only the missing stamps; unreported,
+    it silently shortens the analysed window (a 0.5 s dropout moved an LCO amplitude 2.7 %,
+    bench_sensor_faults.py tuning seed 8)."""
+    t = np.asarray(t, dtype=np.float64)
+    t = t[np.isfinite(t)]
+    if t.size < 10:
+        return []
+    d = np.diff(np.sort(t))
+    step = float(np.median(d))
+    if step <= 0:
+        return []
+    idx = np.flatnonzero(d > GAP_SPACINGS * step)
+    ts = np.sort(t)
+    return [(float(ts[i]), float(ts[i + 1])) for i in idx]
 
 
 # ---------------------------------------------------------------- sessions
@@ -509,34 +557,36 @@ def session_quality(session: Any, rules: QualityRules | None = None, *,
 
 #: An LCO amplitude read from a window in which more than this fraction of a channel's
 #: samples were masked (and filled) is called a reconstruction (a few spikes, 0.2 %, are not;
-#: an encoder clipped at 0.74 of the amplitude masks 23 % of each cycle).
+#: a held encoder's runs are). Samples at a rail are not filled: they are kept as read and
+#: the amplitude is fitted to the others (estimation.lco_prediction.clipped_amplitude).
 RECONSTRUCTED_FRACTION = 0.02
 
 
 def lco_reconstruction_notes(results: list, session: Any, reports: Mapping[str, ChannelQuality]) -> list[str]:
-    """One warning per LCO segment whose amplitude comes from a window with more than
-    RECONSTRUCTED_FRACTION of a channel's samples masked: the amplitude is then the fit
-    through what was filled, and at a rail (a clipped sensor) a lower bound of the truth."""
+    """The warnings of amplitudes that are not plain readings: for every segment whose
+    pitch or plunge was clipped (``_lco_characters``: the amplitude fitted to the samples off
+    the rail, or null and why), and for every LCO segment whose window had more than
+    RECONSTRUCTED_FRACTION of a channel's samples masked and filled."""
     out = []
     for r in results:
-        if not r.is_lco:
-            continue
         t0, t1 = r.window_s
+        where = f"{'LCO' if r.is_lco else 'segment'} at {r.segment.speed_mps:.2f} m/s ({t0:.1f}-{t1:.1f} s)"
         for name, key, unit in (("pitch", "alpha", "rad"), ("plunge", "h", "m")):
+            d = r.lco.get(key) or {}
+            for note in ("clipped_note", "step_note"):
+                if d.get(note):
+                    out.append(f"{where}: {d[note]}")
             rep = reports.get(name)
-            if rep is None or not rep.masked or rep.valid.size != len(getattr(session, name)):
+            if not r.is_lco or rep is None or not rep.masked or rep.valid.size != len(getattr(session, name)):
                 continue
             t = getattr(session, name).t  # as checked: rep.valid is aligned with it (any order)
             inside = (t >= t0) & (t < t1)
             frac = float(np.mean(~rep.valid[inside])) if inside.any() else 0.0
             if frac <= RECONSTRUCTED_FRACTION:
                 continue
-            amp = float((r.lco.get(key) or {}).get("amplitude", float("nan")))
-            clipped = (" the sensor was at its rail (clipped), so the true amplitude may be larger;"
-                       if rep.counts.get("rail") else "")
-            out.append(f"LCO at {r.segment.speed_mps:.2f} m/s: {100 * frac:.0f} % of the {name} samples in its "
-                       f"window ({t0:.1f}-{t1:.1f} s) were invalid and filled;{clipped} its {name} amplitude "
-                       f"{amp:.4g} {unit} is a reconstruction, not a measurement")
+            amp = float(d.get("amplitude", float("nan")))
+            out.append(f"{where}: {100 * frac:.0f} % of the {name} samples in its window were invalid and "
+                       f"filled; its {name} amplitude {amp:.4g} {unit} is a reconstruction, not a measurement")
     return out
 
 
@@ -553,8 +603,9 @@ class StreamingChecker:
     /diagnostics. ``angle``: the channel is an angle (rad); :meth:`take` brings a sample
     that wrapped at 2*pi back within pi of the recent median (the offline ``wrap`` rule).
     ``at_rail``: samples of the last window held at its extreme value by a rail (the offline
-    ``rail`` rule, re-run with the range): kept, since they are real readings, but an
-    amplitude read from them is a lower bound (a clipped sensor).
+    ``rail`` rule, re-run with the range): kept, since they are real readings; an
+    amplitude read from them is a lower bound (a clipped sensor), so the estimator fits the
+    cycle to the samples off the rail (``OnlineEstimator._measured_amplitudes``).
     """
 
     def __init__(self, *, min_width: float, range_k: float = 12.0, warmup: int = 200,

@@ -1,0 +1,273 @@
+"""Sensor-fault campaign: LCO amplitudes from faulty sensors, flagged or not, and how wrong.
+
+Each session is one dwell of 50 s (after 40 s of settling, not recorded) at 1.02-1.10 U_f
+of abdelkefi2013 (supercritical; started on the normal form's cycle) or bristol_model1
+(subcritical; started at 0.1 rad, onto its large cycle), simulated by the project's rig
+simulator (rig.simulator.RigSimulator, the simulator node's code: 1 kHz encoder, 500 Hz
+plunge, 20 Hz airspeed, Dryden gust 0.01 m/s).
+One fault is injected into one recorded channel (pitch or plunge, drawn):
+
+``clip``      saturation at 40-95 % of the clean amplitude about the mean (one side in 30 %)
+``spikes``    10-60 bursts of 1-5 samples, 2-20 amplitudes off
+``stuck``     10-40 runs of 20-200 ms held at their first value
+``nan``       10-40 runs of 5-300 ms of NaN
+``dropout``   10-40 runs of 10-500 ms of samples missing
+``quantise``  a coarse sensor: 5-40 counts per amplitude
+``gain_step`` the gain changes by 5-20 % (up or down) at 30-70 % of the dwell
+``offset_step`` the zero moves by 10-50 % of the amplitude at 30-70 % of the dwell
+``jitter``    stamps off by N(0, 50-500 us) (values at the true instants)
+
+Both the clean and the faulty session are analysed by ``analyse_session`` (the code of
+``aeroelastic-twin analyse``). Printed per fault class: sessions, flagged (a data-quality
+warning on the hit topic, and which rule), the amplitude error of the hit channel against
+the clean record's (median and worst |error|) and against the truth (the simulator's states,
+lco.characterize over the same window), the band coverage of a reconstructed (clipped)
+amplitude (clean amplitude within 1.96 std), nulls; then each session.
+
+Seeds 0-35 are the tuning seeds (thresholds of the clipped-amplitude fit and of the
+gain-step check were chosen on them); 100-171 the report seeds (``--report``).
+
+    .venv/bin/python bench/bench_sensor_faults.py [--report] [--seeds A B] [--json F]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+RIGS = ("abdelkefi2013.yaml", "bristol_model1.yaml")
+FAULTS = ("clip", "spikes", "stuck", "nan", "dropout", "quantise", "gain_step", "offset_step", "jitter")
+DWELL_S = 50.0
+#: Simulated before the recorded dwell (s), the cycle settling.
+SETTLE_S = 40.0
+TUNING = (0, 36)
+REPORT = (100, 172)
+#: Change of an amplitude that matters when the answer has no band of its own: the
+#: tolerance of the data-quality tests (test_session_quality.py).
+MATTERS = 0.02
+
+
+def draw(seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    spec = {"seed": seed, "rig": RIGS[seed % 2], "fraction": float(rng.uniform(1.02, 1.10)),
+            "fault": FAULTS[(seed // 2) % len(FAULTS)], "channel": "pitch" if rng.random() < 0.5 else "plunge"}
+    f = spec["fault"]
+    if f == "clip":
+        spec["level"] = float(rng.uniform(0.4, 0.95))
+        spec["one_sided"] = bool(rng.random() < 0.3)
+    elif f == "spikes":
+        spec["bursts"], spec["size"] = int(rng.integers(10, 61)), float(rng.uniform(2, 20))
+    elif f in ("stuck", "nan", "dropout"):
+        spec["runs"] = int(rng.integers(10, 41))
+        spec["run_s"] = {"stuck": (0.02, 0.2), "nan": (0.005, 0.3), "dropout": (0.01, 0.5)}[f]
+    elif f == "quantise":
+        spec["counts"] = float(rng.uniform(5, 40))
+    elif f == "gain_step":
+        spec["gain"] = float(rng.choice([-1, 1]) * rng.uniform(0.05, 0.2))
+        spec["at"] = float(rng.uniform(0.3, 0.7))
+    elif f == "offset_step":
+        spec["offset"] = float(rng.choice([-1, 1]) * rng.uniform(0.1, 0.5))
+        spec["at"] = float(rng.uniform(0.3, 0.7))
+    elif f == "jitter":
+        spec["jitter_s"] = float(rng.uniform(50e-6, 500e-6))
+    return spec
+
+
+def simulate(spec: dict):
+    """(SampleBlock, speed m/s) of the spec's dwell."""
+    from aeroelastic_twin.estimation.lco_prediction import LcoPredictor
+    from aeroelastic_twin.physics.model import ALPHA
+    from aeroelastic_twin.physics.parameters import load_parameters
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.simulator import RigSimulator
+
+    params = load_parameters(spec["rig"])
+    pred = LcoPredictor(params)
+    U = round(spec["fraction"] * pred.flutter_speed_mps, 2)
+    wave = pred.normal_form.waveform(U)
+    if wave is not None:
+        Z0 = wave[0]
+    else:  # subcritical: no small cycle above U_f; a large start lands on the large one
+        Z0 = pred.model.zero_state()
+        Z0[ALPHA] = 0.1
+    sim = RigSimulator(params, schedule=SpeedSchedule.constant(U, SETTLE_S + DWELL_S), turbulence_intensity_mps=0.01,
+                       seed=spec["seed"], initial_state=Z0)
+    sim.run(SETTLE_S)  # the normal form's cycle is a few % off the true one: let it settle
+    return sim.run(DWELL_S), U
+
+
+def arrays(b) -> dict:
+    return {"pitch": [b.t.copy(), b.pitch.copy(), b.pitch_rate.copy()],
+            "plunge": [b.accel_t.copy(), b.plunge.copy(), b.plunge_rate.copy()],
+            "accel": [b.accel_t.copy(), b.accel.copy()], "airspeed": [b.airspeed_t.copy(), b.airspeed.copy()]}
+
+
+def session_of(a: dict, source: str):
+    from aeroelastic_twin.session.data import SessionData
+
+    return SessionData.from_arrays(pitch=tuple(a["pitch"]), plunge=tuple(a["plunge"]), accel=tuple(a["accel"]),
+                                   airspeed=tuple(a["airspeed"]), source=source)
+
+
+def _runs(n: int, fs: float, count: int, length_s: tuple, rng) -> list[tuple[int, int]]:
+    out = []
+    for _ in range(count):
+        m = max(int(rng.uniform(*length_s) * fs), 1)
+        i = int(rng.integers(1, n - m - 1))
+        out.append((i, i + m))
+    return out
+
+
+def inject(a: dict, spec: dict, amplitude: float, mean: float) -> dict:
+    """The spec's fault on its channel; ``amplitude`` and ``mean`` of the clean channel."""
+    rng = np.random.default_rng(10_000 + spec["seed"])
+    a = {k: [v.copy() for v in vs] for k, vs in a.items()}
+    t, x = a[spec["channel"]][0], a[spec["channel"]][1]
+    fs = 1.0 / float(np.median(np.diff(t)))
+    f = spec["fault"]
+    if f == "clip":
+        hi = mean + spec["level"] * amplitude
+        lo = -np.inf if spec["one_sided"] else mean - spec["level"] * amplitude
+        x[:] = np.clip(x, lo, hi)
+    elif f == "spikes":
+        for i, j in _runs(x.size, fs, spec["bursts"], (1 / fs, 5 / fs), rng):
+            x[i:j] += rng.choice([-1, 1]) * spec["size"] * amplitude
+    elif f == "stuck":
+        for i, j in _runs(x.size, fs, spec["runs"], spec["run_s"], rng):
+            x[i:j] = x[i]
+    elif f == "nan":
+        for i, j in _runs(x.size, fs, spec["runs"], spec["run_s"], rng):
+            x[i:j] = np.nan
+    elif f == "dropout":
+        keep = np.ones(x.size, bool)
+        for i, j in _runs(x.size, fs, spec["runs"], spec["run_s"], rng):
+            keep[i:j] = False
+        a[spec["channel"]] = [v[keep] for v in a[spec["channel"]]]
+    elif f == "quantise":
+        q = amplitude / spec["counts"]
+        x[:] = q * np.round(x / q)
+    elif f == "gain_step":
+        x[t >= t[0] + spec["at"] * DWELL_S] *= 1.0 + spec["gain"]
+    elif f == "offset_step":
+        x[t >= t[0] + spec["at"] * DWELL_S] += spec["offset"] * amplitude
+    elif f == "jitter":
+        t += rng.normal(0.0, spec["jitter_s"], t.size)
+    return a
+
+
+def _segment(res):
+    return max(res.segments, key=lambda r: r.segment.duration_s) if res.segments else None
+
+
+def run(spec: dict) -> dict:
+    from aeroelastic_twin.nonlinear.lco import characterize
+    from aeroelastic_twin.physics.model import ALPHA, H
+    from aeroelastic_twin.session.analysis import analyse_session
+
+    t0 = time.perf_counter()
+    b, U = simulate(spec)
+    clean_a = arrays(b)
+    clean = analyse_session(session_of(clean_a, f"faults seed {spec['seed']} clean"), show_progress=False)
+    seg = _segment(clean)
+    key = "alpha" if spec["channel"] == "pitch" else "h"
+    c = seg.lco[key]
+    faulty_a = inject(clean_a, spec, float(c["amplitude"]), float(c["mean"]))
+    row = dict(spec, speed_mps=U, clean_is_lco=seg.is_lco,
+               clean_warnings=[n for n in clean.notes if n.startswith("data quality")])
+    try:
+        res = analyse_session(session_of(faulty_a, f"faults seed {spec['seed']}"), show_progress=False)
+    except Exception as exc:  # noqa: BLE001 - a refused session is an outcome
+        row.update(error=f"{type(exc).__name__}: {exc}", wall_s=time.perf_counter() - t0)
+        return row
+    fseg = _segment(res)
+    w0, w1 = seg.window_s
+    sel = (b.t >= w0) & (b.t < w1)
+    topic = "encoder/pitch" if key == "alpha" else "plunge"
+    counts = (res.data_quality.get(topic, {}).get("analysis") or {}).get("counts", {})
+    warnings = [n for n in res.notes if n.startswith("data quality")]
+    hit_warnings = [w for w in warnings if topic in w or ("pitch" if key == "alpha" else "plunge") in w]
+    for k, col in (("alpha", ALPHA), ("h", H)):
+        truth = characterize(b.t[sel], b.Z[sel, col]).amplitude
+        fd = fseg.lco.get(k, {}) if fseg is not None else {}
+        row[k] = {"clean": float(seg.lco[k]["amplitude"]), "faulty": float(fd.get("amplitude", math.nan)),
+                  "truth": float(truth), "std": float(fd.get("amplitude_std", math.nan)),
+                  "read": float(fd.get("amplitude_read", math.nan)),
+                  "valid_fraction": float(fd.get("reconstructed_fraction", math.nan))}
+    row.update(is_lco=bool(fseg.is_lco) if fseg is not None else False,
+               rules=sorted(r for r, n in counts.items() if n), warnings=hit_warnings,
+               flagged=bool(hit_warnings), wall_s=time.perf_counter() - t0)
+    return row
+
+
+def _err(d: dict, ref: str) -> float:
+    return d["faulty"] / d[ref] - 1.0 if d[ref] > 0 else math.nan
+
+
+def summary(rows: list[dict]) -> str:
+    lines = ["| fault | sessions | flagged (rules) | LCO kept | hit channel error vs clean: median / worst | "
+             "vs truth: worst | clean vs truth: worst | reconstructed: covered / of | null | clean warned |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for f in FAULTS:
+        rs = [r for r in rows if r["fault"] == f and "error" not in r]
+        if not rs:
+            continue
+        hit = [r["alpha" if r["channel"] == "pitch" else "h"] for r in rs]
+        e = np.abs([_err(d, "clean") for d in hit])
+        et = np.abs([_err(d, "truth") for d in hit])
+        ec = np.abs([d["clean"] / d["truth"] - 1 for d in hit])
+        rules = sorted({x for r in rs for x in r["rules"]})
+        rec = [d for d in hit if math.isfinite(d["std"])]
+        cov = sum(abs(d["faulty"] - d["clean"]) <= 1.96 * d["std"] for d in rec)
+        nulls = sum(not math.isfinite(d["faulty"]) for d in hit)
+        fin = e[np.isfinite(e)]
+        lines.append(f"| {f} | {len(rs)} | {sum(r['flagged'] for r in rs)} ({', '.join(rules) or '-'}) | "
+                     f"{sum(r['is_lco'] for r in rs)}/{sum(r['clean_is_lco'] for r in rs)} | "
+                     + (f"{100 * np.median(fin):.1f} % / {100 * np.max(fin):.1f} % | "
+                        f"{100 * np.nanmax(et):.1f} % | " if fin.size else "- | - | ")
+                     + f"{100 * np.max(ec):.1f} % | {cov} / {len(rec)} | {nulls} | "
+                     f"{sum(bool(r['clean_warnings']) for r in rs)} |")
+    return "\n".join(lines)
+
+
+def detail(r: dict) -> str:
+    if "error" in r:
+        return f"{r['seed']:4d} {r['fault']:<11} {r['channel']:<6} ERROR {r['error']}"
+    d = r["alpha" if r["channel"] == "pitch" else "h"]
+    extra = {k: r[k] for k in ("level", "gain", "offset", "counts", "jitter_s", "runs", "bursts") if k in r}
+    band = f" +- {1.96 * d['std'] / d['clean'] * 100:4.1f} %" if math.isfinite(d["std"]) else ""
+    return (f"{r['seed']:4d} {r['rig'][:9]:<9} {r['fraction']:.3f} {r['fault']:<11} {r['channel']:<6} "
+            f"{json.dumps(extra):<28} lco {int(r['is_lco'])}/{int(r['clean_is_lco'])} "
+            f"err {100 * _err(d, 'clean'):+6.1f} %{band} (truth {100 * _err(d, 'truth'):+6.1f} %) "
+            f"rules {','.join(r['rules']) or '-'}; {r['warnings'][-1][:150] if r['warnings'] else 'no warning'}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--report", action="store_true", help="the report seeds (default: tuning seeds)")
+    ap.add_argument("--seeds", type=int, nargs=2, metavar=("FIRST", "END"), help="seeds FIRST..END-1")
+    ap.add_argument("--fault", choices=FAULTS, help="only this fault class")
+    ap.add_argument("--json", help="write the rows to this file")
+    args = ap.parse_args(argv)
+    first, end = args.seeds or (REPORT if args.report else TUNING)
+    specs = [draw(s) for s in range(first, end)]
+    specs = [s for s in specs if args.fault is None or s["fault"] == args.fault]
+    rows, t0 = [], time.perf_counter()
+    for spec in specs:
+        r = run(spec)
+        rows.append(r)
+        print(detail(r), flush=True)
+    print(f"\nseeds {first}-{end - 1} ({'report' if args.report else 'tuning' if not args.seeds else 'chosen'}), "
+          f"{len(rows)} sessions, {time.perf_counter() - t0:.0f} s\n")
+    print(summary(rows))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
