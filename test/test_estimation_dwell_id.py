@@ -236,3 +236,81 @@ def test_close_modes_one_decay_pole_per_mode():
     assert std[0] == pytest.approx(1 / np.hypot(1 / 0.121, 1 / 0.102), rel=1e-9)
     assert abs(both.decay_rates[0] - 0.417) < 2 * std[0]
     assert both.eigenvalues[1] == ssi.eigenvalues[1] and std[1] == 0.858
+
+
+def _plucked(model, frac: float, h0: float, seed: int, monkeypatch):
+    """A release of h0 (m) 2 s into a 40 s record at frac U_f in its own gust background,
+    and the flutter mode's model pole there (1/s)."""
+    speed = frac * flutter_speed(model).flutter_speed_mps
+    monkeypatch.setattr(sys.modules[__name__], "U", speed)
+    y = _background(model, int(40 * RATE), np.random.default_rng(seed))
+    y[int(2 * RATE):] += _free_response(model, _release(model, h0), y.shape[0] - int(2 * RATE))
+    return y, _poles(model)[0]
+
+
+@pytest.mark.parametrize("seed", [1, 7])
+def test_ssi_std_of_a_pluck_dominated_record_covers_the_models_decay_rate(model, seed, monkeypatch):
+    """A 5 mm release at 0.75 U_f: the record is mostly the decay, every jackknife segment
+    holds the same decay and background, and the jackknife std of the flutter mode's decay
+    rate was 1.1 and 2.7 % of it (0.0022 and 0.0054 1/s for 0.200 1/s) with z = -2.2 and
+    +3.1 on seeds 1 and 7; the dwell's combined estimate z = -2.3 and +3.3. With the floor
+    (DwellIdSettings.ssi_min_rel_std, calibrated on the campaign and independent tuning
+    seeds: docs/estimation.md) SSI and the combined estimate lie within 2 of their stds of
+    the model's eigenvalue (on seeds 0-7: |z| <= 1.0 and <= 1.3)."""
+    y, lam = _plucked(model, 0.75, 5e-3, seed, monkeypatch)
+    s = DwellIdSettings()
+    ssi = identify_ssi(_ssi_input(y, s), s, _reference(model))[0]
+    beta, std, _ = _flutter_mode(ssi, lam)
+    assert abs(beta + lam.real) < 2 * std, (beta, -lam.real, std)
+    modes, note = identify_dwell(_ssi_input(y, s), y, s, _reference(model))
+    beta, std, method = _flutter_mode(modes, lam)
+    assert "free-decay" in method, note
+    assert abs(beta + lam.real) < 2 * std, (beta, -lam.real, std)
+
+
+@pytest.mark.parametrize("seed", [0, 4, 5, 6, 7])
+def test_decay_whose_heavy_mode_dies_early_keeps_a_finite_std(model, seed, monkeypatch):
+    """A 3 mm release at 0.9 U_f: the heavily damped mode (zeta 0.38) has died out before
+    the decay's late half, whose two-pole fit is then singular; on these seeds the old
+    identify_free_decay_checked gave the whole decay an infinite std (not used: 57 of 103
+    flutter-mode fits on campaign tuning seeds 0-39). With the late half fitted from the
+    least-damped pole alone (DwellIdSettings.decay_half_fallback) and its stds times the
+    factor calibrated on the tuning seeds (decay_fallback_std_factor, docs/estimation.md)
+    the std is finite and the decay rate lies within 2 of its stds of the model's
+    eigenvalue (without the factor z = +1.6, +0.9, -0.2, +0.1, -2.6 on these seeds)."""
+    y, lam = _plucked(model, 0.9, 3e-3, seed, monkeypatch)
+    s = DwellIdSettings()
+    ssi = identify_ssi(_ssi_input(y, s), s, _reference(model))[0]
+    _events, fits, why = fit_decay_events(y, s, ssi, _reference(model))
+    assert fits and fits[0] is not None, why
+    beta, std, _ = _flutter_mode(fits[0], lam)
+    assert np.isfinite(std) and std < 0.5 * -lam.real
+    assert abs(beta + lam.real) < 2 * std, (beta, -lam.real, std)
+
+
+def test_correlated_estimates_are_combined_with_their_correlation():
+    """Two estimates of one decay rate with errors of stds 0.01 and 0.02 1/s and correlation
+    0.4 (the correlation of SSI's and the free decay's z-scores of the same dwells on
+    campaign tuning seeds 0-39: docs/estimation.md), 20000 Monte Carlo pairs: the std that
+    combine_estimates reports is the scatter of its combined values (within 3 %). Combined
+    as independent (the old code) it reported 0.0089 1/s where its combination scatters by
+    0.0103 (the correlated optimum: 0.0099), and a correlation above the std ratio
+    (0.6 > 0.5) keeps the better estimate alone."""
+    rng = np.random.default_rng(0)
+    true = -0.2 + 16.0j
+    sa, sb = 0.01, 0.02
+    for rho in (0.4, 0.6):
+        e = rng.multivariate_normal([0, 0], [[sa**2, rho * sa * sb], [rho * sa * sb, sb**2]], 20000)
+        got, std = [], None
+        for ea, eb in e[:2000]:
+            a = _estimate([true + ea], [sa], "ssi-cov")
+            b = _estimate([true + eb], [sb], "free-decay")
+            c = combine_estimates(a, b, max_sigma=np.inf, correlation=rho)
+            got.append(c.decay_rates[0] + true.real)
+            std = c.decay_rate_std[0]
+        w = (sb**2 - rho * sa * sb) / (sa**2 + sb**2 - 2 * rho * sa * sb)
+        scatter = np.std(w * e[:, 0] + (1 - w) * e[:, 1]) if w < 1 else np.std(e[:, 0])
+        assert np.std(got) == pytest.approx(scatter, rel=0.05)
+        assert std == pytest.approx(scatter, rel=0.03)
+        if rho > sa / sb:
+            assert std == sa and np.allclose(got, -e[:2000, 0])

@@ -11,8 +11,11 @@ estimator share (pure numpy/scipy).
    next event or its length cap (modal_id.identify_free_decay_checked, which also gives
    the decay's amplitude dependence; stds from re-fits against the measured background);
    the events are combined by inverse variance with a consistency check
-   (``combine_events``, Birge ratio) and then with the SSI modes
-   (modal_id.combine_estimates), one decay pole per mode (``paired_poles``). With
+   (``combine_events``, Birge ratio) and then with the SSI modes as correlated estimates
+   (modal_id.combine_estimates, ``ssi_decay_correlation``), one decay pole per mode
+   (``paired_poles``). SSI's jackknife std has a relative floor (``ssi_min_rel_std``) and
+   the decay fits' stds are calibrated (``_calibrated``: fallback halves, heavy-pole
+   floors) on the tuning seeds (docs/estimation.md, "Free-decay stds: calibrated"). With
    ``decay_tail_ratio`` < 1 a fit starts once the envelope has fallen below that fraction
    of the peak (off by default: see docs/estimation.md, "The low bias on bristol_model1").
 """
@@ -70,6 +73,25 @@ class DwellIdSettings:
         is fitted as linear, with the linear fit's own stds (no amplitude allowance), if that
         many times it is below the decay rate (else the test has no power); 0: off (2 made
         both report benches worse, docs/estimation.md "Free decays").
+    ssi_min_rel_std : floor of the SSI decay-rate std, as a fraction of the decay rate (-;
+        0: the jackknife alone). 0.08: the smallest floor with no SSI flutter-mode |z| above
+        3 on the tuning seeds (campaign 0-39, independent 130-149; the jackknife alone: 7.8).
+    ssi_decay_correlation : correlation of the errors of SSI and of the free decays of the
+        same dwell, used when combining them (-; modal_id.combine_estimates). 0.4: the
+        correlation of their flutter-mode z-scores on campaign tuning seeds 0-39 (0.40,
+        46 dwells; independent 130-149: 0.52, 19).
+    decay_half_fallback : a decay whose half fit from all poles fails (the heavily damped
+        mode has died out before the late half) has that half fitted from the
+        least-damped pole alone (modal_id.identify_free_decay_checked) instead of an
+        infinite std: 57 of 103 flutter-mode fits on campaign tuning seeds 0-39.
+    decay_fallback_std_factor : such a decay's stds are multiplied by this (-): the rms of
+        their flutter-mode z-scores on the tuning seeds (1.42 campaign, 1.22 independent).
+    decay_heavy_min_rel_std : floors of the decay-rate and frequency stds of a decay fit's
+        poles other than the least-damped one, as fractions of the decay rate and the
+        frequency (-). The heavily damped mode rings for a few cycles after the release,
+        where the fit also absorbs the release's non-modal transient: its decay rate was
+        16-36 % and its frequency up to 12 % off (rms) on the tuning seeds, with stds of
+        2-4 % and 1-2 % on the independent simulator (z rms 4.5, campaign tuning 1.2).
     decay_zero_amplitude : report the least-damped pole's decay rate extrapolated to zero
         amplitude through the decay's two halves (modal_id.identify_free_decay_checked)
         instead of the linear fit of the whole decay. False is the calibrated choice (the
@@ -97,6 +119,11 @@ class DwellIdSettings:
     decay_min_s: float = 1.5
     decay_linear_sigma: float = 0.0
     decay_zero_amplitude: bool = True
+    ssi_min_rel_std: float = 0.08
+    ssi_decay_correlation: float = 0.4
+    decay_half_fallback: bool = True
+    decay_fallback_std_factor: float = 1.4
+    decay_heavy_min_rel_std: tuple[float, float] = (0.25, 0.08)
 
 
 def dwell_input(t_h: np.ndarray, h: np.ndarray, t_a: np.ndarray, alpha: np.ndarray,
@@ -126,15 +153,28 @@ def identify_ssi(y: np.ndarray, s: DwellIdSettings, reference: np.ndarray | None
     if y.shape[0] < 8 * s.block_rows:
         return None, f"window {y.shape[0] / s.rate_hz:.1f} s too short for identification at {s.rate_hz} Hz"
     try:
-        return identify_modes(y, s.rate_hz, mset, reference=reference), ""
+        return _floored(identify_modes(y, s.rate_hz, mset, reference=reference), s), ""
     except (DataError, SolverError, np.linalg.LinAlgError) as exc:
         # A heavily damped second mode may not be excited: keep the least-damped one.
         try:
             ref1 = None if reference is None else reference[np.argmin(-reference.real)][None]
-            return (identify_modes(y, s.rate_hz, replace(mset, n_modes=1), reference=ref1),
+            return (_floored(identify_modes(y, s.rate_hz, replace(mset, n_modes=1), reference=ref1), s),
                     f"one mode identified ({exc})")
         except (DataError, SolverError, np.linalg.LinAlgError) as exc1:
             return None, f"identification failed: {exc1}"
+
+
+def _floored(modes: ModalEstimate, s: DwellIdSettings) -> ModalEstimate:
+    """SSI modes with their decay-rate std at least s.ssi_min_rel_std of the decay rate.
+
+    The jackknife over covariance segments sees only the scatter between segments; on a
+    record dominated by a free decay every segment holds the same decay and the same
+    narrow-band background, so it can be 100x smaller than the error (independent tuning
+    seed 131: 0.094 +/- 0.0004 1/s for a true 0.090)."""
+    if s.ssi_min_rel_std <= 0:
+        return modes
+    dstd = np.maximum(modes.decay_rate_std, s.ssi_min_rel_std * np.abs(modes.decay_rates))
+    return replace(modes, decay_rate_std=dstd, damping_std=dstd / np.abs(modes.eigenvalues))
 
 
 def _period_samples(modes: ModalEstimate, rate_hz: float) -> int:
@@ -358,12 +398,30 @@ def _fit_event(part: np.ndarray, s: DwellIdSettings, modes: ModalEstimate, refer
         for lam0 in (init, init[np.argsort(-init.real)][:1]):
             try:
                 fit = identify_free_decay_checked(part, rate, lam0)
+                fallback = s.decay_half_fallback and not np.all(np.isfinite(fit.decay_rate_std))
+                if fallback:  # a half's two-pole fit failed: that half from the least-damped pole
+                    fit = identify_free_decay_checked(part, rate, lam0, half_fallback=True)
                 # its linear re-fit can fail where the checked fit did not (a sweep window
                 # of seed 4 in docs/estimation.md "Slow sweeps" ended the whole analysis)
-                return _with_background_std(fit, part, background, rate, s), ""
+                return _calibrated(_with_background_std(fit, part, background, rate, s), fallback, s), ""
             except DataError as exc:
                 last = str(exc)
     return None, last
+
+
+def _calibrated(fit: ModalEstimate, fallback: bool, s: DwellIdSettings) -> ModalEstimate:
+    """A decay fit's stds as calibrated on the tuning seeds (docs/estimation.md, "Free-decay
+    stds: calibrated"): times s.decay_fallback_std_factor when a half was fitted from the
+    least-damped pole alone, and the floors s.decay_heavy_min_rel_std on its other poles."""
+    dstd, fstd = fit.decay_rate_std, fit.frequency_std_hz
+    if fallback:
+        dstd, fstd = dstd * s.decay_fallback_std_factor, fstd * s.decay_fallback_std_factor
+    if fit.eigenvalues.size > 1:
+        other = np.arange(fit.eigenvalues.size) != int(np.argmin(fit.decay_rates))
+        rb, rf = s.decay_heavy_min_rel_std
+        dstd = np.where(other, np.maximum(dstd, rb * np.abs(fit.decay_rates)), dstd)
+        fstd = np.where(other, np.maximum(fstd, rf * fit.frequencies_hz), fstd)
+    return replace(fit, decay_rate_std=dstd, frequency_std_hz=fstd, damping_std=dstd / np.abs(fit.eigenvalues))
 
 
 def combine_events(fits: list[ModalEstimate], modes: ModalEstimate) -> tuple[ModalEstimate, float]:
@@ -494,7 +552,7 @@ def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
         decay, birge = fits[fitted[0]], 1.0
     else:
         decay, birge = combine_events([fits[i] for i in fitted], modes)
-    combined = replace(combine_estimates(modes, paired_poles(decay, modes)),
+    combined = replace(combine_estimates(modes, paired_poles(decay, modes), correlation=s.ssi_decay_correlation),
                        amplitude_dependence=main.amplitude_dependence, pluck_decay=pluck)
     spans = ", ".join(f"{events[i].start / rate:.1f}-{events[i].end / rate:.1f} s" for i in fitted)
     note = f"free decay fitted over {spans}" if len(fitted) == 1 else \

@@ -78,7 +78,9 @@ class FusionSettings:
         |U_true - U_fused| / sigma over 1.96 on the tuning seeds 0-39 of
         bench/bench_campaign.py (report seeds 1000+ are not used for it). 1.99 / 1.96
         before the free-decay stds were made honest (issue 12, third pass), 1.66 / 1.96
-        after, so 0.85.
+        after, so 0.85; re-derived with session 6's identification stds (SSI floor,
+        correlated combination, fallback halves: docs/estimation.md) 1.79 / 1.96, so 0.92
+        (the same rule on independent tuning seeds 130-149: 1.21 / 1.96).
     narrow_half_width : the headline has a ``narrow_band`` when its upper 95 % half-width
         is at most this fraction of U_f; wider gets a 'wide band' warning. On tuning
         seeds 0-39 the 11 sessions at or under 5 % had |error| <= 4.1 %: not a guarantee.
@@ -99,7 +101,7 @@ class FusionSettings:
     max_band_rel: float = 0.3
     n_draws: int = 1000
     seed: int = 0
-    band_calibration: float = 0.85
+    band_calibration: float = 0.92
     narrow_half_width: float = 0.05
     stable_decay_sigmas: float = 2.0
 
@@ -176,6 +178,13 @@ class FusedPrediction:
     @property
     def used_methods(self) -> tuple[str, ...]:
         return tuple(m.method for m in self.methods if m.used)
+
+    @property
+    def std_mps(self) -> float:
+        """The headline's std (m/s) as its 95 % band implies (half width / 1.96; an asymmetric
+        band by its wider side); NaN without a finite band."""
+        half = max(self.flutter_speed_mps - self.low_mps, self.high_mps - self.flutter_speed_mps)
+        return half / 1.96 if math.isfinite(half) else math.nan
 
     def method(self, name: str) -> MethodResult | None:
         return next((m for m in self.methods if m.method == name), None)

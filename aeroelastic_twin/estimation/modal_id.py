@@ -533,13 +533,30 @@ def identify_free_decay(y: np.ndarray, sample_rate_hz: float, initial: np.ndarra
         duration_s=y.shape[0] / sample_rate_hz, method="free-decay")
 
 
-def combine_estimates(a: ModalEstimate, b: ModalEstimate, max_sigma: float = 3.0) -> ModalEstimate:
+def _correlated_mean(xa: float, sa: float, xb: float, sb: float, rho: float) -> tuple[float, float]:
+    """Minimum-variance mean of two estimates with stds sa, sb and error correlation rho
+    (-), and its std; the smaller-std estimate alone where rho makes a weight negative
+    (rho >= the ratio of the stds: the other adds nothing)."""
+    cov = rho * sa * sb
+    den = sa**2 + sb**2 - 2 * cov
+    wa, wb = sb**2 - cov, sa**2 - cov
+    if wa <= 0 or wb <= 0 or den <= 0:
+        return (xa, sa) if sa <= sb else (xb, sb)
+    return (wa * xa + wb * xb) / den, float(np.sqrt(sa**2 * sb**2 * (1 - rho**2) / den))
+
+
+def combine_estimates(a: ModalEstimate, b: ModalEstimate, max_sigma: float = 3.0,
+                      correlation: float = 0.0) -> ModalEstimate:
     """Inverse-variance combination of two estimates of the same modes, mode by mode.
 
     A mode of ``b`` is matched to the nearest of ``a`` (relative pole distance < 0.3);
     where the two disagree by more than ``max_sigma`` combined standard deviations the
     one with the smaller std is kept alone. Unmatched modes of ``a`` are kept as they are.
+    ``correlation`` (-, in [0, 1)): the correlation of the two estimates' errors (SSI and
+    a free decay of the same record see the same background); 0 is independent.
     """
+    if not (0.0 <= correlation < 1.0):
+        raise ParameterError(f"correlation = {correlation!r}: must be in [0, 1).")
     lam, dstd, fstd, zstd = (np.array(x, dtype=v) for x, v in
                              ((a.eigenvalues, complex), (a.decay_rate_std, float),
                               (a.frequency_std_hz, float), (a.damping_std, float)))
@@ -556,20 +573,20 @@ def combine_estimates(a: ModalEstimate, b: ModalEstimate, max_sigma: float = 3.0
             sa, fa = np.inf, np.inf
         if not (np.isfinite(sb) and sb > 0 and np.isfinite(fb) and fb > 0):
             continue
-        wr = np.array([1 / sa**2, 1 / sb**2])
-        wi = np.array([1 / (2 * np.pi * fa) ** 2, 1 / (2 * np.pi * fb) ** 2])
-        agree = abs(lam[j].real - lb.real) <= max_sigma * np.hypot(sa if np.isfinite(sa) else 0, sb)
+        sa0 = sa if np.isfinite(sa) else 0.0
+        # the difference of correlated estimates scatters less than the hypot of their stds
+        agree = abs(lam[j].real - lb.real) <= max_sigma * np.sqrt(
+            max(sa0**2 + sb**2 - 2 * correlation * sa0 * sb, 0.0))
         if not agree or not np.isfinite(sa):
             keep_b = sb < sa
             if keep_b:
                 lam[j], dstd[j], fstd[j], zstd[j] = lb, sb, fb, b.damping_std[k]
                 methods[j] = b.method
             continue
-        re = (wr[0] * lam[j].real + wr[1] * lb.real) / wr.sum()
-        im = (wi[0] * lam[j].imag + wi[1] * lb.imag) / wi.sum()
+        re, dstd[j] = _correlated_mean(lam[j].real, sa, lb.real, sb, correlation)
+        im, w_std = _correlated_mean(lam[j].imag, 2 * np.pi * fa, lb.imag, 2 * np.pi * fb, correlation)
         lam[j] = re + 1j * im
-        dstd[j] = 1 / np.sqrt(wr.sum())
-        fstd[j] = 1 / np.sqrt(wi.sum()) / (2 * np.pi)
+        fstd[j] = w_std / (2 * np.pi)
         zstd[j] = dstd[j] / abs(lam[j])
         methods[j] = f"{a.method}+{b.method}"
     return ModalEstimate(
@@ -591,7 +608,8 @@ def _fit_half(y: np.ndarray, sample_rate_hz: float, lam: np.ndarray, k: int) -> 
 
 
 def identify_free_decay_checked(y: np.ndarray, sample_rate_hz: float, initial: np.ndarray,
-                                amplitude_scale: np.ndarray | None = None) -> ModalEstimate:
+                                amplitude_scale: np.ndarray | None = None,
+                                half_fallback: bool = False) -> ModalEstimate:
     """:func:`identify_free_decay` with a model-form check: the decay is also fitted on its
     early and late halves (least-damped pole only). A linear mode decays at one rate at
     every amplitude; a nonlinear rig does not (the amplitude dependence that forecasts
@@ -600,6 +618,11 @@ def identify_free_decay_checked(y: np.ndarray, sample_rate_hz: float, initial: n
 
     ``amplitude_scale`` (l,) converts each channel of ``y`` to its unit (e.g. ones for
     rad and m); the half amplitudes are of the least-damped mode in those units.
+
+    A half whose fit from all poles fails (the heavily damped mode has died out before the
+    late half: its pole is singular) gives the whole decay an infinite std, unless
+    ``half_fallback``: that half is then fitted from the least-damped pole alone
+    (``_fit_half``), so the allowance still comes from the halves that the data support.
     """
     from dataclasses import replace as _replace
 
@@ -614,7 +637,8 @@ def identify_free_decay_checked(y: np.ndarray, sample_rate_hz: float, initial: n
         # all poles again: a single pole fitted to two beating modes would read the
         # beating as an amplitude-dependent decay
         try:
-            h = identify_free_decay(part, sample_rate_hz, full.eigenvalues)
+            h = (_fit_half(part, sample_rate_hz, full.eigenvalues, k) if half_fallback
+                 else identify_free_decay(part, sample_rate_hz, full.eigenvalues))
         except DataError:
             return _replace(full, decay_rate_std=np.full(full.eigenvalues.size, np.inf),
                             damping_std=np.full(full.eigenvalues.size, np.inf))
