@@ -140,8 +140,10 @@ def simulate_case(seed: int, rig: str, kind: str, truth: str, dwell_s: float = 2
 
 
 def outcome_class(named: str, expected: str) -> str:
-    """'none', 'unexplained', 'right' (the expected effect alone or in a pair) or 'other'."""
-    if named in ("none", "unexplained"):
+    """'none', 'undetermined', 'unexplained', 'right' (the expected effect alone or in a pair)
+    or 'other'. Worst to best for a hidden effect: 'other' (a wrong name) and 'none' (a false
+    all-clear), then 'undetermined' / 'unexplained' (honest), then 'right'."""
+    if named in ("none", "undetermined", "unexplained"):
         return named
     return "right" if expected in named.split("+") else "other"
 
@@ -156,24 +158,32 @@ def run_case(seed: int, rig: str, kind: str, truth: str, jobs: int = 1) -> dict:
     expected = TRUTHS[truth][1]
     got = outcome_class(d.missing_effect, expected)
     ok = got == "none" if expected == "none" else got == "right"
+    # not false: no false all-clear (`none` with an effect hidden) and no wrong name; for the exact
+    # model `undetermined` is honest when the data could not have shown an effect that matters
+    honest = got in ("none", "undetermined") if expected == "none" else got in ("right", "undetermined",
+                                                                                "unexplained")
     params = {f"{e}.{k}": round(v, 6) for e, ps in d.parameters.items() for k, v in ps.items()}
     return {"seed": seed, "rig": rig.split(".")[0], "kind": kind, "truth": truth, "hidden": change,
-            "named": d.missing_effect, "class": got, "ok": bool(ok), "gap_train": d.gap_train_before,
+            "named": d.missing_effect, "class": got, "ok": bool(ok), "honest": bool(honest),
+            "gap_train": d.gap_train_before,
             "gap_before": d.gap_before, "gap_after": d.gap_after, "parameters": params,
-            "reason": d.reason.splitlines()[0][:160], "segments": len(exp.segments),
+            "reason": d.reason.splitlines()[0][:400], "segments": len(exp.segments),
+            "not_excluded": [x.name for x in d.detectability if not x.excluded],
+            "detectability": [x.to_dict() for x in d.detectability],
             "wall_s": time.perf_counter() - t0}
 
 
 def confusion(rows: list[dict]) -> str:
-    cols = ("none", "right", "other", "unexplained")
-    lines = [f"{'truth':10s} {'expected':26s} " + " ".join(f"{c:>11s}" for c in cols) + f" {'correct':>8s}"]
+    cols = ("none", "right", "other", "undetermined", "unexplained")
+    lines = [f"{'truth':10s} {'expected':26s} " + " ".join(f"{c:>12s}" for c in cols)
+             + f" {'correct':>8s} {'not false':>9s}"]
     for truth in TRUTHS:
         sel = [r for r in rows if r["truth"] == truth]
         if not sel:
             continue
         counts = [sum(r["class"] == c for r in sel) for c in cols]
-        lines.append(f"{truth:10s} {TRUTHS[truth][1]:26s} " + " ".join(f"{n:11d}" for n in counts)
-                     + f" {sum(r['ok'] for r in sel):4d}/{len(sel)}")
+        lines.append(f"{truth:10s} {TRUTHS[truth][1]:26s} " + " ".join(f"{n:12d}" for n in counts)
+                     + f" {sum(r['ok'] for r in sel):5d}/{len(sel):<2d} {sum(r['honest'] for r in sel):6d}/{len(sel)}")
     return "\n".join(lines)
 
 
@@ -197,7 +207,8 @@ def main(argv=None) -> int:
                     print(f"seed {seed:4d} {r['rig']:14s} {kind:5s} {truth:9s} -> {r['named']:48s} "
                           f"{'ok ' if r['ok'] else 'BAD'} gap train {r['gap_train']:6.2f} score "
                           f"{r['gap_before']:6.2f} -> {r['gap_after']:6.2f} {r['parameters']} "
-                          f"({r['wall_s']:.0f} s) | {r['reason'][:110]}", flush=True)
+                          f"({r['wall_s']:.0f} s) not excluded {r['not_excluded']} | {r['reason'][:110]}",
+                          flush=True)
     print(f"\n{len(rows)} diagnoses in {time.perf_counter() - t0:.0f} s; seeds {args.seeds}")
     print(confusion(rows))
     for kind in args.kinds:

@@ -8,6 +8,10 @@
 frequency, LCO amplitudes per speed; see docs/discrepancy.md). Give several (or repeat
 the flag) to combine a campaign into one experiment (e.g. the Bristol CBC imports).
 The named effect is added and the residual diagnosed again, up to --steps times.
+Verdicts: an effect's name, `none` (agrees within noise and every effect of a size that
+matters would have shown), `undetermined` (agrees within noise, but the data could not
+have shown some effect that matters: the reason names it and the experiment that would
+tell) or `unexplained`. The detectability of every candidate is printed and in the JSON.
 Writes the report folder (report.md, diagnosis.json, PNGs, updated_model.yaml).
 """
 from __future__ import annotations
@@ -74,5 +78,9 @@ def run(args: argparse.Namespace) -> int:
             ps = ", ".join(f"{e}.{k} = {v:.5g}" for e, p in st.parameters.items() for k, v in p.items())
             print(f"step {i}: {st.effect} ({ps}); gap {st.gap_before:.3g} -> {st.gap_after:.3g}")
         print(f"gap ({diag.score_set}, RMS z): {diag.gap_before:.3g} -> {diag.gap_after:.3g}")
+        if diag.detectability:
+            print("detectability (smallest change the data would have revealed, 3 sigma; the change that matters):")
+            for d in diag.detectability:
+                print(f"  {d.text()}")
         print(f"report: {Path(args.out) / 'report.md'}; updated model: {doc['updated_model']}")
     return 0

@@ -30,6 +30,9 @@ from aeroelastic_twin.physics.parameters import RigParameters
 
 NONE = "none"
 UNEXPLAINED = "unexplained"
+#: The model agrees within noise, but the data could not have shown an effect of a size that
+#: matters (detectability.py): neither `none` nor a name is supported.
+UNDETERMINED = "undetermined"
 UNSTEADY = "unsteady_aerodynamics"
 #: Pairs always tried when one of their members is among the best singles: the paper's
 #: and the Bristol rig's polynomial pitch spring needs both terms.
@@ -71,7 +74,7 @@ PARAMETER_ERRORS = {
     )
 }
 #: Every name a diagnosis may return.
-NAMES = (NONE, UNEXPLAINED, UNSTEADY) + tuple(EFFECTS) + tuple(PARAMETER_ERRORS)
+NAMES = (NONE, UNEXPLAINED, UNDETERMINED, UNSTEADY) + tuple(EFFECTS) + tuple(PARAMETER_ERRORS)
 
 
 def _nominal(base: RigParameters, field: str) -> float:

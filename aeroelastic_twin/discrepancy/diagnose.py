@@ -14,8 +14,10 @@ Steps (docs/discrepancy.md):
 4. Decision by evidence: the named candidate is the one of lowest AIC among those that
    (a) lower AIC by at least ``aic_margin`` below the baseline, (b) lower the held-out
    gap (when there are held-out speeds), and (c) have plausible parameters. ``none``
-   when the baseline agrees within noise (training gap < ``none_gap``); ``unexplained``
-   when it does not and no candidate passes.
+   when the baseline agrees within noise (training gap < ``none_gap``) and every effect
+   of a size that matters would have shown in these data (detectability.py), else
+   ``undetermined`` naming the effects the data cannot exclude; ``unexplained`` when it
+   does not agree and no candidate passes.
 5. Sequential discovery: the named candidate is added and the residual is diagnosed
    again, up to ``max_steps`` steps or until the gap reaches the noise.
 """
@@ -30,6 +32,7 @@ from aeroelastic_twin.discrepancy.candidates import (
     NONE,
     PARAMETER_ERRORS,
     PHYSICAL_PAIRS,
+    UNDETERMINED,
     UNEXPLAINED,
     UNSTEADY,
     Candidate,
@@ -37,6 +40,7 @@ from aeroelastic_twin.discrepancy.candidates import (
     pair_candidate,
     single_candidates,
 )
+from aeroelastic_twin.discrepancy.detectability import Detectability, assess, undetermined_reason
 from aeroelastic_twin.discrepancy.evaluation import (
     DiagnoseSettings,
     ModelEvaluation,
@@ -113,6 +117,7 @@ class StepOutcome:
     reason: str
     updated: RigParameters
     ev_updated: ModelEvaluation
+    detectability: tuple[Detectability, ...] = ()
 
 
 # --------------------------------------------------------------------------------------
@@ -130,7 +135,7 @@ def diagnose(baseline: RigParameters, exp: MeasuredExperiment,
         last = outcomes[-1]
         if _agrees(last.ev_updated, problem):
             break  # the residual reached the noise
-        outcomes.append(search(replace(problem, base=last.updated), last.ev_updated))
+        outcomes.append(search(replace(problem, base=last.updated), last.ev_updated, detect=False))
     return _assemble(problem, outcomes, holdout, speeds)
 
 
@@ -154,8 +159,10 @@ def _agrees(ev: ModelEvaluation, problem: Problem) -> bool:
     return overall_gap(z) < problem.settings.none_gap
 
 
-def search(problem: Problem, ev_base: ModelEvaluation | None = None) -> StepOutcome:
-    """Screen, fit and decide on one baseline (``problem.base``)."""
+def search(problem: Problem, ev_base: ModelEvaluation | None = None, detect: bool = True) -> StepOutcome:
+    """Screen, fit and decide on one baseline (``problem.base``); with ``detect``, also what
+    the data could have shown of every candidate (detectability.py), which turns a `none`
+    into `undetermined` when an effect of a size that matters would not have shown."""
     s = problem.settings
     if ev_base is None:
         ev_base = evaluate(problem.base, problem.exp, problem.measured, s)
@@ -167,17 +174,33 @@ def search(problem: Problem, ev_base: ModelEvaluation | None = None) -> StepOutc
     gap_score = overall_gap(residuals(problem.measured, ev_base, list(problem.score_names), use_proxy=False))
     base_res = CandidateResult(NONE, (), {}, {}, chi0, len(r0), 0, chi0, gap_train,
                                gap_score if problem.heldout else math.nan, note="baseline model")
-    if gap_train < s.none_gap:
-        return StepOutcome(problem.base, ev_base, base_res, (), gap_train, gap_score, None, NONE,
-                           f"baseline agrees within noise: training gap {gap_train:.2f} < {s.none_gap}",
-                           problem.base, ev_base)
     cands = single_candidates(problem.base, problem.measured)
+    if gap_train < s.none_gap:
+        out = StepOutcome(problem.base, ev_base, base_res, (), gap_train, gap_score, None, NONE,
+                          f"baseline agrees within noise: training gap {gap_train:.2f} < {s.none_gap}",
+                          problem.base, ev_base)
+        return _with_detectability(out, problem, cands, {}) if detect else out
     pruned = _pruned_by_signature(problem.base, cands, ev_base, problem.measured)
     screened = parallel_map(screen, problem, [(c, r0, r0p) for c in cands if c.name not in pruned], s.n_jobs)
     screened.sort(key=lambda x: -x.score)
     results = _fit_best(problem, screened, chi0)
     ranking = _ranking(results, screened, pruned, chi0, len(r0), base_res)
-    return _decide(problem, ev_base, ranking[0], ranking[1:], gap_train, gap_score, cands)
+    out = _decide(problem, ev_base, ranking[0], ranking[1:], gap_train, gap_score, cands)
+    return _with_detectability(out, problem, cands, {x.cand.name: x.cache for x in screened}) if detect else out
+
+
+def _with_detectability(out: StepOutcome, problem: Problem, cands: list[Candidate], caches: dict) -> StepOutcome:
+    """The outcome with the detectability of every candidate; `none` becomes `undetermined`
+    when an effect of a size that matters would not have shown in these data (the weak
+    pitch springs below flutter of bench_discrepancy_independent: 3-5 mm plucks reach
+    0.1-12 mrad, where k_a2 x 1.5 changes no feature beyond 3 sigma)."""
+    det = assess(problem, out.ev_base, cands, caches)
+    out = replace(out, detectability=det)
+    missing = [d for d in det if not d.excluded]
+    if out.verdict != NONE or not missing:
+        return out
+    return replace(out, verdict=UNDETERMINED,
+                   reason=f"undetermined: {out.reason}; but {undetermined_reason(missing)}")
 
 
 def _is_linear(name: str) -> bool:
@@ -430,7 +453,8 @@ def _assemble(problem: Problem, outcomes: list[StepOutcome], holdout: tuple[floa
         updated=updated, train_speeds=tuple(s for s in speeds if s not in set(holdout)),
         holdout_speeds=holdout if problem.heldout else (), where=tuple(where_text(gaps)),
         signatures=_signatures(problem, ev_base, ev_new), evaluations={"baseline": ev_base, "updated": ev_new},
-        reason=reason, steps=steps, score_set="held-out" if problem.heldout else "training")
+        reason=reason, steps=steps, score_set="held-out" if problem.heldout else "training",
+        detectability=first.detectability)
 
 
 def _step_record(o: StepOutcome, problem: Problem) -> Step:

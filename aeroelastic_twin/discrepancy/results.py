@@ -112,8 +112,11 @@ class FeatureGap:
 class Diagnosis:
     """Outcome of :func:`aeroelastic_twin.discrepancy.diagnose.diagnose`.
 
-    missing_effect : first step's name, ``none`` (agrees within noise) or ``unexplained``
-    (disagrees beyond noise, no plausible candidate). effects / parameters / uncertainty :
+    missing_effect : first step's name, ``none`` (agrees within noise, and every effect of a
+    size that matters would have shown), ``undetermined`` (agrees within noise, but some
+    would not: ``detectability``) or ``unexplained`` (disagrees beyond noise, no plausible
+    candidate). detectability : per one-parameter candidate, the smallest change the data
+    would have revealed and the change that matters (detectability.Detectability). effects / parameters / uncertainty :
     of the first step. gap_before / gap_after : scoring-set gap of the baseline and the
     final updated model; score_set : 'held-out' or 'training'. steps : every accepted step.
     updated : the baseline with every accepted step.
@@ -139,6 +142,7 @@ class Diagnosis:
     reason: str = ""
     steps: tuple[Step, ...] = ()
     score_set: str = "held-out"
+    detectability: tuple[Any, ...] = ()  # detectability.Detectability per candidate (first step)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -161,6 +165,8 @@ class Diagnosis:
             "features": [f.to_dict() for f in self.features],
             "ranking": [r.to_dict() for r in self.ranking],
             "reason": self.reason,
+            "detectability": [d.to_dict() for d in self.detectability],
+            "not_excluded": [d.name for d in self.detectability if not d.excluded],
         }
 
 
