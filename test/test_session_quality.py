@@ -527,3 +527,46 @@ def test_streaming_checker_tells_a_clipped_limit_cycle() -> None:
         assert chk.status()["at_rail"] == str(chk.at_rail)
     assert counts["clipped"] > 0.2 * 2000, counts  # ~47 % of a cycle is above 0.7 of its peak
     assert counts["cycle"] == counts["rest"] == counts["decay"] == 0, counts
+
+
+def test_a_limit_cycle_amplitude_is_fitted_across_long_masked_runs() -> None:
+    """Long NaN or stuck runs are masked, and those over 0.1 s removed; before, the analysis
+    kept only the longest stretch without such a gap, so 20-30 % of a record lost in runs
+    lost the LCO or moved its amplitude (bench_sensor_faults.py report seeds 112: LCO lost;
+    150, 168: -6.6, -7.3 %). Now the cycle is fitted to the valid samples across the whole
+    window (the rail's block fit, estimation.lco_prediction.clipped_amplitude, with the holes
+    counted invalid), the holes are filled by that fit for the LCO decision, and the note
+    names the fraction reconstructed. abdelkefi2013 at 1.05 U_f (40 s): the pitch NaN for
+    0.5 s of every 2 s (25 %), the plunge held over 17-26 s (26 % of the window): the LCO
+    stays, each amplitude within 2 % and its 1.96 std of the clean record's (the tolerance of
+    this file). With 70 % of the pitch NaN the pitch amplitude is null with the reason.
+    Reference: the same analysis of the clean record (the fit's thresholds were chosen on
+    the campaign's tuning seeds 0-35)."""
+    b = settled_lco("abdelkefi2013.yaml", 1.05, seed=7, duration_s=40.0)  # a window over min_record_s
+    clean = analyse_session(block_session(b), show_progress=False)
+    (ref,) = clean.segments
+    assert ref.is_lco
+    t = b.t - b.t[0]
+    pitch = b.pitch.copy()
+    pitch[(t % 2.0 >= 1.0) & (t % 2.0 < 1.5)] = np.nan  # 0.5 s of every 2 s
+    tp = b.accel_t - b.accel_t[0]
+    plunge = b.plunge.copy()
+    held = (tp >= 17.0) & (tp < 26.0)
+    plunge[held] = plunge[np.argmax(held)]
+    res = analyse_session(block_session(b, pitch=pitch, plunge=plunge), show_progress=False)
+    (seg,) = res.segments
+    assert seg.is_lco, seg.note
+    for key, name in (("alpha", "pitch"), ("h", "plunge")):
+        d, A = seg.lco[key], ref.lco[key]["amplitude"]
+        err = abs(d["amplitude"] - A)
+        assert err <= 0.02 * A, (key, d["amplitude"], A)
+        assert err <= 1.96 * d["amplitude_std"], (key, d["amplitude"], d["amplitude_std"], A)
+        (note,) = [n for n in res.notes if f"{name}: " in n and "reconstructed by the fit" in n]
+        lost = float(note.split(f"{name}: ")[1].split(" %")[0])
+        assert 18.0 <= lost <= 30.0, note
+    pitch = b.pitch.copy()
+    pitch[(t >= 3.0) & (t < 31.0)] = np.nan
+    res = analyse_session(block_session(b, pitch=pitch), show_progress=False)
+    (seg,) = res.segments
+    assert math.isnan(seg.lco["alpha"]["amplitude"])
+    assert [n for n in res.notes if "pitch: " in n and "amplitude null: only" in n], res.notes

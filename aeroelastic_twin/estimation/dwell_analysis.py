@@ -391,6 +391,117 @@ def _decimated(t: np.ndarray, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray
     return tc[ok], y[ok]
 
 
+#: What the fit names for samples missing from a window (removed NaN or stuck runs, dropouts).
+_MISSING = "missing (masked runs removed or dropped out)"
+
+
+def _block_frequency(t: np.ndarray, x: np.ndarray, f0: float, span: float = 0.03, n: int = 61
+                     ) -> tuple[float, float]:
+    """The frequency (Hz) within ``span`` (relative) of ``f0`` whose fit of 3 harmonics, in
+    blocks of BLOCK_CYCLES cycles with their own phases, leaves the least residual on the
+    samples (t s, x; holes allowed), and that residual: a frequency read across linearly
+    bridged holes is off by up to several % (40 dropouts, report seed 152: 7 %), which over a
+    block turns the phase enough to bias the peaks."""
+    from aeroelastic_twin.estimation.lco_prediction import BLOCK_CYCLES
+
+    width = BLOCK_CYCLES / f0
+    edges = t[0] + width * np.arange(int((t[-1] - t[0]) // width) + 1)
+    idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, None)
+    best, cost = f0, math.inf
+    for f in f0 * (1.0 + np.linspace(-span, span, n)):
+        total = 0.0
+        for b in np.unique(idx):
+            sel = idx == b
+            if np.count_nonzero(sel) < 40:
+                continue
+            w = 2 * np.pi * f * (t[sel] - edges[b])
+            A = np.column_stack([np.ones(w.size)] + [g(k * w) for k in (1, 2, 3) for g in (np.cos, np.sin)])
+            r = x[sel] - A @ np.linalg.lstsq(A, x[sel], rcond=None)[0]
+            total += float(r @ r)
+        if total < cost:
+            best, cost = float(f), total
+    return best, cost
+
+
+def _bridged(tr: np.ndarray, xr: np.ndarray, rail: np.ndarray, s: DwellAnalysisSettings,
+             window: tuple[float, float]):
+    """One channel's raw window (stamps s, values) as (t, x, LcoCharacter, fit): at
+    lco_rate_hz, uniform. A window with holes in its stamps (masked runs removed, dropouts:
+    spacings over lco_prediction.HOLE_SPACINGS medians) is kept whole: the cycle is fitted to the
+    valid samples (lco_prediction.clipped_amplitude, as for a rail), the holes are filled by
+    that fit for ``characterize`` (state, frequency, cycle spread), and the fit is the
+    amplitude; samples missing at the ends of ``window`` (s) count as lost. ``fit`` is None
+    without holes. Raises DataError as characterize does."""
+    from dataclasses import replace
+
+    from aeroelastic_twin.estimation.lco_prediction import BLOCK_CYCLES, HOLE_SPACINGS, clipped_amplitude
+    from aeroelastic_twin.nonlinear.lco import characterize
+
+    tw, xw = _decimated(tr, xr, s.lco_rate_hz)
+    d = np.diff(tr)
+    holes = np.flatnonzero(d > HOLE_SPACINGS * np.median(d)) if tr.size > 2 else np.zeros(0, int)
+    lost_ends = tr.size > 2 and max(tr[0] - window[0], window[1] - tr[-1]) > HOLE_SPACINGS * float(np.median(d))
+    if not holes.size and not lost_ends:
+        return tw, xw, characterize(tw, xw), None
+    dt = float(np.median(np.diff(tw)))
+    tu = tw[0] + dt * np.arange(int(round((tw[-1] - tw[0]) / dt)) + 1)
+    xu = np.interp(tu, tw, xw)
+    # grid points whose bin lies wholly in a hole of the raw stamps (bin averaging bridges
+    # them by interpolation): the fit fills those
+    miss = np.zeros(tu.size, bool)
+    for i in holes:
+        miss |= (tu - 0.5 * dt >= tr[i]) & (tu + 0.5 * dt <= tr[i + 1])
+    c = characterize(tu, xu)  # bridged by interpolation: a first frequency only
+    if c.state == "none":
+        return tu, xu, c, None
+    # the first frequency from the bridged record and from its longest stretch clear of
+    # holes: the better fit of the two scans wins
+    cuts = np.r_[0, holes + 1, tr.size]
+    k = int(np.argmax(np.diff(cuts)))
+    firsts = [c.frequency_hz]
+    try:
+        longest = characterize(*_decimated(tr[cuts[k]:cuts[k + 1]], xr[cuts[k]:cuts[k + 1]], s.lco_rate_hz))
+        if math.isfinite(longest.frequency_hz):
+            firsts.append(longest.frequency_hz)
+    except DataError:
+        pass  # too short a stretch: the bridged frequency alone
+    f0 = min((_block_frequency(tu[~miss], xu[~miss], f) for f in firsts), key=lambda fc: fc[1])[0]
+    # the whole window fitted first (the settling of a linearly bridged record is not to be
+    # trusted: its bridged cycles look small), the holes filled by it, the record then
+    # characterised, and the amplitude fitted over its settled cycles (as a whole record's)
+    whole = clipped_amplitude(tr, xr, ~rail, f0, read=c.amplitude, cause=_MISSING, window_s=window)
+    if not math.isfinite(whole.amplitude):
+        return tu, xu, c, whole
+    xu[miss] = whole.predict(tu[miss])
+    c = characterize(tu, xu)
+    # settled as characterize tells it (the last run of cycles within 1 % of the final
+    # amplitude), on the cycles clear of the holes only: a filled cycle is the fit's, and
+    # one off by a % would end the run there
+    half = 0.5 / c.frequency_hz
+    mids = c.cycle_times
+    clear = np.ones(mids.size, bool)
+    for i in holes:
+        clear &= (mids + half < tr[i]) | (mids - half > tr[i + 1])
+    amps = np.where(clear, c.cycle_amplitudes, np.nan)
+    if np.count_nonzero(clear) >= 5:
+        ref = float(np.median(amps[clear][-5:]))
+        outside = np.flatnonzero(np.abs(amps - ref) > 0.01 * ref)  # NaN: not outside
+        first = int(outside[-1]) + 1 if outside.size else 0
+        if np.count_nonzero(clear[first:]) >= 3:
+            c = characterize(tu, xu, settle_time=float(mids[first] - half))
+    # the amplitude over the settled cycles: fitted to their valid samples, over at least
+    # 2 blocks (a wandering cycle settles on its last 3 cycles only: the blocks reach back);
+    # settled cycles all clear of the holes are read as they are (as in a whole record),
+    # with the fit's std
+    start = min(c.settle_time, tr[-1] - 2 * BLOCK_CYCLES / c.frequency_hz)
+    after = tr >= start
+    fit = clipped_amplitude(tr[after], xr[after], ~rail[after], c.frequency_hz, read=c.amplitude, cause=_MISSING)
+    settled = mids >= c.settle_time
+    if math.isfinite(fit.amplitude) and np.all(clear[settled]):
+        fit = replace(fit, amplitude=c.amplitude, std=math.hypot(fit.std, fit.amplitude - c.amplitude))
+    return tu, xu, c, replace(fit, valid_fraction=whole.valid_fraction)  # the note names the whole window's
+
+
 def _lco_characters(rec: DwellRecord, t0: float, t1: float, s: DwellAnalysisSettings
                     ) -> tuple[dict[str, dict[str, Any]], bool]:
     """Pitch and plunge over [t0, t1) (s) as oscillations (lco.characterize), and whether
@@ -398,10 +509,11 @@ def _lco_characters(rec: DwellRecord, t0: float, t1: float, s: DwellAnalysisSett
 
     A signal at its rail (lco_prediction.rail_mask on the raw samples) gets the amplitude
     fitted to its samples off the rail (``clipped_amplitude``: 'amplitude', NaN when it
-    cannot be told, 'amplitude_std', 'amplitude_read', 'clipped_note'); a step of one
-    sensor's gain (``mark_gain_step``) a 'step_note'."""
+    cannot be told, 'amplitude_std', 'amplitude_read', 'clipped_note'); one with holes in
+    its stamps (long masked runs removed, dropouts) the amplitude fitted to its valid samples
+    across the whole window (``_bridged``; 'masked_note'); a step of one sensor's gain
+    (``mark_gain_step``) a 'step_note'."""
     from aeroelastic_twin.estimation.lco_prediction import clipped_amplitude, mark_gain_step, rail_mask
-    from aeroelastic_twin.nonlinear.lco import characterize
 
     lco: dict[str, dict[str, Any]] = {}
     found = {}  # key -> (raw stamps, raw values, LcoCharacter, rail mask)
@@ -409,9 +521,9 @@ def _lco_characters(rec: DwellRecord, t0: float, t1: float, s: DwellAnalysisSett
         tr, xr = _window(t, x, t0, t1)  # the raw samples: a rail is exact only in them
         if tr.size < 16:
             continue
-        tw, xw = _decimated(tr, xr, s.lco_rate_hz)
+        rail = rail_mask(xr)
         try:
-            c = characterize(tw, xw)
+            _tw, _xw, c, bridge = _bridged(tr, xr, rail, s, (t0, t1))
         except DataError as exc:
             lco[key] = {"state": "none", "note": str(exc)}
             continue
@@ -420,10 +532,14 @@ def _lco_characters(rec: DwellRecord, t0: float, t1: float, s: DwellAnalysisSett
         amps = c.cycle_amplitudes[c.cycle_times >= c.settle_time]
         d["cycle_amplitude_cv"] = (float(np.std(amps) / np.mean(amps))
                                    if amps.size >= 2 and np.mean(amps) > 0 else math.nan)  # 2: short records
+        name = ("pitch", "rad") if key == "alpha" else ("plunge", "m")
+        if bridge is not None:
+            d.update(bridge.to_dict())
+            d["masked_note"] = bridge.note(*name)
         lco[key] = d
-        found[key] = (tr, xr, c, rail_mask(xr))
+        found[key] = (tr, xr, c, rail)
     for key, (tr, xr, c, rail) in found.items():
-        if rail.any() and c.state != "none":
+        if rail.any() and c.state != "none" and "masked_note" not in lco[key]:
             # a sensor at its rail: the amplitude read is a lower bound; the cycle fitted to
             # the samples off the rail (from the settled cycles on) is the measurement
             after = tr >= c.settle_time
@@ -435,7 +551,7 @@ def _lco_characters(rec: DwellRecord, t0: float, t1: float, s: DwellAnalysisSett
     for key, (_tr, _xr, c, _rail) in found.items():
         d = lco[key]
         sustained = d["cycle_amplitude_cv"] <= s.lco_max_amplitude_cv
-        # clipped: the fitted amplitude, or when null the amplitude read (a lower bound)
+        # clipped or masked: the fitted amplitude, or when null the amplitude read
         amp = d["amplitude"] if math.isfinite(d["amplitude"]) else c.amplitude
         if c.state in ("steady", "growing") and sustained and amp >= thresholds[key]:
             is_lco = True
@@ -467,7 +583,12 @@ def _lco_decision(rec: DwellRecord, t0: float, t1: float, lco: dict, modes: Any,
         z, zs = float(modes.damping_ratios[j]), float(modes.damping_std[j])
     t, x = _window(rec.t_alpha, rec.alpha, t0, t1)
     if t.size >= 16:
-        t, x = _decimated(t, x, s.lco_rate_hz)
+        try:  # a pitch with holes: the record measures on it bridged by the fit (_bridged)
+            from aeroelastic_twin.estimation.lco_prediction import rail_mask
+
+            t, x = _bridged(t, x, rail_mask(x), s, (t0, t1))[:2]
+        except DataError:
+            t, x = _decimated(t, x, s.lco_rate_hz)
     rule = lco_rule(s)
     # a clipped signal whose reconstruction is null (too much clipped) is judged on the
     # amplitude read, a lower bound (as it was made a candidate)
@@ -489,7 +610,7 @@ def analyse_dwell(rec: DwellRecord, span: DwellSpan, settings: DwellAnalysisSett
     from aeroelastic_twin.estimation.dwell_id import identify_ssi, with_free_decay
 
     s = settings
-    t0, t1 = _valid_window(rec, *_settled(span, s.settle_s))  # skip long gaps
+    t0, t1 = _settled(span, s.settle_s)  # kept whole: holes are bridged by _lco_characters
     lco, is_lco = _lco_characters(rec, t0, t1, s)
     id_window = _valid_window(rec, *_settled(span, s.id_settle_s))
     # identified in LCO candidates too: a clearly damped mode rules the LCO out

@@ -21,7 +21,7 @@ a subcritical warning down to the fold speed, and calibration on measured amplit
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -173,6 +173,10 @@ STD_FLOOR = 0.005
 #: Cycles per fitted block: the phase and amplitude of a turbulence-modulated cycle
 #: wander over tens of cycles, so each block gets its own coefficients.
 BLOCK_CYCLES = 4
+#: A spacing of the stamps over this many median spacings is a hole (samples missing: a
+#: dropout, or a masked run too long to fill, removed); session.quality.GAP_SPACINGS.
+#: Clock jitter of 0.5 ms on a 1 kHz encoder stays under 3 (bench_sensor_faults.py).
+HOLE_SPACINGS = 5.0
 
 
 def rail_mask(x: np.ndarray, valid: np.ndarray | None = None, band: float = 0.05,
@@ -223,9 +227,36 @@ class ClippedAmplitude:
     blocks: int
     reason: str = ""
     harmonics: int = 0
+    #: what made samples invalid ("rail", or e.g. "masked" for NaN/stuck runs and dropouts)
+    cause: str = "rail"
+    frequency_hz: float = math.nan
+    #: (start s, end s, coefficients) of each fitted block (``predict``)
+    fitted: tuple = field(default=(), repr=False, compare=False)
+
+    def predict(self, tq: np.ndarray) -> np.ndarray:
+        """The fitted cycle at stamps ``tq`` (s): each from its block (the nearest for stamps
+        outside all); NaN without a fit."""
+        tq = np.asarray(tq, dtype=np.float64)
+        if not self.fitted:
+            return np.full(tq.size, math.nan)
+        starts = np.array([a for a, _e, _c in self.fitted])
+        k = np.clip(np.searchsorted(starts, tq, side="right") - 1, 0, len(self.fitted) - 1)
+        out = np.empty(tq.size)
+        for j, (a, _e, coef) in enumerate(self.fitted):
+            sel = k == j
+            if sel.any():
+                out[sel] = _design(2 * np.pi * self.frequency_hz * (tq[sel] - a), self.harmonics) @ coef
+        return out
 
     def note(self, name: str, unit: str) -> str:
         """One line for the warnings: reconstructed (from what) or null (why)."""
+        if self.cause != "rail":
+            lost = f"{100 * (1 - self.valid_fraction):.0f} % of the window's samples {self.cause}"
+            if math.isfinite(self.amplitude):
+                return (f"{name}: {lost}: amplitude {self.amplitude:.4g} +- {self.std:.2g} {unit} from a harmonic fit "
+                        f"to the {100 * self.valid_fraction:.0f} % valid samples across the whole window "
+                        f"(those {100 * (1 - self.valid_fraction):.0f} % reconstructed by the fit)")
+            return f"{name}: {lost}: amplitude null: {self.reason}"
         if math.isfinite(self.amplitude):
             return (f"{name} clipped (at a rail): amplitude {self.amplitude:.4g} +- {self.std:.2g} {unit} "
                     f"reconstructed by a harmonic fit to the {100 * self.valid_fraction:.0f} % of the samples "
@@ -255,9 +286,14 @@ def _design(w: np.ndarray, n: int) -> np.ndarray:
 
 
 def clipped_amplitude(t: np.ndarray, x: np.ndarray, valid: np.ndarray, frequency_hz: float, *,
-                      read: float = math.nan, harmonics: int | None = None) -> ClippedAmplitude:
+                      read: float = math.nan, harmonics: int | None = None, cause: str = "rail",
+                      window_s: tuple[float, float] | None = None) -> ClippedAmplitude:
     """Amplitude of a periodic oscillation x(t) from its ``valid`` samples only (module
-    section above).
+    section above): samples at a rail, or any other mask (``cause`` names it, e.g. NaN or
+    stuck runs and dropouts: then the missing stamps count as invalid too, and the fit
+    bridges them, so a long masked run neither cuts the window nor biases the amplitude).
+    window_s : (start, end) s the samples should cover (default their own first and last):
+    samples missing at its ends count as invalid too.
 
     t : (N,) stamps (s, increasing; need not be uniform). x : (N,) signal. valid : (N,)
     True off the rail. frequency_hz : the cycle's fundamental (Hz; the mean crossings, which
@@ -273,15 +309,20 @@ def clipped_amplitude(t: np.ndarray, x: np.ndarray, valid: np.ndarray, frequency
     t = np.asarray(t, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
     valid = np.asarray(valid, bool) & np.isfinite(x)
-    frac = float(np.mean(valid)) if x.size else 0.0
+    step = float(np.median(np.diff(t))) if t.size > 2 else 0.0
+    # samples the window should hold (missing stamps: dropouts, removed runs) count as invalid
+    cover = (t[-1] - t[0]) if window_s is None or not t.size else max(window_s[1] - window_s[0], t[-1] - t[0])
+    expected = max(x.size, int(round(cover / step)) + 1) if step > 0 else x.size
+    frac = float(np.count_nonzero(valid) / expected) if x.size else 0.0
+    what = "off the rail" if cause == "rail" else "valid"
 
     def null(reason: str, ratio: float = math.nan, blocks: int = 0) -> ClippedAmplitude:
-        return ClippedAmplitude(math.nan, math.nan, read, frac, ratio, blocks, reason)
+        return ClippedAmplitude(math.nan, math.nan, read, frac, ratio, blocks, reason, cause=cause)
 
     if not (math.isfinite(frequency_hz) and frequency_hz > 0) or t.size < 16:
         return null("no cycle frequency to fit")
     if frac < MIN_VALID_FRACTION:
-        return null(f"only {100 * frac:.0f} % of the samples are off the rail (at least "
+        return null(f"only {100 * frac:.0f} % of the samples are {what} (at least "
                     f"{100 * MIN_VALID_FRACTION:.0f} % needed to fit the cycle)")
     span = float(t[-1] - t[0])
     # blocks of BLOCK_CYCLES cycles; a short window (a cycle that settled late) still gets
@@ -294,11 +335,15 @@ def clipped_amplitude(t: np.ndarray, x: np.ndarray, valid: np.ndarray, frequency
     amps: dict[int, list[float]] = {n: [] for n in orders}
     held = dict.fromkeys(orders, 0.0)
     res2, wsum = dict.fromkeys(orders, 0.0), 0
+    coefs: dict[int, list] = {n: [] for n in orders}
     for b in range(n_blocks):
         a, e = t[0] + b * width, t[0] + (b + 1) * width
-        sel = valid & (t >= a) & ((t < e) if b < n_blocks - 1 else (t <= e))
+        inside = (t >= a) & ((t < e) if b < n_blocks - 1 else (t <= e))
+        sel = valid & inside
         if np.count_nonzero(sel) < 4 * (2 * max(orders) + 1):
             continue
+        if step > 0 and np.count_nonzero(inside) < MIN_VALID_FRACTION * width / step:
+            continue  # a block mostly missing (a long run removed): its neighbours carry the cycle
         w = 2 * np.pi * frequency_hz * (t[sel] - a)
         xs = x[sel]
         mid = 0.5 * (float(np.max(xs)) + float(np.min(xs)))
@@ -308,13 +353,14 @@ def clipped_amplitude(t: np.ndarray, x: np.ndarray, valid: np.ndarray, frequency
             coef, *_ = np.linalg.lstsq(A, xs, rcond=None)
             r = xs - A @ coef
             amps[n].append(_cycle_half_range(coef, n))
+            coefs[n].append((a, e, coef))
             res2[n] += float(r @ r)
             if len(orders) > 1:
                 inner, *_ = np.linalg.lstsq(A[~out], xs[~out], rcond=None)
                 held[n] += float(np.sum((xs[out] - A[out] @ inner) ** 2))
         wsum += xs.size
-    if not wsum:
-        return null("no block of the window holds enough samples off the rail")
+    if not wsum or (cause != "rail" and len(next(iter(amps.values()))) < 2):
+        return null(f"fewer than 2 blocks of {BLOCK_CYCLES} cycles hold enough samples {what}")
     ranked = sorted(orders, key=lambda n: held[n])
     best = ranked[0]
     amp = float(np.mean(amps[best]))
@@ -326,7 +372,8 @@ def clipped_amplitude(t: np.ndarray, x: np.ndarray, valid: np.ndarray, frequency
         return null(f"the fit's residual is {100 * ratio:.0f} % of the amplitude (at most "
                     f"{100 * MAX_RESIDUAL_RATIO:.0f} %): the waveform is not periodic", ratio, blocks)
     std = math.hypot(spread, model, STD_FLOOR * amp)
-    return ClippedAmplitude(amp, std, read, frac, ratio, blocks, harmonics=best)
+    return ClippedAmplitude(amp, std, read, frac, ratio, blocks, harmonics=best, cause=cause,
+                            frequency_hz=float(frequency_hz), fitted=tuple(coefs[best]))
 
 
 # -- a step in one sensor's gain -------------------------------------------------------

@@ -27,10 +27,13 @@ amplitudes and frequencies. Each rule below finds one kind and can be turned off
            then the same limit to an 11-sample running median of the samples left (bursts).
 
 Masked samples are replaced by a cubic spline through the valid ones where the gap is at
-most ``max_fill_s`` long; longer gaps are removed, and the analysis uses the longest stretch
-without such a gap (``estimation.dwell_analysis.valid_span``). Counts, fractions and the time spans of what was
-masked are reported per channel (``ChannelQuality``), and so are gaps in the stamps
-(``stamp_gaps``: samples never delivered); a clean record yields no warning.
+most ``max_fill_s`` long; longer gaps are removed. The identification uses the longest
+stretch without such a gap (``estimation.dwell_analysis.valid_span``); the LCO analysis the
+whole window, the cycle fitted to the valid samples across the holes
+(``estimation.dwell_analysis._bridged``, ``lco_prediction.clipped_amplitude``). Counts,
+fractions and the time spans of what was masked are reported per channel
+(``ChannelQuality``), and so are gaps in the stamps (``stamp_gaps``: samples never
+delivered); a clean record yields no warning.
 """
 from __future__ import annotations
 
@@ -150,8 +153,7 @@ class ChannelQuality:
         if self.gaps_s:
             a, b = max(self.gaps_s, key=lambda g: g[1] - g[0])
             parts.append(f"{len(self.gaps_s)} gaps in the stamps (samples missing; the longest {b - a:.3f} s "
-                         f"at t = {a:.3f}-{b:.3f} s); the analysis keeps the longest stretch without a gap "
-                         f"over {MAX_GAP_S} s")
+                         f"at t = {a:.3f}-{b:.3f} s); the LCO amplitude is fitted to the samples across them")
         if self.counts.get("rail"):
             parts.append(f"{self.counts['rail']} samples ({100 * self.counts['rail'] / max(self.samples, 1):.2f} %) "
                          "at a rail (clipped; kept as read, LCO amplitudes fitted to the samples off it)")
@@ -371,19 +373,19 @@ def check_channel(t: np.ndarray, x: np.ndarray, rules: QualityRules | None = Non
     return x, report
 
 
-#: A spacing of the stamps over this many median spacings is a gap (samples missing).
-#: Clock jitter of 0.5 ms on a 1 kHz encoder stays under 3 (bench_sensor_faults.py).
+#: A spacing of the stamps over this many median spacings is a gap (samples missing): the
+#: holes the LCO analysis bridges (estimation.lco_prediction.HOLE_SPACINGS: keep them equal).
 GAP_SPACINGS = 5.0
-#: Gaps longer than this (s) split the analysis window (estimation.dwell_analysis
-#: valid_span: the longest stretch without one is analysed).
+#: Gaps longer than this (s) split the identification window (estimation.dwell_analysis
+#: valid_span: the longest stretch without one is identified; the LCO analysis bridges them).
 MAX_GAP_S = 0.1
 
 
 def stamp_gaps(t: np.ndarray) -> list[tuple[float, float]]:
     """(before, after) stamps (s) of the gaps in ``t`` (sorted): spacings over GAP_SPACINGS
     median spacings. A dropout leaves no NaN to mask, only the missing stamps; unreported,
-    it silently shortens the analysed window (a 0.5 s dropout moved an LCO amplitude 2.7 %,
-    bench_sensor_faults.py tuning seed 8)."""
+    it silently shortened the analysed window (a 0.5 s dropout moved an LCO amplitude 2.7 %,
+    bench_sensor_faults.py tuning seed 8) until the LCO analysis bridged such holes."""
     t = np.asarray(t, dtype=np.float64)
     t = t[np.isfinite(t)]
     if t.size < 10:
@@ -564,8 +566,8 @@ RECONSTRUCTED_FRACTION = 0.02
 
 def lco_reconstruction_notes(results: list, session: Any, reports: Mapping[str, ChannelQuality]) -> list[str]:
     """The warnings of amplitudes that are not plain readings: for every segment whose
-    pitch or plunge was clipped (``_lco_characters``: the amplitude fitted to the samples off
-    the rail, or null and why), and for every LCO segment whose window had more than
+    pitch or plunge was clipped or had holes (``_lco_characters``: the amplitude fitted to the
+    samples off the rail or across the holes, or null and why), and for every LCO segment whose window had more than
     RECONSTRUCTED_FRACTION of a channel's samples masked and filled."""
     out = []
     for r in results:
@@ -573,7 +575,7 @@ def lco_reconstruction_notes(results: list, session: Any, reports: Mapping[str, 
         where = f"{'LCO' if r.is_lco else 'segment'} at {r.segment.speed_mps:.2f} m/s ({t0:.1f}-{t1:.1f} s)"
         for name, key, unit in (("pitch", "alpha", "rad"), ("plunge", "h", "m")):
             d = r.lco.get(key) or {}
-            for note in ("clipped_note", "step_note"):
+            for note in ("clipped_note", "masked_note", "step_note"):
                 if d.get(note):
                     out.append(f"{where}: {d[note]}")
             rep = reports.get(name)
