@@ -147,9 +147,15 @@ def run_session(spec: dict) -> dict:
                per_speed=[(u, b, s, local[min(local, key=lambda v: abs(v - u))]) for u, b, s in fc.per_speed],
                lco_error={}, wall_s=time.perf_counter() - t0)
     for f, a_true in truth["lco"].items():
-        got = [p["pitch_amplitude_rad"] for p in fc.lco if abs(p["speed_mps"] / U_pred - f) < 1e-6]
+        got = [p for p in fc.lco if abs(p["speed_mps"] / U_pred - f) < 1e-6]
         if got and math.isfinite(a_true) and a_true > 0:
-            row["lco_error"][f] = got[0] / a_true - 1
+            row["lco_error"][f] = got[0]["pitch_amplitude_rad"] / a_true - 1
+            hi = got[0].get("pitch_amplitude_high_rad")
+            row.setdefault("lco_ln_error", {})[f] = math.log(got[0]["pitch_amplitude_rad"] / a_true)
+            row.setdefault("lco_ln_half", {})[f] = (math.log(hi / got[0]["pitch_amplitude_rad"])
+                                                     if hi is not None else math.inf)
+            row.setdefault("lco_in_band", {})[f] = bool(got[0]["pitch_amplitude_low_rad"] <= a_true
+                                                        <= (hi if hi is not None else math.inf))
     return row
 
 
@@ -165,12 +171,14 @@ def table(rows: list[dict]) -> str:
             hits = sum(r["forecast"] == r["true_criticality"] for r in dec)
             rate = f"{100 * hits / len(dec):.0f} %" if dec else "-"
             errs: dict[float, list[float]] = {}
+            cover: dict[float, list[bool]] = {}
             for r in dec:
                 if r["forecast"] == r["true_criticality"]:
                     for f, e in r.get("lco_error", {}).items():
                         errs.setdefault(float(f), []).append(abs(e))
-            lco = "; ".join(f"{f:.2f}: {100 * np.median(e):.0f} %, {100 * max(e):.0f} %, {len(e)}"
-                            for f, e in sorted(errs.items()))
+                        cover.setdefault(float(f), []).append(r.get("lco_in_band", {}).get(f, False))
+            lco = "; ".join(f"{f:.2f}: {100 * np.median(e):.0f} %, {100 * max(e):.0f} %, {len(e)}, "
+                            f"{sum(cover[f])} in band" for f, e in sorted(errs.items()))
             lines.append(f"{g:9s} {rig:15s} {len(sel):3d} {sum(r['forecast'] == 'diverged' for r in sel):8d} "
                          f"{len(dec):7d} {hits:5d} {rate:>8s}   {lco or '-'}")
     return "\n".join(lines)

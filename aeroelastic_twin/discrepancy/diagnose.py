@@ -341,8 +341,10 @@ def _decide(problem: Problem, ev_base: ModelEvaluation, base_res: CandidateResul
     if problem.heldout and gap_score < 1.0 < gap_train:  # nothing held out to explain: say the training share
         share = (f"held-out within noise; {100 * explained_fraction(gap_train, win.gap_train):.0f} % of the "
                  f"training excess explained (gap {gap_train:.2f} -> {win.gap_train:.2f})")
-    else:
-        share = f"{100 * explained_fraction(gap_score, gap_after):.0f} % of the excess above noise explained"
+    elif math.isfinite(frac := explained_fraction(gap_score, gap_after)):
+        share = f"{100 * frac:.0f} % of the excess above noise explained"
+    else:  # the scored gap was within noise already: no excess to share out
+        share = f"the {label} gap was within noise before (< 1)"
     reason = (f"{win.name}: AIC {base_res.aic - win.aic:.1f} below the baseline (evidence ratio "
               f"e^{0.5 * (base_res.aic - win.aic):.0f}); {label} gap {gap_score:.2f} -> {gap_after:.2f}, {share}")
     return StepOutcome(problem.base, ev_base, base_res, ranking, gap_train, gap_score, win, win.name, reason,

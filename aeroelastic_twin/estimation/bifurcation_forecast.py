@@ -61,6 +61,13 @@ class ForecastSettings:
         opposite sign by this many of its own std makes the answer undetermined.
     min_speeds : fitted dwells needed in the combination (one speed cannot show that the
         dependence is not an artefact of that decay).
+    lco_model_rel_std : relative std (-, on ln A) of the forecast LCO amplitude from the
+        cubic model itself (sigma0 linear in U, beta read at the amplitudes the plucks
+        reached), added in quadrature to the fits' own in the amplitude band. 0.10 covered
+        every right forecast of the tuning seeds 0-23 but 2 of 8 on report seeds 1000-1035
+        (a quadratic spring outweighing a hardening cubic: x2.2; bristol_model1 supercritical:
+        x0.34-0.56); 0.5 covers all of both, reported on fresh seeds 2000-2035
+        (docs/estimation.md). The amplitude is known to a factor of about 2.7 (95 %).
     """
 
     band_ratio: float = 1.3
@@ -73,6 +80,7 @@ class ForecastSettings:
     z_decide: float = 3.0
     z_conflict: float = 2.0
     min_speeds: int = 2
+    lco_model_rel_std: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -341,7 +349,8 @@ def decay_fits(rows: Sequence[tuple[float, Any]], settings: ForecastSettings | N
 
 def forecast_bifurcation(rows: Sequence[tuple[float, Any]], flutter_speed_mps: float,
                          settings: ForecastSettings | None = None,
-                         fractions: Sequence[float] = (0.9, 0.95, 1.02, 1.05, 1.1)) -> BifurcationForecast:
+                         fractions: Sequence[float] = (0.9, 0.95, 1.02, 1.05, 1.1),
+                         flutter_speed_std_mps: float = math.nan) -> BifurcationForecast:
     """Forecast the Hopf's criticality and LCO branch from pre-flutter pluck decays.
 
     Parameters
@@ -350,13 +359,17 @@ def forecast_bifurcation(rows: Sequence[tuple[float, Any]], flutter_speed_mps: f
     flutter_speed_mps : predicted U_f (m/s; NaN: the top speed flown stands in for the
         selection of near dwells, and no LCO amplitudes are forecast).
     fractions : speeds of the LCO forecast, as fractions of U_f.
+    flutter_speed_std_mps : the predicted U_f's std (m/s), for the amplitude bands (NaN:
+        left out of them).
     """
-    return decide(decay_fits(rows, settings), len(rows), flutter_speed_mps, settings, fractions)
+    return decide(decay_fits(rows, settings), len(rows), flutter_speed_mps, settings, fractions,
+                  flutter_speed_std_mps)
 
 
 def decide(fits: Sequence[DecayFit], n_rows: int, flutter_speed_mps: float,
            settings: ForecastSettings | None = None,
-           fractions: Sequence[float] = (0.9, 0.95, 1.02, 1.05, 1.1)) -> BifurcationForecast:
+           fractions: Sequence[float] = (0.9, 0.95, 1.02, 1.05, 1.1),
+           flutter_speed_std_mps: float = math.nan) -> BifurcationForecast:
     """The forecast from the per-dwell decay fits (see the module docstring)."""
     s = settings or ForecastSettings()
     per_speed = tuple((f.speed_mps, f.beta, f.beta_std) for f in fits)
@@ -387,7 +400,8 @@ def decide(fits: Sequence[DecayFit], n_rows: int, flutter_speed_mps: float,
             + ", ".join(f"{f.speed_mps:.2f} m/s {f.beta:.3g} +/- {f.beta_std:.2g}" for f in against)
             + f" against {beta:.3g} +/- {std:.2g} combined"), **out)
     crit = "supercritical" if beta > 0 else "subcritical"
-    lco = _lco_branch(fits, beta, flutter_speed_mps, fractions, crit)
+    lco = _lco_branch(fits, (beta, std), (flutter_speed_mps, flutter_speed_std_mps), fractions, crit,
+                      s.lco_model_rel_std)
     return BifurcationForecast(crit, confidence, lco, reason=(
         "decay rate " + ("grows" if beta > 0 else "falls") + f" with amplitude: beta {beta:.3g} +/- "
         f"{std:.2g} 1/(s rad^2) from {len(near)} speed(s)"), **out)
@@ -400,24 +414,36 @@ def _combined(fits: Sequence[DecayFit]) -> tuple[float, float]:
     return float(np.sum(w * b) / np.sum(w)), float(1.0 / math.sqrt(np.sum(w)))
 
 
-def _lco_branch(fits: Sequence[DecayFit], beta: float, U_f: float, fractions,
-                crit: str) -> list[dict[str, Any]]:
+def _lco_branch(fits: Sequence[DecayFit], beta: tuple[float, float], U_f: tuple[float, float], fractions,
+                crit: str, model_rel_std: float = 0.0) -> list[dict[str, Any]]:
     """LCO amplitudes A^2 = -sigma0(U) / beta where positive (stable if supercritical),
-    sigma0 linear from the top speed's fitted value to zero at U_f."""
-    if not math.isfinite(U_f):
+    sigma0 linear from the top speed's fitted value to zero at U_f; beta and U_f as (value,
+    std). 95 % band by the delta method on ln A^2 = ln sigma0_top + ln((1 - frac) U_f /
+    (U_f - U_top)) - ln|beta|: the relative stds of sigma0_top and beta and, when given,
+    U_f's (its weight 1/U_f - 1/(U_f - U_top) is large when the top speed is near U_f),
+    and the cubic model's own ``model_rel_std`` on ln A."""
+    (b, b_std), (U, U_std) = beta, U_f
+    if not math.isfinite(U):
         return []
     top = max(fits, key=lambda f: f.speed_mps)
-    if U_f <= top.speed_mps or not top.sigma0 > 0:
+    if U <= top.speed_mps or not top.sigma0 > 0:
         return []
-    slope = -top.sigma0 / (U_f - top.speed_mps)
+    slope = -top.sigma0 / (U - top.speed_mps)
     ratio = top.plunge_per_pitch_m_rad
+    var_ln = (top.sigma0_std / top.sigma0) ** 2 + (b_std / b) ** 2
+    if math.isfinite(U_std):
+        var_ln += (U_std * (1.0 / U - 1.0 / (U - top.speed_mps))) ** 2
+    var_ln_a = 0.25 * var_ln + model_rel_std**2  # ln A = ln A^2 / 2
+    half = 1.96 * math.sqrt(var_ln_a) if math.isfinite(var_ln_a) else math.inf
     out = []
     for frac in fractions:
-        u = frac * U_f
-        a2 = -slope * (u - U_f) / beta
+        u = frac * U
+        a2 = -slope * (u - U) / b
         if a2 > 0:
             a = math.sqrt(a2)
             out.append({"speed_mps": u, "pitch_amplitude_rad": a,
+                        "pitch_amplitude_low_rad": a * math.exp(-half),
+                        "pitch_amplitude_high_rad": a * math.exp(half) if math.isfinite(half) else None,
                         "plunge_amplitude_m": a * ratio if math.isfinite(ratio) else None,
                         "stable": crit == "supercritical"})
     return out

@@ -990,7 +990,7 @@ class OnlineEstimator:
         rows = forecast_rows([(d.speed_mps, d.modes, d.lco) for d in self.dwells], stable)
         U_f = pred.flutter_speed_mps if pred is not None else NAN
         try:
-            return forecast_bifurcation(rows, U_f)
+            return forecast_bifurcation(rows, U_f, flutter_speed_std_mps=pred.std_mps if pred is not None else NAN)
         except (DataError, ParameterError) as exc:
             self._event("forecast_failed")
             self._forecast_note = str(exc)

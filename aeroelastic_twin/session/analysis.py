@@ -304,7 +304,9 @@ def _forecast(results: list[SegmentResult], fused: Any) -> Any:
 
     stable = fused.highest_stable_speed_mps if fused is not None else math.nan
     rows = forecast_rows([(r.segment.speed_mps, r.modes, r.is_lco) for r in results], stable)
-    return forecast_bifurcation(rows, fused.flutter_speed_mps if fused is not None else math.nan)
+    if fused is None:
+        return forecast_bifurcation(rows, math.nan)
+    return forecast_bifurcation(rows, fused.flutter_speed_mps, flutter_speed_std_mps=fused.std_mps)
 
 
 def _predictions(results: list[SegmentResult], settings: AnalysisSettings, params: Any = None
