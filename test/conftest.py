@@ -8,11 +8,18 @@ a ROS system the developer has running) cannot leak into another.
 and ``ROS_STATIC_PEERS`` are removed. The settings are applied to ``os.environ``
 with ``monkeypatch``: in-process ``rclpy.init()`` sees them, and ``ros_env``
 hands a copy to subprocesses.
+
+A domain ID is claimed machine-wide for the test's duration (an flock on
+``$TMPDIR/aeroelastic_twin_ros_domains/<id>.lock``): other pytest runs on the same
+machine (other engineers, CI jobs) skip a claimed ID, so two concurrent tests never
+share a domain (with LOCALHOST discovery they would see each other's topics).
 """
 from __future__ import annotations
 
+import fcntl
 import os
 import random
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -51,15 +58,41 @@ def _domain_ids() -> Iterator[int]:
 _DOMAIN_IDS = _domain_ids()
 
 
+_LOCK_DIR = Path(tempfile.gettempdir()) / "aeroelastic_twin_ros_domains"
+
+
+def _claim_domain_id():
+    """The next domain ID no other process on this machine holds, and its held lock file.
+
+    The lock is an flock: the kernel drops it when the file is closed or the process dies,
+    so a crashed run never leaves an ID claimed."""
+    _LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    for _ in range(3 * len(DOMAIN_ID_RANGE)):
+        domain_id = next(_DOMAIN_IDS)
+        f = open(_LOCK_DIR / f"{domain_id}.lock", "a")  # noqa: SIM115 - held until the test ends
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            continue
+        return domain_id, f
+    raise RuntimeError(f"every ROS_DOMAIN_ID in {DOMAIN_ID_RANGE} is claimed by another test run "
+                       f"on this machine (locks in {_LOCK_DIR})")
+
+
 @pytest.fixture(autouse=True)
-def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> int:
-    """The ROS_DOMAIN_ID of this test; also isolates DDS discovery to localhost."""
-    domain_id = next(_DOMAIN_IDS)
+def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
+    """The ROS_DOMAIN_ID of this test, claimed machine-wide until the test's processes are
+    gone (no_leftover_processes tears down first); also isolates DDS discovery to localhost."""
+    domain_id, lock = _claim_domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
     monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
-    return domain_id
+    try:
+        yield domain_id
+    finally:
+        lock.close()
 
 
 @pytest.fixture
@@ -110,7 +143,7 @@ def _is_multiprocessing_helper(pid: int) -> bool:
 
 
 @pytest.fixture(autouse=True)
-def no_leftover_processes():
+def no_leftover_processes(ros_domain_id):  # after ros_domain_id: its claim outlives the nodes
     """After each test, end any process it started and left running (a node whose test
     failed before stopping it): a leftover would load the 2 cores for the rest of the run
     and make later timing-sensitive tests fail."""

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import pytest
+from test_nodes_live import _wait_until_drained
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -168,7 +169,7 @@ class _Probe:
 def test_stopped_simulator_is_reported_within_a_second_and_recovers(ros_env, repo_root, tmp_path):
     env = _env(ros_env, repo_root)
     est = _start("estimator", env, tmp_path / "est.log", "min_dwell_s:=5.0", "stale_error_s:=2.5")
-    _wait_for_text(tmp_path / "est.log", "ready", 60, est)
+    _wait_for_text(tmp_path / "est.log", "ready", 120, est)
     sim = _start("simulator", env, tmp_path / "sim.log", "stop_after_s:=60.0", "wait_for_subscribers:=1",
                  "schedule.speeds_mps:=[8.0]")
     probe = _Probe()
@@ -233,8 +234,8 @@ def test_hostile_peer_is_counted_and_ends_no_node(ros_env, repo_root, tmp_path):
     env = _env(ros_env, repo_root)
     est = _start("estimator", env, tmp_path / "est.log", "stale_error_s:=60.0")
     log = _start("rerun_logger", env, tmp_path / "rr.log", f"output:={tmp_path / 's.rrd'}")
-    _wait_for_text(tmp_path / "est.log", "ready", 60, est)
-    _wait_for_text(tmp_path / "rr.log", "logging to", 60, log)
+    _wait_for_text(tmp_path / "est.log", "ready", 120, est)
+    _wait_for_text(tmp_path / "rr.log", "logging to", 120, log)
     probe = _Probe()
     try:
         pub = probe.node.create_publisher(JointState, interface.PITCH, DATA_QOS)
@@ -265,8 +266,15 @@ def test_hostile_peer_is_counted_and_ends_no_node(ros_env, repo_root, tmp_path):
         bad_est.publish(DiagnosticArray(status=[DiagnosticStatus(name="not an estimate")]))
         probe.spin_until(lambda: any(s[3].get("encoder/pitch malformed_samples") == "3" for s in probe.statuses),
                          20, "the malformed samples counted")
-        probe.spin(2.0)
+        # every bad sample counted (asserted one by one below), however slowly this machine
+        # runs the estimator; then one more status period
+        counted = {"nan_samples": "7", "out_of_order_samples": "5", "malformed_samples": "3", "range_samples": "10"}
+        probe.spin_until(lambda: all(probe.statuses[-1][3].get(f"encoder/pitch {k}") == n for k, n in counted.items())
+                         and any(st[1] >= 1 and "invalid samples masked" in st[2] for st in probe.statuses),
+                         20, "every bad sample counted")
+        probe.spin(1.0)
         alive = est.poll() is None and log.poll() is None
+        _wait_until_drained(log, tmp_path, "rr")  # the logger counts its malformed messages too
     finally:
         probe.close()
         codes = _stop(est), _stop(log)  # also when an assertion above failed: no orphans
@@ -298,8 +306,8 @@ def test_sigint_and_sigterm_end_estimator_and_logger_cleanly_20_times(ros_env, r
             procs = {"estimator": _start("estimator", env, logs["estimator"]),
                      "rerun_logger": _start("rerun_logger", env, logs["rerun_logger"],
                                             f"output:={tmp_path / f's{i}.rrd'}")}
-            _wait_for_text(logs["estimator"], "ready", 60, procs["estimator"])
-            _wait_for_text(logs["rerun_logger"], "logging to", 60, procs["rerun_logger"])
+            _wait_for_text(logs["estimator"], "ready", 120, procs["estimator"])
+            _wait_for_text(logs["rerun_logger"], "logging to", 120, procs["rerun_logger"])
             time.sleep(rng.uniform(0.2, 1.5))  # data flowing, a random moment
             for name, p in procs.items():
                 code = _stop(p, sig)
@@ -317,7 +325,7 @@ def test_served_logger_takes_its_rerun_server_with_it(ros_env, repo_root, tmp_pa
     env = _env(ros_env, repo_root)
     port = _free_port()
     log = _start("rerun_logger", env, tmp_path / "rr.log", "serve:=true", f"serve_port:={port}")
-    _wait_for_text(tmp_path / "rr.log", "logging to", 60, log)
+    _wait_for_text(tmp_path / "rr.log", "logging to", 120, log)
     servers = _children(log.pid)
     assert servers, "no rerun server child"
     code = _stop(log, sig)
@@ -358,17 +366,17 @@ def test_a_stalled_estimator_catches_up_without_cutting_updates_short(ros_env, r
     10.9 m/s rig."""
     env = _env(ros_env, repo_root)
     est = _start("estimator", env, tmp_path / "est.log", "min_dwell_s:=5.0", "stale_error_s:=30.0")
-    _wait_for_text(tmp_path / "est.log", "ready", 60, est)
+    _wait_for_text(tmp_path / "est.log", "ready", 120, est)
     sim = _start("simulator", env, tmp_path / "sim.log", "stop_after_s:=16.0", "wait_for_subscribers:=1",
                  "schedule.speeds_mps:=[8.0]")
     try:
-        _wait_for_text(tmp_path / "sim.log", "starting", 60, sim)
+        _wait_for_text(tmp_path / "sim.log", "starting", 120, sim)
         time.sleep(5.0)
         os.kill(est.pid, signal.SIGSTOP)
         time.sleep(2.5)
         os.kill(est.pid, signal.SIGCONT)
         assert sim.wait(timeout=60) == 0
-        _wait_for_text(tmp_path / "est.log", "idle", 60, est)
+        _wait_for_text(tmp_path / "est.log", "idle", 120, est)
     finally:
         os.kill(est.pid, signal.SIGCONT)
         codes = _stop(sim), _stop(est)
@@ -401,11 +409,11 @@ def test_a_sensor_that_stops_is_reported_and_the_estimator_goes_on(ros_env, repo
     bagio.write_session(bag, session)
     env = _env(ros_env, repo_root)
     est = _start("estimator", env, tmp_path / "est.log", "min_dwell_s:=3.0", "stale_error_s:=30.0")
-    _wait_for_text(tmp_path / "est.log", "ready", 60, est)
+    _wait_for_text(tmp_path / "est.log", "ready", 120, est)
     play = _start("player", env, tmp_path / "play.log", f"bag:={bag}", "rate:=1.0", "wait_for_subscribers:=1")
     try:
         assert play.wait(timeout=60) == 0, (tmp_path / "play.log").read_text()[-2000:]
-        _wait_for_text(tmp_path / "est.log", "idle", 60, est)
+        _wait_for_text(tmp_path / "est.log", "idle", 120, est)
     finally:
         codes = _stop(play), _stop(est)
     log = (tmp_path / "est.log").read_text()

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from test_nodes_live import _env, _log, _start, _stop, _wait, _wait_for_line
+from test_nodes_live import _env, _log, _start, _stop, _wait, _wait_for_line, _wait_until_drained
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -64,7 +64,7 @@ def test_sigint_and_sigterm_end_the_node_with_code_0_20_of_20(name, ros_env, rep
             tag = f"{name}_{run}"
             procs.append((run, tag, _start(name, env, tmp_path, *_params(name, tmp_path, run, long_bag), tag=tag)))
         for run, tag, p in procs:
-            _wait_for_line(tmp_path, tag, READY[name], 60)
+            _wait_for_line(tmp_path, tag, READY[name], 120)
         for run, tag, p in procs:
             time.sleep(rng.uniform(0.0, 0.5))
             p.send_signal(signal.SIGINT if run % 2 == 0 else signal.SIGTERM)
@@ -150,7 +150,11 @@ def test_hostile_commands_are_refused_and_cannot_end_the_simulator(ros_env, repo
         probe = _SimProbe("hostile_probe")
         speed = probe.node.create_publisher(Float64, "tunnel/set_speed", CONTROL_QOS)
         pluck = probe.node.create_publisher(Float64, "disturbance/pluck", CONTROL_QOS)
-        _spin_probe(probe.node, 40, until=lambda: len(probe.pitch) > 500)
+        # Volatile commands reach only a matched subscription: wait for the match (the
+        # pitch samples prove the other direction only).
+        _spin_probe(probe.node, 40, until=lambda: len(probe.pitch) > 500 and speed.get_subscription_count() >= 1
+                    and pluck.get_subscription_count() >= 1)
+        assert speed.get_subscription_count() >= 1 and pluck.get_subscription_count() >= 1
         # 1e6 m/s ended the node before (overflow); the others are as hostile
         for value in (1e6, float("inf"), -float("inf"), -5.0, 1e308, 51.0):
             speed.publish(Float64(data=value))
@@ -160,7 +164,7 @@ def test_hostile_commands_are_refused_and_cannot_end_the_simulator(ros_env, repo
             _spin_probe(probe.node, 0.05)
         speed.publish(Float64(data=9.5))  # a good command is still obeyed
         _spin_probe(probe.node, 40, until=lambda: sim.poll() is not None)
-        _spin_probe(probe.node, 0.5)
+        _spin_probe(probe.node, 30, until=lambda: len(probe.pitch) >= 8000)  # this probe may lag
         probe.node.destroy_node()
     finally:
         rclpy.try_shutdown()
@@ -187,7 +191,10 @@ def test_stopped_simulator_drops_what_it_cannot_catch_up_and_says_so(ros_env, re
         _spin_probe(probe.node, 3.0)
         sim.send_signal(signal.SIGCONT)
         _spin_probe(probe.node, 30, until=lambda: sim.poll() is not None)
-        _spin_probe(probe.node, 0.5)
+        # the final status (at stop_after_s) and every sample published before it: this
+        # probe may be behind on a loaded machine
+        _spin_probe(probe.node, 30, until=lambda: probe.diag and probe.diag[-1][1].get("sim_time_s") == "10.0"
+                    and len(probe.pitch) + int(probe.diag[-1][1]["samples_dropped"]) >= 10000)
         probe.node.destroy_node()
     finally:
         rclpy.try_shutdown()
@@ -216,7 +223,9 @@ def test_simulator_holds_real_time_beside_a_cpu_hog(ros_env, repo_root, tmp_path
         try:
             probe = _SimProbe("hog_probe")
             _spin_probe(probe.node, 60, until=lambda: sim.poll() is not None)
-            _spin_probe(probe.node, 0.5)
+            # beside the hog this probe falls behind (see below): take what is queued for it
+            _spin_probe(probe.node, 30, until=lambda: len(probe.pitch) >= 8000 and probe.diag
+                        and probe.diag[-1][1].get("sim_time_s") == "8.0")
             probe.node.destroy_node()
         finally:
             rclpy.try_shutdown()
@@ -261,7 +270,7 @@ def test_stopped_recorder_reports_its_queue_lag_and_loses_nothing(ros_env, repo_
     env = _env(ros_env, repo_root)
     bag = tmp_path / "bag"
     rec = _start("recorder", env, tmp_path, f"output:={bag}", "diagnostics_period_s:=0.25")
-    _wait_for_line(tmp_path, "recorder", "recording", 60)
+    _wait_for_line(tmp_path, "recorder", "recording", 120)
     sim = _start("simulator", env, tmp_path, "stop_after_s:=8.0", "wait_for_subscribers:=1",
                  "schedule.speeds_mps:=[9.0]")
     statuses = []
@@ -271,13 +280,19 @@ def test_stopped_recorder_reports_its_queue_lag_and_loses_nothing(ros_env, repo_
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: statuses.extend(
             (st.level[0], {kv.key: kv.value for kv in st.values}) for st in m.status
             if st.name == "aeroelastic_twin: recorder"), CONTROL_QOS)
-        _wait_for_line(tmp_path, "simulator", "starting", 60)
-        _spin_probe(node, 2.0)
+        _wait_for_line(tmp_path, "simulator", "starting", 120)
+        # 2 s of data flowing, and this probe matched (it hears the recorder's statuses):
+        # else the WARN right after SIGCONT can come before the match
+        t_flow = time.monotonic() + 2.0
+        _spin_probe(node, 60, until=lambda: statuses and time.monotonic() >= t_flow)
+        assert statuses, "no recorder status on /diagnostics"
         rec.send_signal(signal.SIGSTOP)
         time.sleep(1.5)
         rec.send_signal(signal.SIGCONT)
         _spin_probe(node, 30, until=lambda: sim.poll() is not None)
-        _spin_probe(node, 1.5)
+        _wait_until_drained(rec, tmp_path, "recorder")  # every sample recorded before SIGINT
+        n = len(statuses)
+        _spin_probe(node, 10, until=lambda: len(statuses) >= n + 2)  # two statuses of the drained recorder
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
@@ -288,3 +303,100 @@ def test_stopped_recorder_reports_its_queue_lag_and_loses_nothing(ros_env, repo_
     assert statuses[-1][0] == 0  # recovered by itself
     t = read_session(bag, show_progress=False).pitch.t
     assert t.size == 8000  # nothing lost while stopped
+
+
+_COUNTING_SUBSCRIBER = """
+import sys, time, rclpy
+from geometry_msgs.msg import TwistStamped
+from sensor_msgs.msg import Imu, JointState
+from aeroelastic_twin.nodes.ros_common import DATA_SUB_QOS
+rclpy.init()
+n = rclpy.create_node('counting_subscriber')
+c = {'n': 0, 'last': time.monotonic()}
+def on_pitch(m):
+    c['n'] += 1
+    c['last'] = time.monotonic()
+n.create_subscription(JointState, 'encoder/pitch', on_pitch, DATA_SUB_QOS, raw=True)
+for topic, cls in (('plunge', JointState), ('accelerometer/plunge', Imu), ('tunnel/airspeed', TwistStamped)):
+    n.create_subscription(cls, topic, lambda m: None, DATA_SUB_QOS, raw=True)
+print('subscribed', flush=True)
+# until every sample is in, or none came for argv[2] s after the first (the rest is lost)
+want, quiet = int(sys.argv[1]), float(sys.argv[2])
+while c['n'] < want and not (c['n'] and time.monotonic() - c['last'] > quiet):
+    rclpy.spin_once(n, timeout_sec=0.1)
+print('COUNT', c['n'], flush=True)
+"""
+
+
+def test_simulator_at_its_end_waits_for_a_stopped_subscriber_to_confirm_every_sample(ros_env, repo_root, tmp_path):
+    """A subscriber stopped (SIGSTOP) over the last second of the run and resumed 1 s after
+    its end gets every sample (4000 of 4000 at 1 kHz): the simulator waits for its
+    subscribers' acknowledgements (ros_common.wait_for_acks, up to ACK_LIMIT_S). Before, it
+    exited at stop_after_s and destroyed its writers, and the samples that had not fit the
+    stopped subscriber's DDS queue could no longer be repaired: 2990, 3013 and 3000 of 4000
+    arrived (3 of 3 runs). The CI-class failure it explains: a stalled estimator's last
+    5 encoder samples never came ("up to t = 15.994 s", under load)."""
+    env = _env(ros_env, repo_root)
+    log = open(tmp_path / "sub.log", "w")
+    sub = subprocess.Popen([sys.executable, "-c", _COUNTING_SUBSCRIBER, "4000", "15"], env=env, stdout=log,
+                           stderr=subprocess.STDOUT)
+    _wait_for_line(tmp_path, "sub", "subscribed", 120)
+    sim = _start("simulator", env, tmp_path, "stop_after_s:=4.0", "wait_for_subscribers:=1",
+                 "schedule.speeds_mps:=[9.0]")
+    try:
+        _wait_for_line(tmp_path, "simulator", "starting", 120)
+        time.sleep(3.0)  # about 3 s of the 4 s run: the stop covers its end
+        sub.send_signal(signal.SIGSTOP)
+        time.sleep(2.0)
+        sub.send_signal(signal.SIGCONT)
+        assert _wait(sim, 30, tmp_path, "simulator") == 0
+        assert sub.wait(timeout=120) == 0
+    finally:
+        sub.send_signal(signal.SIGCONT)
+    out = _log(tmp_path, "sub")
+    counts = [ln for ln in out.splitlines() if ln.startswith("COUNT")]
+    assert counts == ["COUNT 4000"], out[-2000:] + _log(tmp_path, "simulator")[-2000:]
+
+
+def test_recorder_stopped_by_a_signal_records_what_was_delivered_before_it(ros_env, repo_root, tmp_path):
+    """A burst of 9000 pitch messages, every one acknowledged by the recorder's DDS layer
+    (wait_for_all_acked), then SIGINT at once: the bag holds all 4000 (after a signal the
+    recorder takes what DDS delivered before it closes: ros_common.run_node's drain).
+    Before, it stopped spinning at the signal and closed the bag without those it had not
+    dispatched yet, although the reliable publisher counted them as received: 3698 of 4000
+    and 8913 of 9000 recorded in 2 of 7 runs (in the others the acknowledgement came after
+    the recorder had dispatched them all, so this shows the race only sometimes)."""
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+
+    from aeroelastic_twin.bags.bagio import iter_raw
+    from aeroelastic_twin.nodes.ros_common import DATA_QOS
+
+    env = _env(ros_env, repo_root)
+    bag = tmp_path / "bag"
+    rec = _start("recorder", env, tmp_path, f"output:={bag}", "topics:=['encoder/pitch']")
+    _wait_for_line(tmp_path, "recorder", "recording", 120)
+    n = 9000  # under the recorder's queue of 10000 (DATA_SUB_QOS)
+    rclpy.init()
+    try:
+        node = rclpy.create_node("burst_probe")
+        pub = node.create_publisher(JointState, "encoder/pitch", QoSProfile(
+            reliability=DATA_QOS.reliability, durability=DATA_QOS.durability, depth=n))
+        _spin_probe(node, 60, until=lambda: pub.get_subscription_count() >= 1)
+        assert pub.get_subscription_count() >= 1, "the recorder never matched"
+        _spin_probe(node, 1.0)  # the recorder's side of the match completes a moment later
+        m = JointState(name=["pitch"], position=[0.0], velocity=[0.0])
+        for k in range(n):
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(k * 10**6, 10**9)
+            pub.publish(m)
+        acked = pub.wait_for_all_acked(Duration(seconds=30))
+        rec.send_signal(signal.SIGINT)
+        code = _wait(rec, 60, tmp_path, "recorder")
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    assert acked, "the recorder's DDS layer never acknowledged the burst"
+    assert code == 0, _log(tmp_path, "recorder")
+    stamps = [_stamp_ns(raw) for topic, _, _, raw in iter_raw(bag) if topic == "/encoder/pitch"]
+    assert stamps == [k * 10**6 for k in range(n)], (len(stamps), _log(tmp_path, "recorder")[-1500:])

@@ -54,15 +54,55 @@ def _wait(p: subprocess.Popen, timeout: float, log_dir: Path, name: str) -> int:
         pytest.fail(f"{name} did not finish in {timeout} s:\n{_log(log_dir, name)[-3000:]}")
 
 
-def _wait_for_idle(log_dir: Path, name: str, timeout: float = 30.0) -> None:
+def _wait_for_idle(log_dir: Path, name: str, timeout: float = 60.0) -> None:
     """Wait for the estimator's 'idle' line: its final estimate (OnlineEstimator.finish)
-    is published just before it."""
+    is published just before it. (That the recorder has it is _wait_until_drained's.)"""
     deadline = time.monotonic() + timeout
     while "idle: inputs silent" not in _log(log_dir, name):
         if time.monotonic() > deadline:
             pytest.fail(f"{name} never went idle:\n{_log(log_dir, name)[-3000:]}")
         time.sleep(0.1)
-    time.sleep(0.5)  # DDS delivery of that estimate to the recorder
+
+
+def _main_thread_sleeps(pid: int) -> bool | None:
+    """True if the process's main thread is asleep (state S), None if it is gone."""
+    try:
+        stat = Path(f"/proc/{pid}/task/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rsplit(")", 1)[1].split()[0] == "S"
+
+
+def _wait_until_drained(p: subprocess.Popen, log_dir: Path, name: str, timeout: float = 60.0,
+                        quiet_s: float = 0.3) -> None:
+    """Wait until node ``p`` has dispatched what DDS delivered to it: its main thread (the
+    executor's; a node spins there) sleeps for ``quiet_s`` at a stretch. Call it once the
+    publishers are done: a node with messages still queued is running or waiting to run
+    (state R), so on a loaded machine this waits as long as the node needs, where a fixed
+    sleep before SIGINT lost the tail (the node stops spinning at the signal)."""
+    deadline = time.monotonic() + timeout
+    since = None
+    while time.monotonic() < deadline:
+        asleep = _main_thread_sleeps(p.pid)
+        if asleep is None or p.poll() is not None:
+            return  # it ended: its exit code and output say the rest
+        now = time.monotonic()
+        if not asleep:
+            since = None
+        elif since is None:
+            since = now
+        elif now - since >= quiet_s:
+            return
+        time.sleep(0.01)
+    pytest.fail(f"{name} was still busy {timeout} s after its input ended:\n{_log(log_dir, name)[-3000:]}")
+
+
+def _spin_until(spin_once, cond, timeout: float) -> bool:
+    """Spin a probe (``spin_once()``) until ``cond()`` or the timeout; return cond()."""
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        spin_once()
+    return cond()
 
 
 def _stop(p: subprocess.Popen, log_dir: Path, name: str, sig: int = signal.SIGINT) -> int:
@@ -121,6 +161,37 @@ SENSOR_COUNTS_PER_S = {"/encoder/pitch": 1000, "/plunge": 500, "/accelerometer/p
                        "/tunnel/airspeed": 20}
 
 
+# -- isolation: a domain ID per test, machine-wide (conftest.py) --------------------------
+_CLAIM_ALL = """
+import sys
+sys.path.insert(0, sys.argv[1])
+import conftest
+got = []
+try:
+    while True:
+        got.append(conftest._claim_domain_id())
+except RuntimeError as exc:
+    print('REFUSED', exc)
+print('CLAIMED', ' '.join(str(d) for d, _ in got))
+"""
+
+
+def test_a_domain_id_claimed_by_a_test_is_not_handed_to_another_run(ros_domain_id, repo_root):
+    """Another pytest run on this machine (another engineer's, a CI job) claims every domain
+    ID it can get: it gets each free one once, never this test's; then it is refused. Before,
+    each run drew its IDs alone, so two concurrent runs shared a domain 1 time in 101 per
+    test pair, each seeing the other's topics (LOCALHOST discovery)."""
+    r = subprocess.run([sys.executable, "-c", _CLAIM_ALL, str(repo_root / "test")], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    claimed = [int(x) for x in r.stdout.split("CLAIMED")[1].split()]
+    assert ros_domain_id not in claimed and len(set(claimed)) == len(claimed)
+    assert set(claimed) <= set(range(1, 102))
+    # all the others but those that other runs hold now (one each, while a test runs)
+    assert len(claimed) >= 90, claimed
+    assert "REFUSED" in r.stdout
+
+
 # -- the rate test (10 s of real time) ---------------------------------------------------
 def test_sensor_topics_arrive_at_their_rates_with_exact_stamps(ros_env, repo_root, tmp_path):
     from geometry_msgs.msg import TwistStamped
@@ -155,10 +226,12 @@ def test_sensor_topics_arrive_at_their_rates_with_exact_stamps(ros_env, repo_roo
         deadline = time.monotonic() + 40
         while sim.poll() is None and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.05)
         assert _wait(sim, 5, tmp_path, "simulator") == 0, _log(tmp_path, "simulator")
+        # This probe (Python callbacks) may be seconds behind on a loaded machine: take
+        # what is queued for it until every topic is complete (the counts are asserted below).
+        want = {"pitch": 10000, "plunge": 5000, "accel": 5000, "speed": 200}
+        _spin_until(lambda: ex.spin_once(timeout_sec=0.05),
+                    lambda: all(len(got[k]) >= n for k, n in want.items()), 30)
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
@@ -221,6 +294,7 @@ def test_recorder_keeps_every_sample_and_replay_reproduces_the_estimator(ros_env
     assert _wait(sim, 40, tmp_path, "simulator") == 0
     _wait_for_idle(tmp_path, "estimator")
     assert _stop(est, tmp_path, "estimator") == 0
+    _wait_until_drained(rec, tmp_path, "recorder")  # the final estimate recorded
     assert _stop(rec, tmp_path, "recorder") == 0
     counts = _bag_counts(bag1)  # opens with rosbags after SIGINT
     for topic, rate in SENSOR_COUNTS_PER_S.items():
@@ -243,6 +317,7 @@ def test_recorder_keeps_every_sample_and_replay_reproduces_the_estimator(ros_env
     assert _wait(play, 40, tmp_path, "player") == 0, _log(tmp_path, "player")
     _wait_for_idle(tmp_path, "estimator2")
     assert _stop(est2, tmp_path, "estimator2") == 0
+    _wait_until_drained(rec2, tmp_path, "recorder2")
     assert _stop(rec2, tmp_path, "recorder2") == 0
     replay = _estimates(bag2)
     assert replay.keys() == live.keys()
@@ -257,8 +332,9 @@ def test_killed_recorder_leaves_a_readable_bag(ros_env, repo_root, tmp_path):
     env = _env(ros_env, repo_root)
     bag = tmp_path / "bag"
     rec = _start("recorder", env, tmp_path, f"output:={bag}", "flush_period_s:=0.5")
-    sim = _start("simulator", env, tmp_path, "stop_after_s:=30.0", "wait_for_subscribers:=1")
-    _wait_for_line(tmp_path, "simulator", "starting", 30)
+    sim = _start("simulator", env, tmp_path, "stop_after_s:=30.0", "wait_for_subscribers:=1",
+                 "wait_timeout_s:=120.0")
+    _wait_for_line(tmp_path, "simulator", "starting", 120)
     time.sleep(4.0)
     rec.kill()  # SIGKILL: no chance to close the bag
     rec.wait()
@@ -279,10 +355,10 @@ def test_rerun_logger_writes_expected_entities(ros_env, repo_root, tmp_path):
     env = _env(ros_env, repo_root)
     rrd = tmp_path / "s.rrd"
     log = _start("rerun_logger", env, tmp_path, f"output:={rrd}")
-    sim = _start("simulator", env, tmp_path, "stop_after_s:=3.0", "wait_for_subscribers:=1",
+    sim = _start("simulator", env, tmp_path, "stop_after_s:=3.0", "wait_for_subscribers:=1", "wait_timeout_s:=120.0",
                  "schedule.times_s:=[0.0, 3.0]", "schedule.speeds_mps:=[8.0, 9.0]")
-    assert _wait(sim, 40, tmp_path, "simulator") == 0
-    time.sleep(1.5)
+    assert _wait(sim, 150, tmp_path, "simulator") == 0
+    _wait_until_drained(log, tmp_path, "rerun_logger")  # every sample taken before SIGINT
     assert _stop(log, tmp_path, "rerun_logger") == 0
     rows: collections.Counter = collections.Counter()
     for ch in rc.RrdReader(rrd).store().stream().to_chunks():
@@ -340,8 +416,10 @@ from geometry_msgs.msg import TwistStamped
 n.create_subscription(JointState, 'plunge', lambda m: None, DATA_QOS)
 n.create_subscription(Imu, 'accelerometer/plunge', lambda m: None, DATA_QOS)
 n.create_subscription(TwistStamped, 'tunnel/airspeed', lambda m: None, DATA_QOS)
+# until every encoder sample and 3 estimates are in (a fixed window ended too early when
+# start-up and discovery were slow), or the deadline (argv[1] s)
 end = time.monotonic() + float(sys.argv[1])
-while time.monotonic() < end:
+while time.monotonic() < end and not (c['pitch'] >= 5000 and c['state'] >= 3):
     rclpy.spin_once(n, timeout_sec=0.1)
 print('COUNTS', c['pitch'], c['state'], flush=True)
 """
@@ -356,12 +434,12 @@ def test_two_hosts_discover_each_other_over_a_veth_pair(two_hosts, ros_env, repo
     est = _start("estimator", env, tmp_path, "min_dwell_s:=2.0", "window_s:=4.0", "lco_window_s:=2.0",
                  prefix=["ip", "netns", "exec", b])
     probe_log = open(tmp_path / "probe.log", "w")
-    probe = subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-c", PROBE, "20"], env=env,
+    probe = subprocess.Popen(["ip", "netns", "exec", b, sys.executable, "-c", PROBE, "90"], env=env,
                              stdout=probe_log, stderr=subprocess.STDOUT)
-    sim = _start("simulator", env, tmp_path, "stop_after_s:=5.0", "wait_for_subscribers:=2",
+    sim = _start("simulator", env, tmp_path, "stop_after_s:=5.0", "wait_for_subscribers:=2", "wait_timeout_s:=120.0",
                  "schedule.speeds_mps:=[9.5]", "plucks.each_dwell_m:=0.005", prefix=["ip", "netns", "exec", a])
-    assert _wait(sim, 40, tmp_path, "simulator") == 0, _log(tmp_path, "simulator")
-    probe.wait(timeout=30)
+    assert _wait(sim, 150, tmp_path, "simulator") == 0, _log(tmp_path, "simulator")
+    probe.wait(timeout=90)
     _stop(est, tmp_path, "estimator")
     line = [ln for ln in (tmp_path / "probe.log").read_text().splitlines() if ln.startswith("COUNTS")]
     assert line, (tmp_path / "probe.log").read_text()

@@ -37,9 +37,12 @@ def test_player_publishes_sensor_topics_and_its_own_clock(ros_env, repo_root, tm
         deadline = time.monotonic() + 60
         while play.poll() is None and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
-        for _ in range(20):  # drain what is still queued
-            rclpy.spin_once(node, timeout_sec=0.05)
         assert _wait(play, 5, tmp_path, "player") == 0
+        # Drain what is queued for this probe (spin_once takes one message; on a loaded
+        # machine it can be hundreds behind): until every encoder sample of the bag is in.
+        deadline = time.monotonic() + 30
+        while len(stamps) < 2000 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
     finally:
         rclpy.try_shutdown()
     # every encoder sample of the 2 s bag (k = 0..1999), in order, stamped start + k / 1000 s

@@ -101,14 +101,19 @@ def test_streamed_recording_equals_the_file_recording(ros_env, repo_root, tmp_pa
         return subprocess.Popen(cmd, env=env, stdout=open(tmp_path / f"{tag}.log", "w"), stderr=subprocess.STDOUT)
 
     try:
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 30
         while not _listening_tcp(port) and time.monotonic() < deadline:
             time.sleep(0.1)
+        assert _listening_tcp(port), f"rerun --save server not listening on {port} after 30 s"
         loggers = [node("rerun_logger", "file", f"output:={written}"),
                    node("rerun_logger", "stream", f"connect_url:=rerun+http://127.0.0.1:{port}/proxy")]
-        sim = node("simulator", "sim", "stop_after_s:=6.0", "wait_for_subscribers:=2", "schedule.speeds_mps:=[9.0]")
-        assert sim.wait(timeout=120) == 0, (tmp_path / "sim.log").read_text()
-        time.sleep(1.0)
+        sim = node("simulator", "sim", "stop_after_s:=6.0", "wait_for_subscribers:=2", "wait_timeout_s:=120.0",
+                   "schedule.speeds_mps:=[9.0]")
+        assert sim.wait(timeout=180) == 0, (tmp_path / "sim.log").read_text()
+        from test_nodes_live import _wait_until_drained
+
+        for p, tag in zip(loggers, ("file", "stream")):
+            _wait_until_drained(p, tmp_path, tag)  # every sample taken before SIGINT
         for p in loggers:
             p.send_signal(signal.SIGINT)
         assert [p.wait(timeout=30) for p in loggers] == [0, 0]

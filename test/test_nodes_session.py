@@ -13,11 +13,13 @@ import pytest
 
 @pytest.mark.slow
 @pytest.mark.ros
-def test_short_session_writes_bag_rrd_report_and_summary(ros_env, tmp_path):
+def test_short_session_writes_bag_rrd_report_and_summary(ros_env, ros_domain_id, tmp_path):
     out = tmp_path / "session"
-    # 10 m/s then 11.5 m/s (1.055 U_f): 22 s dwells at twice real time, about 25 s wall
+    # 10 m/s then 11.5 m/s (1.055 U_f): 22 s dwells at twice real time, about 25 s wall.
+    # On this test's claimed domain (conftest): the session's own random pick could be the
+    # domain of a test that another run on this machine has going.
     proc = subprocess.run([sys.executable, "-m", "aeroelastic_twin.cli", "session", "--output", str(out),
-                           "--speeds", "10,11.5", "--dwells", "22", "--json"],
+                           "--speeds", "10,11.5", "--dwells", "22", "--json", "--domain-id", str(ros_domain_id)],
                           capture_output=True, text=True, env=ros_env, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads(proc.stdout)

@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 import yaml
-from test_nodes_live import _env, _start, _stop, _wait, _wait_for_line
+from test_nodes_live import _env, _start, _stop, _wait, _wait_for_line, _wait_until_drained
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -39,23 +39,27 @@ def test_recorded_log_time_is_the_header_stamp_on_simulated_time(ros_env, repo_r
     env = _env(ros_env, repo_root)
     bag = tmp_path / "bag"
     rec = _start("recorder", env, tmp_path, f"output:={bag}", "use_sim_time:=true", "flush_period_s:=0.5")
-    _wait_for_line(tmp_path, "recorder", "recording", 60)
+    _wait_for_line(tmp_path, "recorder", "recording", 120)
     sim = _start("simulator", env, tmp_path, "stop_after_s:=6.0", "wait_for_subscribers:=1", "time_factor:=2.0",
                  "schedule.speeds_mps:=[9.0]")
     rclpy.init()
     try:
         node = rclpy.create_node("command_probe")
         pub = node.create_publisher(Float64, "tunnel/set_speed", CONTROL_QOS)
-        _wait_for_line(tmp_path, "simulator", "starting", 60)
-        time.sleep(1.0)
-        for _ in range(3):  # one is enough; reliable, but the first may precede matching
-            pub.publish(Float64(data=9.5))
-            rclpy.spin_once(node, timeout_sec=0.2)
+        _wait_for_line(tmp_path, "simulator", "starting", 120)
+        # a volatile command reaches only matched subscriptions: the recorder's and the
+        # simulator's (a message published before the match is lost)
+        deadline = time.monotonic() + 30
+        while pub.get_subscription_count() < 2 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        assert pub.get_subscription_count() >= 2, "tunnel/set_speed: recorder and simulator never matched"
+        pub.publish(Float64(data=9.5))
+        rclpy.spin_once(node, timeout_sec=0.2)
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
     assert _wait(sim, 60, tmp_path, "simulator") == 0
-    time.sleep(1.0)
+    _wait_until_drained(rec, tmp_path, "recorder")  # every sample recorded before SIGINT
     assert _stop(rec, tmp_path, "recorder") == 0
 
     log_times, stamps = collections.defaultdict(list), collections.defaultdict(list)
@@ -98,13 +102,15 @@ def test_player_offers_the_recorded_qos(ros_env, repo_root, tmp_path):
                        jointstate_cdr(t, "pitch", np.zeros(t.size), np.zeros(t.size)))
         w.write_series("/plunge", np.round(t[::2] * 1e9).astype(np.int64),
                        jointstate_cdr(t[::2], "plunge", np.zeros(t.size // 2), np.zeros(t.size // 2)))
-    play = _start("player", _env(ros_env, repo_root), tmp_path, f"bag:={bag}")
+    # A 3 s bag at a tenth of real time: the player is there until this probe has seen it
+    # (at rate 1 it could end before discovery on a loaded machine); then SIGINT.
+    play = _start("player", _env(ros_env, repo_root), tmp_path, f"bag:={bag}", "rate:=0.1")
     rclpy.init()
     try:
         node = rclpy.create_node("qos_probe")
         deadline = time.monotonic() + 30
         info = {}
-        while time.monotonic() < deadline and len(info) < 2:
+        while time.monotonic() < deadline and len(info) < 2 and play.poll() is None:
             rclpy.spin_once(node, timeout_sec=0.1)
             for topic in ("/encoder/pitch", "/plunge"):
                 pubs = node.get_publishers_info_by_topic(topic)
@@ -113,6 +119,7 @@ def test_player_offers_the_recorded_qos(ros_env, repo_root, tmp_path):
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
-    assert _wait(play, 30, tmp_path, "player") == 0
+    assert _stop(play, tmp_path, "player") == 0
+    assert info.keys() == {"/encoder/pitch", "/plunge"}, f"player's publishers not seen: {info}"
     assert info["/encoder/pitch"].reliability == ReliabilityPolicy.BEST_EFFORT
     assert info["/plunge"].reliability == ReliabilityPolicy.RELIABLE

@@ -470,10 +470,10 @@ class EstimatorNode(Node):
             st.message += "; invalid samples masked: " + ", ".join(masked)
         clipped = [f"{topic} ({b.checker.at_rail} of the last {b.checker.recent} samples)"
                    for topic, b in self.buffers.items() if b.checker is not None and b.checker.at_rail]
-        if clipped:  # a sensor at its rail: the measured amplitude is a lower bound
+        if clipped:  # a sensor at its rail: its LCO amplitude is fitted to the samples off it
             st.level = bytes([max(st.level[0], interface.level_code(WARN))])
             st.message += ("; at its rail (clipped): " + ", ".join(clipped)
-                           + ": a measured LCO amplitude is a lower bound")
+                           + ": the LCO amplitude is fitted to the samples off the rail (null when too few)")
         st.values = self._status_values(e, fresh != OK, ages)
         return st
 

@@ -35,6 +35,7 @@ from aeroelastic_twin.nodes.ros_common import (
     resolve_ros_type,
     run_node,
     stamp,
+    wait_for_acks,
 )
 
 GLOBAL_TOPICS = ("/clock", "/diagnostics", "/rosout", "/parameter_events")
@@ -176,6 +177,16 @@ class PlayerNode(Node):
         if self._pending is None:
             self.get_logger().info(f"replay finished: {self.published} messages")
             self.finished.set_result(True)
+
+    def close(self) -> None:
+        """At the end of the bag (not after a signal): the subscribers confirm every message
+        before the publishers go (as the simulator: ros_common.wait_for_acks)."""
+        if not (self.finished.done() and self.finished.result()):
+            return
+        late = wait_for_acks(list(self._pubs.values()))
+        if late:
+            self.get_logger().warning(f"{', '.join(late)}: not every message acknowledged by the "
+                                      f"subscribers at the end; a slow one may miss the last messages")
 
 
 def main(args: list[str] | None = None) -> int:

@@ -15,7 +15,8 @@ stamps every message with its receive time on the node clock, as ``ros2 bag reco
 Crash safety: every ``flush_period_s`` the pending data is pushed to the file (MCAP: the
 open chunk; SQLite3: a commit), so a recorder killed with SIGKILL leaves a bag that
 ``bagio`` reads up to about the last flush. SIGINT and SIGTERM close the bag cleanly
-(metadata.yaml written). An existing folder is refused.
+(metadata.yaml written), after the messages DDS already delivered (``drain_progress``,
+ros_common.DRAIN_LIMIT_S). An existing folder is refused.
 
 /diagnostics: status ``aeroelastic_twin: recorder`` every ``diagnostics_period_s``: messages
 recorded and the queue lag of the pitch stream (:class:`QueueLag`), WARN past ``lag_warn_s``.
@@ -183,6 +184,10 @@ class RecorderNode(Node):
         msg.header.frame_id = interface.FRAME_ID
         self._pub_diag.publish(msg)
         lag.window_s = 0.0
+
+    def drain_progress(self) -> int:
+        """Messages recorded so far: after SIGINT, run_node spins on while this grows."""
+        return sum(self.counts.values())
 
     def _flush(self) -> None:
         if not self._closed:

@@ -9,7 +9,8 @@ Edge module (imports rclpy); the core never imports it.
 - Parameters are declared from :class:`ParamSpec` tables (description, unit, range); a
   value of the wrong type or out of range stops the node with one line naming the
   parameter, the value, the allowed range and the unit.
-- :func:`run_node` spins a node until SIGINT or SIGTERM with its own signal handlers, then
+- :func:`run_node` spins a node until SIGINT or SIGTERM with its own signal handlers (a node
+  with ``drain_progress()`` first takes what DDS already delivered: :data:`DRAIN_LIMIT_S`), then
   calls the node's ``close()``, shuts the executor down, destroys the node and shuts rclpy
   down, in that order, the last three within a time limit: exit 0.
 """
@@ -276,6 +277,52 @@ def _spin(node: Node, executor: Any, stop: StopFlag) -> None:
         executor.spin_once(timeout_sec=timeout)
 
 
+#: After a stop signal, a node with ``drain_progress()`` (the recorder) goes on taking what
+#: DDS has already delivered to it until its progress stands still for DRAIN_QUIET_S, for at
+#: most DRAIN_LIMIT_S: a reliable publisher counts those messages as received, so closing
+#: without them loses them for good (SIGINT right after a burst the recorder's DDS layer had
+#: acknowledged: 3698 of 4000 and 8913 of 9000 recorded, in 2 of 7 runs).
+DRAIN_QUIET_S = 0.2
+DRAIN_LIMIT_S = 2.0
+
+
+def _drain(node: Node, executor: Any) -> None:
+    progress = getattr(node, "drain_progress", None)
+    if progress is None:
+        return
+    end = time.monotonic() + DRAIN_LIMIT_S
+    last, moved = progress(), time.monotonic()
+    while time.monotonic() < end and time.monotonic() - moved < DRAIN_QUIET_S and rclpy.ok():
+        executor.spin_once(timeout_sec=0.02)
+        now = progress()
+        if now != last:
+            last, moved = now, time.monotonic()
+
+
+#: Wall seconds a node that ends by itself (simulator, player) waits for its subscribers to
+#: acknowledge what it published, before its publishers go. DDS repairs a lost sample when
+#: the writer's next heartbeat asks (every 3 s): a subscriber stopped over the end of a run
+#: and resumed 1 s later confirmed everything 2-7 s after the end (6 runs), so 15 s.
+ACK_LIMIT_S = 15.0
+
+
+def wait_for_acks(publishers: Sequence[Any], limit_s: float = ACK_LIMIT_S) -> list[str]:
+    """Wait until every reliable subscriber acknowledged all data of ``publishers`` (one
+    deadline for all); return the topics still unacknowledged. A writer that is destroyed
+    first takes with it the samples a slow subscriber has not confirmed: those its DDS
+    layer lost (a full queue while the process was descheduled or stopped) can no longer
+    be repaired. Returns at once when everything is acknowledged."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + limit_s
+    late = []
+    for pub in publishers:
+        left = max(0.0, deadline - time.monotonic())
+        if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+            late.append(pub.topic_name)
+    return late
+
+
 #: Wall seconds the ROS teardown (executor, node, context) may take after the node's own
 #: close() has run. Beyond it the process exits with the node's exit code and one warning
 #: line: its output is closed already, so nothing is lost. (A recorder closed its bag and
@@ -317,6 +364,8 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None, *,
         held["executor"].add_node(held["node"])
         try:
             _spin(held["node"], held["executor"], stop)
+            if stop.is_set():
+                _drain(held["node"], held["executor"])
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         code = int(getattr(held["node"], "exit_code", 0))

@@ -45,6 +45,7 @@ from aeroelastic_twin.nodes.ros_common import (
     refuse,
     run_node,
     stamp,
+    wait_for_acks,
 )
 from aeroelastic_twin.physics.parameters import load_parameters
 from aeroelastic_twin.rig.schedule import SpeedSchedule
@@ -433,6 +434,17 @@ class SimulatorNode(Node):
         if self.clock_enabled and len(b):
             stamp(self._m_clock.clock, self._stamps.ns(int(b.k[-1])))
             self._pub_clock.publish(self._m_clock)
+
+    def close(self) -> None:
+        """At the end of the run (stop_after_s; not after a signal): the subscribers confirm
+        every sample before the publishers go, so a subscriber that the machine left behind
+        (or a stopped one that resumes within ACK_LIMIT_S) still gets the last samples."""
+        if not (self.finished.done() and self.finished.result()):
+            return
+        late = wait_for_acks((self._pub_pitch, self._pub_plunge, self._pub_accel, self._pub_speed))
+        if late:
+            self.get_logger().warning(f"{', '.join(late)}: not every sample acknowledged by the "
+                                      f"subscribers at the end; a slow one may miss the last samples")
 
     # -- diagnostics --------------------------------------------------------------------
     def _level(self) -> tuple[bytes, str]:
