@@ -107,6 +107,8 @@ def _port_refuses(port: int) -> bool:
         socket.create_connection(("127.0.0.1", port), timeout=2).close()
     except ConnectionRefusedError:
         return True
+    except OSError:  # e.g. a timeout on a loaded machine: not known to refuse; poll again
+        return False
     return False
 
 
