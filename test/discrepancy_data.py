@@ -144,3 +144,19 @@ def controlled_lco_records(truth: RigParameters, speeds: Sequence[float], *, dur
             segs.append(MeasuredSegment(float(u), t, alpha, t, plunge, controlled=True, branch=branch,
                                         label=f"synthetic CBC {branch} U={u:g}"))
     return MeasuredExperiment(segments=tuple(segs), name="synthetic_cbc", source="test/discrepancy_data.py")
+
+
+def independent_bench():
+    """bench/bench_discrepancy_independent.py as a module (bench/ is not a package; the
+    bench imports bench_independent, so bench/ goes on sys.path)."""
+    import importlib.util
+    import sys
+
+    folder = Path(__file__).resolve().parents[1] / "bench"
+    if str(folder) not in sys.path:
+        sys.path.insert(0, str(folder))
+    spec = importlib.util.spec_from_file_location("bench_discrepancy_independent",
+                                                  folder / "bench_discrepancy_independent.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

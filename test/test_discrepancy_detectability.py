@@ -11,24 +11,18 @@ does excite the springs: every candidate is excluded and the answer stays `none`
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
 import warnings
-from pathlib import Path
+
+import discrepancy_data as dd
 
 from aeroelastic_twin.discrepancy.diagnose import diagnose
 from aeroelastic_twin.discrepancy.evaluation import DiagnoseSettings
 from aeroelastic_twin.discrepancy.features import experiment_from_session
 from aeroelastic_twin.jsonable import jsonable
 
-_BENCH = Path(__file__).resolve().parents[1] / "bench"
-sys.path.insert(0, str(_BENCH))  # bench_discrepancy_independent imports bench_independent
-_spec = importlib.util.spec_from_file_location("bench_discrepancy_independent",
-                                               _BENCH / "bench_discrepancy_independent.py")
-bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench)
+bench = dd.independent_bench()
 
 
 def _diagnose(seed: int, rig: str, kind: str, truth: str, dwell_s: float):

@@ -15,23 +15,16 @@ and a window the measurement kept at SNR 5 but the replay did not was a z = 122
 """
 from __future__ import annotations
 
-import importlib.util
-import sys
 import warnings
-from pathlib import Path
 
+import discrepancy_data as dd
 import pytest
 
 from aeroelastic_twin.discrepancy.diagnose import diagnose
 from aeroelastic_twin.discrepancy.evaluation import DiagnoseSettings
 from aeroelastic_twin.discrepancy.features import experiment_from_session
 
-_BENCH = Path(__file__).resolve().parents[1] / "bench"
-sys.path.insert(0, str(_BENCH))  # bench_discrepancy_independent imports bench_independent
-_spec = importlib.util.spec_from_file_location("bench_discrepancy_independent",
-                                               _BENCH / "bench_discrepancy_independent.py")
-bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench)
+bench = dd.independent_bench()
 
 SEED = 100  # a report seed of the bench
 

@@ -172,6 +172,17 @@ def test_two_hits_in_one_record_are_both_found_and_combined(model, seed):
     assert _flutter_mode(modes, lam)[1] < _flutter_mode(ssi, lam)[1]
 
 
+def _assert_decay_rate_within_2_std(model, y, lam, s, max_rel_std):
+    """The first free decay's flutter-mode decay rate: a finite std below max_rel_std of the
+    model's, and within 2 of its stds of the model's eigenvalue lam."""
+    ssi = identify_ssi(_ssi_input(y, s), s, _reference(model))[0]
+    _events, fits, why = fit_decay_events(y, s, ssi, _reference(model))
+    assert fits and fits[0] is not None, why
+    beta, std, _ = _flutter_mode(fits[0], lam)
+    assert np.isfinite(std) and std < max_rel_std * -lam.real
+    assert abs(beta + lam.real) < 2 * std, (beta, -lam.real, std)
+
+
 def test_stationary_response_with_spikes_and_stuck_bursts_has_no_event(model):
     """No hit: the stationary response with 4 bursts of 6 stuck full-scale samples on
     pitch and 4 single plunge spikes of 20x its std (as session.quality would leave them
@@ -203,13 +214,7 @@ def test_near_flutter_free_decay_std_covers_the_linear_decay_rate(model, seed, m
     lam = _poles(model)[0]
     y = _background(model, int(40 * RATE), np.random.default_rng(seed))
     y[int(2 * RATE):] += _free_response(model, _release(model, 3e-3), y.shape[0] - int(2 * RATE))
-    s = DwellIdSettings(decay_zero_amplitude=False)
-    ssi = identify_ssi(_ssi_input(y, s), s, _reference(model))[0]
-    _events, fits, why = fit_decay_events(y, s, ssi, _reference(model))
-    assert fits and fits[0] is not None, why
-    beta, std, _ = _flutter_mode(fits[0], lam)
-    assert np.isfinite(std) and std < 0.3 * -lam.real
-    assert abs(beta + lam.real) < 2 * std, (beta, -lam.real, std)
+    _assert_decay_rate_within_2_std(model, y, lam, DwellIdSettings(decay_zero_amplitude=False), 0.3)
 
 
 def _estimate(lam: np.ndarray, decay_std: np.ndarray, method: str) -> ModalEstimate:
@@ -279,13 +284,7 @@ def test_decay_whose_heavy_mode_dies_early_keeps_a_finite_std(model, seed, monke
     the std is finite and the decay rate lies within 2 of its stds of the model's
     eigenvalue (without the factor z = +1.6, +0.9, -0.2, +0.1, -2.6 on these seeds)."""
     y, lam = _plucked(model, 0.9, 3e-3, seed, monkeypatch)
-    s = DwellIdSettings()
-    ssi = identify_ssi(_ssi_input(y, s), s, _reference(model))[0]
-    _events, fits, why = fit_decay_events(y, s, ssi, _reference(model))
-    assert fits and fits[0] is not None, why
-    beta, std, _ = _flutter_mode(fits[0], lam)
-    assert np.isfinite(std) and std < 0.5 * -lam.real
-    assert abs(beta + lam.real) < 2 * std, (beta, -lam.real, std)
+    _assert_decay_rate_within_2_std(model, y, lam, DwellIdSettings(), 0.5)
 
 
 def test_correlated_estimates_are_combined_with_their_correlation():
