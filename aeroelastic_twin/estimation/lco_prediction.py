@@ -174,7 +174,7 @@ STD_FLOOR = 0.005
 #: wander over tens of cycles, so each block gets its own coefficients.
 BLOCK_CYCLES = 4
 #: A spacing of the stamps over this many median spacings is a hole (samples missing: a
-#: dropout, or a masked run too long to fill, removed); session.quality.GAP_SPACINGS.
+#: dropout, or a masked run too long to fill, removed); session.quality.GAP_SPACINGS is it.
 #: Clock jitter of 0.5 ms on a 1 kHz encoder stays under 3 (bench_sensor_faults.py).
 HOLE_SPACINGS = 5.0
 

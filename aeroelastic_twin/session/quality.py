@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from aeroelastic_twin.errors import ParameterError
+from aeroelastic_twin.estimation.lco_prediction import HOLE_SPACINGS
 
 RULES = ("nan", "wrap", "stuck", "rail", "spike")
 #: Name of the sidecar file written into an imported bag folder.
@@ -374,8 +375,8 @@ def check_channel(t: np.ndarray, x: np.ndarray, rules: QualityRules | None = Non
 
 
 #: A spacing of the stamps over this many median spacings is a gap (samples missing): the
-#: holes the LCO analysis bridges (estimation.lco_prediction.HOLE_SPACINGS: keep them equal).
-GAP_SPACINGS = 5.0
+#: holes the LCO analysis bridges, so the same number.
+GAP_SPACINGS = HOLE_SPACINGS
 #: Gaps longer than this (s) split the identification window (estimation.dwell_analysis
 #: valid_span: the longest stretch without one is identified; the LCO analysis bridges them).
 MAX_GAP_S = 0.1
