@@ -8,14 +8,24 @@ the ratio to the baseline run in the same process, ``rclpy.serialization.deseria
 of the same JointState bytes (what a subscription without ``raw=True`` pays before the
 callback runs).
 
+And, with ``--estimate`` (no ROS needed), the cost of one estimate of the core
+(``OnlineEstimator.update``, and its ``_measured_amplitudes`` alone) in a steady LCO
+(bristol_model1 at 1.06 U_f, RigSimulator, seed 5), clean and with 1 s of pitch samples
+missing in the last lco_window_s (the amplitude then fitted across the hole), against
+online.py as committed (git HEAD, bench_sensor_faults.head_online) in the same process.
+
     .venv/bin/python bench/bench_estimator_intake.py [messages]
+    .venv/bin/python bench/bench_estimator_intake.py --estimate
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the nodes run (nodes/__init__.py): small matrices
+
+import numpy as np  # noqa: E402
 
 
 def per_message_us(fn, items) -> float:
@@ -25,7 +35,56 @@ def per_message_us(fn, items) -> float:
     return 1e6 * (time.perf_counter() - t0) / len(items)
 
 
+def estimate_cost() -> int:
+    """Median ms of an estimate in a steady LCO, clean and with a pitch hole, new and HEAD."""
+    from bench_sensor_faults import head_online
+
+    from aeroelastic_twin.estimation.lco_prediction import LcoPredictor
+    from aeroelastic_twin.estimation.online import OnlineEstimator
+    from aeroelastic_twin.physics.model import ALPHA
+    from aeroelastic_twin.physics.parameters import load_parameters
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.simulator import RigSimulator
+
+    params = load_parameters("bristol_model1.yaml")
+    pred = LcoPredictor(params)
+    z0 = pred.model.zero_state()
+    z0[ALPHA] = 0.1
+    sim = RigSimulator(params, schedule=SpeedSchedule.constant(round(1.06 * pred.flutter_speed_mps, 2), 70.0),
+                       turbulence_intensity_mps=0.01, seed=5, initial_state=z0)
+    sim.run(40.0)
+    b = sim.run(30.0)
+    hole = (b.t >= b.t[0] + 21.0) & (b.t < b.t[0] + 22.0)
+    print("one estimate of the live core in a steady LCO (bristol_model1, 1.06 U_f), median of 8 (ms)")
+    print("  case                  | update(): new  HEAD  ratio | _measured_amplitudes: new  HEAD  ratio"
+          "  (ratio to HEAD's clean)")
+    base = None
+    for case, keep in (("clean", np.ones(b.t.size, bool)), ("1 s pitch hole in 8 s", ~hole)):
+        cores = {"new": OnlineEstimator(params), "HEAD": head_online().OnlineEstimator(params)}
+        ms = {k: ([], []) for k in cores}
+        for t0 in np.arange(b.t[0], b.t[-1], 0.5):
+            for name, est in cores.items():
+                for t, v, add in ((b.t[keep], b.pitch[keep], est.add_pitch), (b.accel_t, b.plunge, est.add_plunge),
+                                  (b.airspeed_t, b.airspeed, est.add_speed)):
+                    sel = (t >= t0) & (t < t0 + 0.5)
+                    add(t[sel], v[sel])
+                timed = t0 - b.t[0] >= 21.5  # the hole in the last lco_window_s from here on
+                c0 = time.perf_counter()
+                e = est.update(float(t0 + 0.5))
+                if e is not None and timed:
+                    ms[name][0].append(1e3 * (time.perf_counter() - c0))
+                    c0 = time.perf_counter()
+                    est._measured_amplitudes()
+                    ms[name][1].append(1e3 * (time.perf_counter() - c0))
+        (un, mn), (uo, mo) = [[float(np.median(x)) for x in ms[k]] for k in ("new", "HEAD")]
+        base = base or (uo, mo)  # HEAD gives no amplitude with a hole, at once: the clean window is the cost
+        print(f"  {case:<21} | {un:13.0f} {uo:5.0f} {un / base[0]:6.2f} | {mn:25.0f} {mo:5.0f} {mn / base[1]:6.2f}")
+    return 0
+
+
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["--estimate"]:
+        return estimate_cost()
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
 

@@ -24,20 +24,31 @@ the clean record's (median and worst |error|) and against the truth (the simulat
 lco.characterize over the same window), the band coverage of a reconstructed (clipped)
 amplitude (clean amplitude within 1.96 std), nulls; then each session.
 
+``--live`` feeds the clean and the faulty session instead to the live estimator core
+(estimation.online.OnlineEstimator, through the node's glitch filter, in 0.5 s blocks as
+bench_independent.run_online) and prints per fault class: estimates with a NaN measured
+amplitude of the hit channel while the clean session's estimate is in LCO, the LCO-onset
+delay against the clean session, the amplitude error against the clean session's estimate
+at the same stamp (median / worst, in LCO), and estimates warning of a gain step (faulty /
+clean sessions).
+
 Seeds 0-35 are the tuning seeds (thresholds of the clipped-amplitude fit and of the
 gain-step check were chosen on them); 100-171 the report seeds (``--report``).
 
-    .venv/bin/python bench/bench_sensor_faults.py [--report] [--seeds A B] [--json F]
+    .venv/bin/python bench/bench_sensor_faults.py [--report] [--live] [--seeds A B] [--fault F] [--json F]
 """
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import sys
 import time
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the nodes run (nodes/__init__.py): small matrices
+
+import numpy as np  # noqa: E402
 
 RIGS = ("abdelkefi2013.yaml", "bristol_model1.yaml")
 FAULTS = ("clip", "spikes", "stuck", "nan", "dropout", "quantise", "gain_step", "offset_step", "jitter")
@@ -245,24 +256,156 @@ def detail(r: dict) -> str:
             f"rules {','.join(r['rules']) or '-'}; {r['warnings'][-1][:150] if r['warnings'] else 'no warning'}")
 
 
+def head_online():
+    """estimation/online.py as committed (git HEAD), loaded beside the working tree's: the
+    "before" of ``--live --head`` and of bench_estimator_intake's cost ratio, in one process."""
+    import pathlib
+    import subprocess
+    import types
+
+    name = "aeroelastic_twin.estimation._online_head"
+    if name in sys.modules:
+        return sys.modules[name]
+    root = pathlib.Path(__file__).resolve().parents[1]
+    src = subprocess.run(["git", "-C", str(root), "show", "HEAD:aeroelastic_twin/estimation/online.py"],
+                         check=True, capture_output=True, text=True).stdout
+    mod = types.ModuleType(name)
+    sys.modules[name] = mod  # dataclasses look their module up
+    exec(compile(src, "online.py@HEAD", "exec"), mod.__dict__)
+    return mod
+
+
+def live_estimates(params, a: dict, head: bool = False) -> list:
+    """(stamp s, onset, pitch amplitude rad, plunge amplitude m, message) of each estimate of
+    the live core fed the session ``a`` as the node would (its glitch filter, 0.5 s blocks)."""
+    from aeroelastic_twin.estimation.online import OnlineEstimator
+    from aeroelastic_twin.session.quality import StreamingChecker
+
+    def glitch_filtered(t, x, min_width, angle=False):  # nodes/estimator.GLITCH_FILTERS (bench_independent's)
+        checker = StreamingChecker(min_width=min_width, angle=angle)
+        y = np.array([checker.take(v) for v in x.tolist()])
+        return t[np.isfinite(y)], y[np.isfinite(y)]
+
+    est = (head_online().OnlineEstimator if head else OnlineEstimator)(params)
+    pitch = glitch_filtered(a["pitch"][0], a["pitch"][1], 0.5, angle=True)
+    plunge = glitch_filtered(a["plunge"][0], a["plunge"][1], 0.1)
+    feeds = ((*pitch, est.add_pitch), (*plunge, est.add_plunge), (*a["airspeed"], est.add_speed))
+    out = []
+    t_first = min(f[0][0] for f in feeds)
+    for t0 in np.arange(t_first, max(f[0][-1] for f in feeds), 0.5):
+        for t, v, add in feeds:
+            i0, i1 = np.searchsorted(t, [t0, t0 + 0.5])
+            add(t[i0:i1], v[i0:i1])
+        e = est.update(float(t0 + 0.5))
+        if e is not None:
+            out.append((e.stamp_s, bool(e.lco_onset), e.lco_measured_pitch_amplitude_rad,
+                        e.lco_measured_plunge_amplitude_m, e.message))
+    return out
+
+
+def run_live(spec: dict) -> dict:
+    """The live core on the clean and the faulty session of ``spec`` (``--live``): 'clean',
+    'faulty' by the working tree's online.py, 'head' (the same two) by git HEAD's (before)."""
+    from aeroelastic_twin.physics.parameters import load_parameters
+    from aeroelastic_twin.session.analysis import analyse_session
+
+    t0 = time.perf_counter()
+    b, U = simulate(spec)
+    clean_a = arrays(b)
+    amplitude = mean = math.nan  # these faults do not scale with the clean amplitude: no analyse needed
+    if spec["fault"] not in ("stuck", "nan", "dropout", "gain_step", "jitter"):
+        clean = analyse_session(session_of(clean_a, f"faults seed {spec['seed']} clean"), show_progress=False)
+        c = _segment(clean).lco["alpha" if spec["channel"] == "pitch" else "h"]
+        amplitude, mean = float(c["amplitude"]), float(c["mean"])
+    faulty_a = inject(clean_a, spec, amplitude, mean)
+    params = load_parameters(spec["rig"])
+    row = dict(spec, speed_mps=U, clean=live_estimates(params, clean_a), faulty=live_estimates(params, faulty_a))
+    # HEAD's estimates are the working tree's but for the gain-step check where no samples are
+    # missing (the clean sessions; gain steps): only the faulty session with holes is run again
+    unchanged = spec["fault"] in ("gain_step", "offset_step", "quantise", "clip")
+    same = [e[:4] + ("",) for e in row["faulty"]] if unchanged else None
+    row["head"] = dict(spec, clean=[e[:4] + ("",) for e in row["clean"]],
+                       faulty=same or live_estimates(params, faulty_a, True))
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def live_figures(r: dict) -> dict:
+    """NaN amplitudes in LCO, onset delay (s), amplitude errors and gain-step warnings of a --live row."""
+    j = 2 if r["channel"] == "pitch" else 3
+    clean, faulty = r["clean"], r["faulty"]
+    on_c = next((e[0] for e in clean if e[1]), math.nan)
+    on_f = next((e[0] for e in faulty if e[1]), math.nan)
+    by_stamp = {round(e[0], 3): e for e in faulty}
+    in_lco = [(e, by_stamp.get(round(e[0], 3))) for e in clean if e[1]]
+    nan = sum(f is None or not math.isfinite(f[j]) for _e, f in in_lco)
+    err = [f[j] / e[j] - 1 for e, f in in_lco if f is not None and math.isfinite(f[j]) and e[j] > 0]
+    step = "amplitude ratio stepped"
+    return {"in_lco": len(in_lco), "nan": nan, "onset_clean_s": on_c, "delay_s": on_f - on_c,
+            "lost": bool(math.isfinite(on_c) and not math.isfinite(on_f)),
+            "err_median": float(np.median(np.abs(err))) if err else math.nan,
+            "err_worst": float(err[int(np.argmax(np.abs(err)))]) if err else math.nan,
+            "step_faulty": sum(step in f[4] for f in faulty), "step_clean": sum(step in e[4] for e in clean),
+            "step_first_s": next((f[0] for f in faulty if step in f[4]), math.nan)}
+
+
+def live_detail(r: dict) -> str:
+    g = live_figures(r)
+    extra = {k: r[k] for k in ("level", "gain", "at", "runs", "bursts") if k in r}
+    return (f"{r['seed']:4d} {r['rig'][:9]:<9} {r['fraction']:.3f} {r['fault']:<11} {r['channel']:<6} "
+            f"{json.dumps(extra):<34} in LCO {g['in_lco']:3d}, NaN {g['nan']:3d}, onset clean "
+            f"{g['onset_clean_s']:6.1f} s delay {g['delay_s']:+5.1f} s, err median {100 * g['err_median']:5.2f} % "
+            f"worst {100 * g['err_worst']:+6.2f} %, gain-step WARN {g['step_faulty']} (clean {g['step_clean']}, "
+            f"first {g['step_first_s']:.1f} s)")
+
+
+def live_summary(rows: list[dict]) -> str:
+    lines = ["| fault | sessions | estimates in LCO (clean) | NaN amplitude (hit channel) | "
+             "onset delay: median / worst | onset lost | error vs clean: median / worst | "
+             "gain-step WARN: sessions faulty / clean |",
+             "|---|---|---|---|---|---|---|---|"]
+    for f in FAULTS:
+        gs = [live_figures(r) for r in rows if r["fault"] == f]
+        if not gs:
+            continue
+        d = np.array([g["delay_s"] for g in gs], float)
+        d = d[np.isfinite(d)]
+        worst = [g["err_worst"] for g in gs if math.isfinite(g["err_worst"])]
+        w = worst[int(np.argmax(np.abs(worst)))] if worst else math.nan
+        med = np.nanmedian([g["err_median"] for g in gs])
+        lines.append(f"| {f} | {len(gs)} | {sum(g['in_lco'] for g in gs)} | {sum(g['nan'] for g in gs)} | "
+                     + (f"{np.median(d):+.1f} / {d[np.argmax(np.abs(d))]:+.1f} s | " if d.size else "- | ")
+                     + f"{sum(g['lost'] for g in gs)} | {100 * med:.2f} % / {100 * w:+.2f} % | "
+                     f"{sum(g['step_faulty'] > 0 for g in gs)} / {sum(g['step_clean'] > 0 for g in gs)} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--report", action="store_true", help="the report seeds (default: tuning seeds)")
     ap.add_argument("--seeds", type=int, nargs=2, metavar=("FIRST", "END"), help="seeds FIRST..END-1")
-    ap.add_argument("--fault", choices=FAULTS, help="only this fault class")
+    ap.add_argument("--fault", choices=FAULTS, nargs="+", help="only these fault classes")
+    ap.add_argument("--live", action="store_true", help="the live estimator core instead of analyse")
     ap.add_argument("--json", help="write the rows to this file")
     args = ap.parse_args(argv)
     first, end = args.seeds or (REPORT if args.report else TUNING)
     specs = [draw(s) for s in range(first, end)]
-    specs = [s for s in specs if args.fault is None or s["fault"] == args.fault]
+    specs = [s for s in specs if args.fault is None or s["fault"] in args.fault]
     rows, t0 = [], time.perf_counter()
     for spec in specs:
-        r = run(spec)
+        r = run_live(spec) if args.live else run(spec)
         rows.append(r)
-        print(detail(r), flush=True)
+        if args.live:
+            print("before", live_detail(r["head"]), "\nafter ", live_detail(r), flush=True)
+        else:
+            print(detail(r), flush=True)
     print(f"\nseeds {first}-{end - 1} ({'report' if args.report else 'tuning' if not args.seeds else 'chosen'}), "
           f"{len(rows)} sessions, {time.perf_counter() - t0:.0f} s\n")
-    print(summary(rows))
+    if args.live:
+        print("before (online.py at git HEAD):\n" + live_summary([r["head"] for r in rows]))
+        print("\nafter (working tree):\n" + live_summary(rows))
+    else:
+        print(summary(rows))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1, default=float)

@@ -417,19 +417,58 @@ def amplitude_ratio_step(t_a: np.ndarray, amp_a: np.ndarray, t_b: np.ndarray, am
             math.expm1(jump(lbi, i)))
 
 
-def mark_gain_step(lco: dict, cycles: dict) -> None:
-    """Note, in the characterisation (``lco``: 'alpha', 'h' -> dict) of the signal whose
-    sensor changed its gain, the step: the pitch/plunge cycle-amplitude ratio steps by
-    MIN_GAIN_STEP or more (``amplitude_ratio_step`` of ``cycles``: key -> (cycle mid-times
-    s, amplitudes)), and the signal is the one whose own cycle amplitude stepped."""
+@dataclass(frozen=True)
+class GainStep:
+    """A step of the pitch/plunge cycle-amplitude ratio of MIN_GAIN_STEP or more: ``key``
+    ('alpha' or 'h') is the signal whose own cycle amplitude stepped (its sensor's gain
+    changed, likely), ``own`` and ``other`` the relative steps of that signal and of the
+    other, ``ratio`` the ratio's step (all relative), at ``time_s`` (s)."""
+
+    key: str
+    own: float
+    other: float
+    ratio: float
+    time_s: float
+
+    @property
+    def names(self) -> tuple[str, str]:
+        return ("pitch", "plunge") if self.key == "alpha" else ("plunge", "pitch")
+
+    def note(self) -> str:
+        """The line of ``analyse`` (a characterisation's 'step_note')."""
+        name, other = self.names
+        return (f"{name}: its cycle amplitude steps by {100 * self.own:+.1f} % at t = {self.time_s:.1f} s while the "
+                f"{other}'s moves {100 * self.other:+.1f} % (the cycle's pitch and plunge change together): "
+                f"a change of the {name} sensor's gain? its amplitude is not that of the cycle alone")
+
+    def live_note(self) -> str:
+        """The live estimator's warning (the same finding, worded for /diagnostics)."""
+        name, other = self.names
+        return (f"pitch/plunge amplitude ratio stepped by {100 * self.ratio:+.1f} % at t = {self.time_s:.1f} s: "
+                f"a gain change of one sensor? the {name}'s own cycle amplitude stepped {100 * self.own:+.1f} %, "
+                f"the {other}'s {100 * self.other:+.1f} %; amplitudes not corrected")
+
+
+def gain_step(cycles: dict) -> GainStep | None:
+    """The step of one sensor's gain in ``cycles`` ('alpha', 'h' -> (cycle mid-times s,
+    amplitudes)): the pitch/plunge cycle-amplitude ratio steps by MIN_GAIN_STEP or more
+    (``amplitude_ratio_step``), and the signal is the one whose own cycle amplitude stepped;
+    None without such a step (or with too few cycles). The rule of ``analyse`` and of the
+    live estimator."""
     step, at, own_a, own_h = amplitude_ratio_step(*cycles["alpha"], *cycles["h"])
     if not abs(step) >= MIN_GAIN_STEP:
+        return None
+    if abs(own_a) >= abs(own_h):
+        return GainStep("alpha", own_a, own_h, step, at)
+    return GainStep("h", own_h, own_a, step, at)
+
+
+def mark_gain_step(lco: dict, cycles: dict) -> None:
+    """Note, in the characterisation (``lco``: 'alpha', 'h' -> dict) of the signal whose
+    sensor changed its gain, the step (``gain_step`` of ``cycles``: key -> (cycle mid-times
+    s, amplitudes)): 'gain_step', 'gain_step_time_s', 'step_note'."""
+    g = gain_step(cycles)
+    if g is None:
         return
-    key, other = ("alpha", "h") if abs(own_a) >= abs(own_h) else ("h", "alpha")
-    names = {"alpha": "pitch", "h": "plunge"}
-    own, still = (own_a, own_h) if key == "alpha" else (own_h, own_a)
-    lco[key]["gain_step"], lco[key]["gain_step_time_s"] = own, at
-    lco[key]["step_note"] = (
-        f"{names[key]}: its cycle amplitude steps by {100 * own:+.1f} % at t = {at:.1f} s while the "
-        f"{names[other]}'s moves {100 * still:+.1f} % (the cycle's pitch and plunge change together): "
-        f"a change of the {names[key]} sensor's gain? its amplitude is not that of the cycle alone")
+    lco[g.key]["gain_step"], lco[g.key]["gain_step_time_s"] = g.own, g.time_s
+    lco[g.key]["step_note"] = g.note()

@@ -49,7 +49,7 @@ from aeroelastic_twin.estimation.dwell_analysis import (
 from aeroelastic_twin.estimation.flutter_prediction import zw_margin
 from aeroelastic_twin.estimation.modal_id import ModalEstimate, ModalIdSettings, identify_modes, resample_uniform
 from aeroelastic_twin.interface import ACCEL, ERROR, OK, PITCH, PLUNGE, SPEED, WARN
-from aeroelastic_twin.nonlinear.lco import characterize
+from aeroelastic_twin.nonlinear.lco import characterize, spectral_frequency
 from aeroelastic_twin.physics.flutter import flutter_speed
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import RigParameters
@@ -258,14 +258,6 @@ class DwellResult:
     note: str = ""
 
 
-def _has_gap(t: np.ndarray) -> bool:
-    """Stamps (s) with a hole wider than 10 sample periods (the median spacing)."""
-    if t.size < 3:
-        return False
-    dt = np.diff(t)
-    return bool(dt.max() > 10.0 * np.median(dt))
-
-
 class _Channel:
     """Sample buffer of one topic: accepted samples in stamp order."""
 
@@ -374,6 +366,8 @@ class OnlineEstimator:
         self._predictions: dict = {}
         self._model_cache = None
         self._in_lco = False
+        self._cycle_log = {}
+        self._pitch_fill = (np.empty(0), np.empty(0))
         if self._lco is not None and hasattr(self._lco, "reset_calibration"):
             self._lco.reset_calibration()
 
@@ -386,6 +380,8 @@ class OnlineEstimator:
         for topic in (PITCH, PLUNGE, ACCEL):
             self._channels[topic].consolidate(start)
         self._current = None
+        self._cycle_log: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # channel -> cycles (gain-step check)
+        self._pitch_fill = (np.empty(0), np.empty(0))  # pitch fitted in the holes (s, rad)
 
     def _event(self, name: str) -> None:
         if name not in self._events:
@@ -710,23 +706,32 @@ class OnlineEstimator:
         Amplitudes are half peak-to-peak per cycle (lco.characterize) once the pitch
         oscillation exceeds the LCO threshold, else sqrt(2) x RMS (a sinusoid's amplitude).
         A channel at its rail (clipped) gets the amplitude fitted to its samples off the rail
-        (lco_prediction.clipped_amplitude, as ``analyse``), NaN when that cannot be told; the
-        amplitudes read (lower bounds) go to ``_amplitude_read``, the notes to
-        ``_amplitude_notes``.
+        (lco_prediction.clipped_amplitude, as ``analyse``), NaN when that cannot be told; one
+        with holes in its stamps (dropouts, NaN samples dropped: ``_bridge``) the same fit to
+        its valid samples across the holes, which then fills them for the envelope and the
+        cycles. The amplitudes read (lower bounds) go to ``_amplitude_read``, the fitted
+        amplitudes' stds to ``_amplitude_std``, the notes to ``_amplitude_notes``, the holes'
+        to ``_hole_notes``; the cycles to ``_cycle_log`` (the live gain-step check).
         """
         from aeroelastic_twin.estimation.lco_prediction import clipped_amplitude, rail_mask
 
         cfg = self.config
         amps, cv, growth = [NAN, NAN], NAN, NAN
-        self._amplitude_read, self._amplitude_notes = [NAN, NAN], []
+        self._amplitude_read, self._amplitude_std = [NAN, NAN], [NAN, NAN]
+        self._amplitude_notes, self._hole_notes = [], []
         for j, topic in enumerate((PITCH, PLUNGE)):
             ch = self._channels[topic]
             if ch.t.size < 32 or ch.t[-1] - ch.t[0] < cfg.lco_window_s:
                 continue
+            name = ("pitch", "rad") if j == 0 else ("plunge", "m")
             sel = ch.t >= ch.t[-1] - cfg.lco_window_s
-            t, x = ch.t[sel], ch.v[sel] - ch.v[sel].mean()
-            if _has_gap(ch.t[ch.t >= ch.t[-1] - 2 * cfg.lco_window_s]):
-                continue  # samples lost (a starved subscriber): no amplitude, not a wrong one
+            t, x = ch.t[sel], ch.v[sel]
+            clipped = rail_mask(x)  # the raw samples: a rail is exact only in them
+            bridge = self._bridge(t, x, clipped, float(ch.t[-1] - cfg.lco_window_s), name)
+            if bridge is not None:  # holes: the record filled by the fit to its valid samples
+                t, x, fit = bridge
+                self._amplitude_read[j], self._amplitude_std[j] = fit.read, fit.std
+            x = x - x.mean()
             amps[j] = float(np.sqrt(2.0) * x.std())
             if j == 0:
                 env = np.abs(hilbert(x))
@@ -736,7 +741,8 @@ class OnlineEstimator:
             if j == 0 and ch.t[-1] - ch.t[0] >= 2 * cfg.lco_window_s:
                 # Growth of the RMS from the previous window to this one: a lightly
                 # damped decay near U_f is told from a steady cycle by this, more
-                # robustly than by a fit within one window.
+                # robustly than by a fit within one window. (The previous window's own
+                # samples: holes drop samples, not their spread.)
                 prev = (ch.t >= ch.t[-1] - 2 * cfg.lco_window_s) & ~sel
                 rms_prev = float(np.std(ch.v[prev]))
                 if rms_prev > 0 and x.std() > 0:
@@ -748,16 +754,125 @@ class OnlineEstimator:
                     n = min(t.size, int((t[-1] - t[0]) * LCO_ANALYSIS_RATE_HZ) + 1)
                     tu = np.linspace(t[0], t[-1], n)
                     c = characterize(tu, np.interp(tu, t, x), settle_time=float(t[0]))
-                    if c.state != "none":
-                        amps[j] = self._amplitude_read[j] = float(c.amplitude)
-                        clipped = rail_mask(x)  # the raw samples: a rail is exact only in them
-                        if clipped.any():
-                            fit = clipped_amplitude(t, x, ~clipped, c.frequency_hz, read=amps[j])
-                            amps[j] = fit.amplitude
-                            self._amplitude_notes.append(fit.note(*(("pitch", "rad") if j == 0 else ("plunge", "m"))))
+                    if c.state == "none":
+                        continue
+                    if bridge is None or math.isfinite(fit.amplitude):  # not cycles bridged linearly: too small
+                        self._log_cycles(j, c)
+                    if clipped.any():
+                        self._cycle_log = {}  # a clipped cycle's amplitudes hold still: no gain-step check
+                    if bridge is not None:
+                        amps[j] = fit.amplitude  # NaN (with the reason) when the fit cannot tell
+                        self._amplitude_notes.append(fit.note(*name))
+                        continue
+                    amps[j] = self._amplitude_read[j] = float(c.amplitude)
+                    if clipped.any():
+                        fit = clipped_amplitude(ch.t[sel], ch.v[sel] - ch.v[sel].mean(), ~clipped, c.frequency_hz,
+                                                read=amps[j])
+                        amps[j], self._amplitude_std[j] = fit.amplitude, fit.std
+                        self._amplitude_notes.append(fit.note(*name))
                 except DataError:
                     pass
         return amps[0], amps[1], cv, growth
+
+    def _bridge(self, t: np.ndarray, x: np.ndarray, rail: np.ndarray, start: float, name: tuple[str, str]):
+        """A window (stamps s from ``start``, raw values, samples at a rail) with holes (spacings over
+        lco_prediction.HOLE_SPACINGS medians, or missing from ``start``: dropouts, NaN
+        samples dropped, a masked run removed) as (uniform stamps at the median spacing,
+        values with the holes filled by the fit, the ClippedAmplitude of the fit); None
+        without holes. The fit is ``analyse``'s (dwell_analysis._bridged):
+        lco_prediction.clipped_amplitude of the valid samples (not at a rail) across the whole
+        window, at the frequency of dwell_analysis._block_frequency (the frequency read from
+        the linearly bridged record or from its longest clear stretch, refined within 3 %).
+        The holes are named in ``_hole_notes``; the filled pitch is kept for the dwell's
+        record (``_pitch_fill``). A fit that cannot tell leaves the holes bridged linearly."""
+        from aeroelastic_twin.estimation.dwell_analysis import _MISSING, _block_frequency
+        from aeroelastic_twin.estimation.lco_prediction import HOLE_SPACINGS, clipped_amplitude
+
+        d = np.diff(t)
+        step = float(np.median(d))
+        holes = np.flatnonzero(d > HOLE_SPACINGS * step)
+        lost_start = t[0] - start > HOLE_SPACINGS * step
+        if not holes.size and not lost_start:
+            return None
+        spans = [(float(t[i]), float(t[i + 1])) for i in holes] + ([(start, float(t[0]))] if lost_start else [])
+        w = max(spans, key=lambda ab: ab[1] - ab[0])
+        self._hole_notes.append(f"{name[0]}: {len(spans)} hole(s) in the last {self.config.lco_window_s:g} s of "
+                                f"samples, longest {w[1] - w[0]:.2f} s at t = {w[0]:.2f}-{w[1]:.2f} s")
+        tu = t[0] + step * np.arange(int(round((t[-1] - t[0]) / step)) + 1)
+        xu = np.interp(tu, t, x)
+        miss = np.zeros(tu.size, bool)
+        for i in holes:
+            miss |= (tu > t[i] + 0.5 * step) & (tu < t[i + 1] - 0.5 * step)
+        # the first frequency: the spectral peaks (lco.spectral_frequency, characterize's
+        # first step) of the linearly bridged record and of its longest clear stretch, at
+        # about the rate characterize is run at; the better block fit of the two wins
+        rate = min(LCO_ANALYSIS_RATE_HZ, 1.0 / step)
+        sub = max(int(round(1.0 / (step * rate))), 1)
+        ts, xs, ms = tu[::sub], xu[::sub], miss[::sub]
+        firsts = [spectral_frequency(xs, 1.0 / (step * sub))[0]]
+        cuts = np.r_[0, holes + 1, t.size]
+        k = int(np.argmax(np.diff(cuts)))
+        if t[cuts[k + 1] - 1] - t[cuts[k]] >= 2.0:
+            seg = slice(cuts[k], cuts[k + 1])
+            tl = np.linspace(t[seg][0], t[seg][-1], int((t[seg][-1] - t[seg][0]) * rate) + 1)
+            firsts.append(spectral_frequency(np.interp(tl, t[seg], x[seg]), rate)[0])
+        firsts = [f for f in firsts if math.isfinite(f) and f > 0]
+        if len(firsts) == 2 and abs(firsts[1] / firsts[0] - 1) < 0.005:
+            firsts = firsts[:1]  # the same start for the scan: once
+        if not firsts:
+            return tu, xu, self._with_read(clipped_amplitude(t, x, np.ones(t.size, bool), math.nan,
+                                                             cause=_MISSING), ts, xs)
+        f0 = min((_block_frequency(ts[~ms], xs[~ms], f) for f in firsts), key=lambda fc: fc[1])[0]
+        # the fit to every k-th raw sample (about LCO_ANALYSIS_RATE_HZ): a fifth of the cost
+        # at 1 kHz, the same cycle (its harmonics lie far below that rate)
+        k = max(int(round(1.0 / (step * LCO_ANALYSIS_RATE_HZ))), 1)
+        fit = clipped_amplitude(t[::k], x[::k], ~rail[::k], f0, cause=_MISSING, window_s=(start, float(t[-1])))
+        if not math.isfinite(fit.amplitude):
+            return tu, xu, self._with_read(fit, ts, xs)
+        xu[miss] = fit.predict(tu[miss])
+        if name[0] == "pitch":
+            self._keep_pitch_fill(tu[miss], xu[miss], float(t[0]), float(t[-1]))
+        return tu, xu, fit
+
+    @staticmethod
+    def _with_read(fit, ts: np.ndarray, xs: np.ndarray):
+        """A null fit with the amplitude read from the linearly bridged record (uniform ``ts``,
+        ``xs``): a lower bound, which the LCO decision then uses (as ``analyse`` does)."""
+        from dataclasses import replace
+
+        try:
+            return replace(fit, read=float(characterize(ts, xs - xs.mean()).amplitude))
+        except DataError:
+            return fit
+
+    def _keep_pitch_fill(self, tf: np.ndarray, xf: np.ndarray, a: float, b: float) -> None:
+        """Fitted pitch in the holes of [a, b] (s), replacing the fill of an earlier window there:
+        the dwell's record (``_pitch_record``) is then bridged by the fit, as ``analyse``'s is."""
+        ft, fx = self._pitch_fill
+        keep = ((ft < a) | (ft > b)) & (ft >= b - self.config.window_s)
+        self._pitch_fill = (np.concatenate([ft[keep], tf]), np.concatenate([fx[keep], xf]))
+
+    def _log_cycles(self, j: int, c) -> None:
+        """Append the cycles (mid-times s, half peak-to-peak) of the window's characterisation
+        ``c`` newer than the log's last to channel ``j``'s log (the last window_s of them)."""
+        mids, amps = c.cycle_times, c.cycle_amplitudes
+        old_t, old_a = self._cycle_log.get(j, (np.empty(0), np.empty(0)))
+        if old_t.size:
+            new = mids > old_t[-1] + 0.5 / c.frequency_hz
+            mids, amps = mids[new], amps[new]
+        t_all, a_all = np.concatenate([old_t, mids]), np.concatenate([old_a, amps])
+        keep = t_all >= t_all[-1] - self.config.window_s if t_all.size else np.zeros(0, bool)
+        self._cycle_log[j] = (t_all[keep], a_all[keep])
+
+    def _gain_step(self):
+        """The live gain-step check: lco_prediction.gain_step (``analyse``'s rule: the
+        pitch/plunge cycle-amplitude ratio steps by MIN_GAIN_STEP or more) on the logged
+        cycles of the dwell (up to window_s, none from a clipped window); None without."""
+        from aeroelastic_twin.estimation.lco_prediction import gain_step
+
+        if 0 not in self._cycle_log or 1 not in self._cycle_log:
+            return None
+        return gain_step({"alpha": self._cycle_log[0], "h": self._cycle_log[1]})
 
     def _lco_onset(self, amplitude: float, cv: float, growth: float,
                    modes: ModalEstimate | None) -> bool:
@@ -821,12 +936,18 @@ class OnlineEstimator:
     def _pitch_record(self) -> tuple[float, float, float]:
         """nonlinear.lco.record_measures (RMS growth rate 1/s, envelope wander -, length s)
         of the dwell's pitch so far (up to window_s) from LCO_RECORD_SKIP_S after its
-        start, at LCO_ANALYSIS_RATE_HZ; NaNs and 0 s when too short."""
+        start, at LCO_ANALYSIS_RATE_HZ, its holes filled by the fit where one was made
+        (``_pitch_fill``); NaNs and 0 s when too short."""
         from aeroelastic_twin.nonlinear.lco import record_measures
 
         ch = self._channels[PITCH]
         keep = ch.t >= ch.t[0] + LCO_RECORD_SKIP_S if ch.t.size else np.zeros(0, bool)
         t, x = ch.t[keep], ch.v[keep]
+        ft, fx = self._pitch_fill
+        fill = (ft > t[0]) & (ft < t[-1]) if t.size else np.zeros(ft.size, bool)
+        if fill.any():  # holes bridged by the fit to the valid samples (``_bridge``), as ``analyse`` does
+            order = np.argsort(np.concatenate([t, ft[fill]]), kind="stable")
+            t, x = np.concatenate([t, ft[fill]])[order], np.concatenate([x, fx[fill]])[order]
         if t.size < 32 or t[-1] - t[0] < 2.0:
             return NAN, NAN, 0.0
         tu = np.linspace(t[0], t[-1], int((t[-1] - t[0]) * LCO_ANALYSIS_RATE_HZ) + 1)
@@ -846,6 +967,8 @@ class OnlineEstimator:
         U_pred = pred.flutter_speed_mps if pred is not None else NAN
         margin = self._flutter_margin(speed, U_pred)
         lco = self._lco_state(speed, modes, dropouts, notes)
+        if lco["gain_step"] is not None:
+            warnings.append(lco["gain_step"].live_note())
         level, reasons = self._level(margin, lco, modes, forecast, speed, dropouts)
         reasons += notes
         if not reasons:
@@ -886,8 +1009,15 @@ class OnlineEstimator:
         if onset and not self._in_lco:
             self._event("lco_onset")
         self._in_lco = onset
+        # a step of one sensor's gain, told as ``analyse`` tells it, on a cycle (not on a
+        # pluck's two modes decaying at their own rates, whose ratio moves)
+        step = self._gain_step() if onset else None
+        if step is not None:
+            self._event("gain_step")
         return {"a_meas": a_meas, "h_meas": h_meas, "cv": cv, "growth": growth, "onset": onset,
-                "a_pred": a_pred, "h_pred": h_pred, "fold": fold, "subcritical": subcritical}
+                "a_pred": a_pred, "h_pred": h_pred, "fold": fold, "subcritical": subcritical,
+                "a_std": self._amplitude_std[0], "h_std": self._amplitude_std[1],
+                "holes": list(self._hole_notes), "gain_step": step}
 
     def _level(self, margin: float, lco: dict, modes: ModalEstimate | None, forecast,
                speed: float, dropouts: list[str]) -> tuple[str, list[str]]:
@@ -918,6 +1048,12 @@ class OnlineEstimator:
             level = WARN
         if dropouts:
             reasons.append("no data from " + ", ".join(dropouts))
+        if lco["holes"]:  # samples missing in the LCO window: the amplitude is the fit's (its note)
+            level = WARN if level == OK else level
+            reasons.extend(lco["holes"])
+        if lco["gain_step"] is not None:
+            level = WARN if level == OK else level
+            reasons.append(lco["gain_step"].live_note())
         return level, reasons
 
     def _values(self, now: float, speed: float, modes: ModalEstimate | None, pred, rows: list,
@@ -942,6 +1078,10 @@ class OnlineEstimator:
             "identified_speeds": float(len(rows)),
             "lco_measured_pitch_amplitude_rad": lco["a_meas"],
             "lco_measured_plunge_amplitude_m": lco["h_meas"],
+            "lco_measured_pitch_amplitude_std_rad": lco["a_std"],
+            "lco_measured_plunge_amplitude_std_m": lco["h_std"],
+            "amplitude_ratio_step": lco["gain_step"].ratio if lco["gain_step"] is not None else NAN,
+            "amplitude_ratio_step_time_s": lco["gain_step"].time_s if lco["gain_step"] is not None else NAN,
             "lco_predicted_pitch_amplitude_rad": lco["a_pred"],
             "lco_predicted_plunge_amplitude_m": lco["h_pred"],
             "pitch_envelope_cv": lco["cv"],

@@ -1,0 +1,112 @@
+"""The live estimator (OnlineEstimator) on a limit cycle read by faulty sensors: samples
+missing (a dropout) and a step of one sensor's gain. Reference throughout: the same
+estimator fed the fault-free record of the same simulation (bristol_model1 at 1.06 U_f on
+its large cycle, RigSimulator, 40 s settling then 28 s fed in 0.5 s blocks as the node
+feeds it; gust 0.01 m/s, seed 5: the record of test_estimation_lco's live clipped test).
+docs/estimation.md "LCO amplitudes from faulty sensors" (live)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from aeroelastic_twin.estimation.lco_prediction import LcoPredictor
+from aeroelastic_twin.estimation.online import EstimatorConfig, OnlineEstimator
+from aeroelastic_twin.physics.parameters import load_parameters
+
+FED_S = 28.0
+#: Where the faults start in the fed record (s after its first sample): after the LCO onset.
+FAULT_AT_S = 20.0
+
+
+@pytest.fixture(scope="module")
+def rig():
+    from aeroelastic_twin.physics.model import ALPHA
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.simulator import RigSimulator
+
+    params = load_parameters("bristol_model1.yaml")
+    pred = LcoPredictor(params)
+    U = round(1.06 * pred.flutter_speed_mps, 2)
+    Z0 = pred.model.zero_state()
+    Z0[ALPHA] = 0.1
+    sim = RigSimulator(params, schedule=SpeedSchedule.constant(U, 40.0 + FED_S), turbulence_intensity_mps=0.01,
+                       seed=5, initial_state=Z0)
+    sim.run(40.0)
+    return params, sim.run(FED_S)
+
+
+def live(params, b, pitch=None, plunge=None) -> list:
+    """Estimates of the record ``b`` with the pitch / plunge (stamps, values) replaced."""
+    pitch = pitch or (b.t, b.pitch)
+    plunge = plunge or (b.accel_t, b.plunge)
+    est, out = OnlineEstimator(params, EstimatorConfig()), []
+    for t0 in np.arange(b.t[0], b.t[-1], 0.5):
+        feeds = ((pitch, est.add_pitch), (plunge, est.add_plunge), ((b.airspeed_t, b.airspeed), est.add_speed))
+        for (t, v), add in feeds:
+            sel = (t >= t0) & (t < t0 + 0.5)
+            add(t[sel], v[sel])
+        e = est.update(float(t0 + 0.5))
+        if e is not None:
+            out.append(e)
+    return out
+
+
+@pytest.fixture(scope="module")
+def clean(rig):
+    return live(*rig)
+
+
+def test_a_live_lco_keeps_its_amplitude_across_a_1_s_dropout(rig, clean):
+    """Pitch samples missing for 1 s in a steady LCO. Before, every estimate whose last two
+    lco_window_s held the hole had no measured amplitude (NaN), and with it the LCO onset
+    went off for those 8 s. Now the cycle is fitted to the valid samples across the hole
+    (lco_prediction.clipped_amplitude, as ``analyse``): the amplitude stays within 1.96 of
+    its std of the clean record's, the onset stays, and the message names the hole (WARN at
+    least; ERROR here, for the LCO)."""
+    params, b = rig
+    a, e = b.t[0] + FAULT_AT_S, b.t[0] + FAULT_AT_S + 1.0
+    keep = (b.t < a) | (b.t >= e)
+    faulty = live(params, b, pitch=(b.t[keep], b.pitch[keep]))
+    ref = {round(x.stamp_s, 3): x for x in clean}
+    hit = [x for x in faulty if e + 0.5 <= x.stamp_s <= a + 8.0]  # the hole in the last 8 s, samples after it
+    assert len(hit) >= 5
+    for x in hit:
+        c = ref[round(x.stamp_s, 3)]
+        assert c.lco_onset and x.lco_onset
+        amp, std = x.lco_measured_pitch_amplitude_rad, x.values["lco_measured_pitch_amplitude_std_rad"]
+        assert math.isfinite(amp) and 0 < std < 0.02 * amp
+        assert abs(amp - c.lco_measured_pitch_amplitude_rad) <= 1.96 * std
+        assert x.level in ("WARN", "ERROR")
+        assert f"pitch: 1 hole(s) in the last 8 s of samples, longest 1.00 s at t = {a:.2f}-" in x.message
+        assert "valid samples across the whole window" in x.message
+    # the plunge, not hit, is read as before
+    for x in hit:
+        c = ref[round(x.stamp_s, 3)]
+        assert x.lco_measured_plunge_amplitude_m == pytest.approx(c.lco_measured_plunge_amplitude_m)
+
+
+def test_a_live_gain_step_of_one_sensor_is_named_and_a_clean_lco_raises_no_warning(rig, clean):
+    """The pitch sensor's gain steps by +10 % in a steady LCO: the live estimator warns with
+    the rule of ``analyse`` (lco_prediction.gain_step: the pitch/plunge cycle-amplitude ratio
+    steps by 3 % or more; clean records of the fault campaign's tuning seeds at most 1.2 %),
+    names the pitch and the step (10 % injected) and its time; the clean record raises no
+    such warning. Before, the live estimator had no gain-step check."""
+    params, b = rig
+    at = b.t[0] + FAULT_AT_S
+    g = np.where(b.t >= at, 1.10 * b.pitch, b.pitch)
+    faulty = live(params, b, pitch=(b.t, g))
+    warned = [x for x in faulty if "pitch/plunge amplitude ratio stepped by" in x.message]
+    assert warned and warned[0].stamp_s <= at + 3.0
+    last = faulty[-1]
+    assert "pitch/plunge amplitude ratio stepped by" in last.message
+    assert "the pitch's own cycle amplitude" in last.message
+    assert last.values["amplitude_ratio_step"] == pytest.approx(0.10, abs=0.015)
+    assert abs(last.values["amplitude_ratio_step_time_s"] - at) < 1.0
+    assert any("gain change of one sensor" in w for w in last.warnings)
+    assert any("gain_step" in x.events for x in faulty)
+    for x in clean:
+        assert "amplitude ratio stepped" not in x.message and "gain_step" not in x.events
+        assert math.isnan(x.values["amplitude_ratio_step"])
+        assert not any("gain change" in w for w in x.warnings)
