@@ -25,7 +25,7 @@ tuning seeds 0-39 (the fused band's calibration factor, the damping extrapolatio
 factor and the free-decay background std were chosen there: docs/estimation.md, "Which
 identified quantity is wrong").
 
-    .venv/bin/python bench/bench_campaign.py [--sessions N] [--workers 2] [--tune] [--json F]
+    .venv/bin/python bench/bench_campaign.py [--sessions N] [--first-seed S] [--workers 2] [--tune] [--json F]
         [--rig bristol_model1] [--linear-truth] [--no-turbulence]
 
 The last three are diagnoses of a bias (docs/estimation.md, "The low bias on
@@ -187,6 +187,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sessions", type=int, default=None, help="36 report / 12 tuning seeds")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--tune", action="store_true", help="the tuning seeds 0-11 instead")
+    ap.add_argument("--first-seed", type=int, help="seeds from this one (tuning 0-39, report 1000-1035)")
     ap.add_argument("--json", help="write the rows here")
     ap.add_argument("--rig", choices=[r.split(".")[0] for r in RIGS], help="only this rig's seeds")
     ap.add_argument("--linear-truth", action="store_true",
@@ -195,7 +196,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     # tuning seeds 0-11 (0..n-1 with --sessions n); report seeds from 1000
     n = args.sessions or (12 if args.tune else 36)
-    seeds = range(n) if args.tune else range(1000, 1000 + n)
+    first = args.first_seed if args.first_seed is not None else (0 if args.tune else 1000)
+    seeds = range(first, first + n)
     specs = [draw_spec(s) for s in seeds]
     specs = [dict(sp, linear_truth=args.linear_truth,
                   turbulence_mps=0.0 if args.no_turbulence else sp["turbulence_mps"])

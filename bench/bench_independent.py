@@ -34,9 +34,14 @@ data-quality warnings of the glitch sessions, and any exception.
 
     .venv/bin/python bench/bench_independent.py [--sessions 20] [--first-seed 0]
         [--workers 1] [--json F] [--check] [--online] [--top LO HI [--forced]]
+        [--hidden-structure SCALE]
 
 ``--top`` redraws the top speed (``with_top``): the labelled near-flutter and LCO sessions
 of the LCO rule (tuning seeds 200-219, hard negatives 300-307 with ``--forced``).
+
+``--hidden-structure SCALE`` also moves the hidden rig's x_a, I_a, m_T and a (8, 5, 3, 5 % x
+SCALE, 1 sigma), which the model update does not free: model-form error for it (tuning seeds
+130-143, report 100-119; docs/estimation.md "Model-based margin").
 
 Seeds 0-7 were looked at while fixing (tuning); the report seeds start at 100.
 """
@@ -250,6 +255,19 @@ def with_top(spec: dict, lo: float, hi: float, forced: bool = False) -> dict:
         sp["dwells_s"][-1] = float(rng.uniform(60, 90))
         sp["forcing_m"] = float(rng.uniform(6e-5, 1.5e-4))
     return sp
+
+
+#: 1-sigma log-normal spread, at --hidden-structure 1, of the hidden rig's parameters that the
+#: model update does not free (their errors are model-form error for it)
+HIDDEN_STRUCTURE_STD = {"x_a": 0.08, "I_a": 0.05, "m_T": 0.03, "a": 0.05}
+
+
+def with_hidden_structure(spec: dict, scale: float) -> dict:
+    """The spec with the hidden rig's x_a, I_a, m_T and a also off (HIDDEN_STRUCTURE_STD x
+    ``scale``, a draw of its own per seed), besides the freed c_a, c_h, k_a0, k_h."""
+    rng = np.random.default_rng(77_000 + spec["seed"])
+    factors = {k: float(np.exp(rng.normal(0, sd * scale))) for k, sd in HIDDEN_STRUCTURE_STD.items()}
+    return {**spec, "factors": {**spec["factors"], **factors}}
 
 
 def hidden_truth(spec: dict):
@@ -652,6 +670,8 @@ def main(argv=None) -> int:
     ap.add_argument("--top", type=float, nargs=2, metavar=("LO", "HI"),
                     help="redraw each session's top speed in [LO, HI] x U_f (with_top)")
     ap.add_argument("--forced", action="store_true", help="with --top: strong random forcing (with_top)")
+    ap.add_argument("--hidden-structure", type=float, default=0.0, metavar="SCALE",
+                    help="the hidden rig's x_a, I_a, m_T, a off too (with_hidden_structure; 1: 8/5/3/5 %%)")
     args = ap.parse_args(argv)
     fails = self_check()
     for f in fails:
@@ -664,6 +684,10 @@ def main(argv=None) -> int:
     specs = [draw_spec(s) for s in seeds]
     if args.top:
         specs = [with_top(sp, *args.top, forced=args.forced) for sp in specs]
+    if args.hidden_structure < 0 or not math.isfinite(args.hidden_structure):
+        ap.error(f"--hidden-structure = {args.hidden_structure} (-) must be >= 0")
+    if args.hidden_structure:
+        specs = [with_hidden_structure(sp, args.hidden_structure) for sp in specs]
     t0 = time.perf_counter()
     if args.workers > 1:
         with Pool(args.workers) as pool:

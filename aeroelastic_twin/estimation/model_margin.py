@@ -10,6 +10,15 @@ each well-identified mode at each speed, divided by the identification std, floo
 (``decay_floor_per_s`` + ``decay_floor_rel`` |Re lambda| and ``imag_floor_rel`` |Im lambda|)
 because a jackknife std does not include model-form error.
 
+Weights at the model's poles (``reweight_passes``): the identification's decay-rate std is
+relative to the decay rate it read (SSI floor, decay-fit floors), so a reading too lightly
+damped came with a small std and pulled the fit most: the update leaned to low damping,
+i.e. a low U_f (bristol_model1 tuning seeds, docs/estimation.md "Model-based margin"). After
+the first fit the stds are re-evaluated at the fitted model's pole lambda_m: the relative
+std times |Re lambda_m| (the ratio |Re lambda_m| / |Re lambda| limited to
+1/``max_std_rescale``..``max_std_rescale``), the floors at lambda_m, and the fit is repeated
+(iteratively reweighted least squares).
+
 Uncertainty: Gauss-Newton covariance (J^T J)^-1 of log theta at the solution, scaled
 by chi^2/dof of the data residuals when it exceeds 1, propagated to U_f by its finite-
 difference gradient; the band is U_f +/- 1.96 sigma.
@@ -78,6 +87,16 @@ class ModelMargin:
                 "chi2_per_dof": self.chi2_per_dof, "n_modes_observed": self.n_modes_observed}
 
 
+def _stds(lam: np.ndarray, ref: np.ndarray, s_re: np.ndarray, s_im: np.ndarray, floor_abs: float,
+          floor_rel: float, imag_rel: float, max_rescale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Real and imaginary stds (1/s) of identified poles ``lam`` evaluated at the poles ``ref``
+    (the identified ones, or the model's): relative decay-rate std times |Re ref|, floors at ref."""
+    scale = np.clip(np.abs(ref.real) / np.maximum(np.abs(lam.real), 1e-12), 1.0 / max_rescale, max_rescale)
+    sr = np.hypot(s_re * scale, floor_abs + floor_rel * np.abs(ref.real))
+    si = np.hypot(s_im, imag_rel * np.abs(ref.imag))
+    return sr, si
+
+
 def _flutter(params: Any) -> float:
     try:
         return float(flutter_speed(AeroelasticModel(params)).flutter_speed_mps)
@@ -87,7 +106,8 @@ def _flutter(params: Any) -> float:
 
 def model_margin(params: Any, observations: Sequence[tuple], *,
                  prior_rel_std: dict[str, float] | None = None, decay_floor_per_s: float = 0.01,
-                 decay_floor_rel: float = 0.05, imag_floor_rel: float = 0.002) -> ModelMargin:
+                 decay_floor_rel: float = 0.05, imag_floor_rel: float = 0.002, reweight_passes: int = 2,
+                 max_std_rescale: float = 3.0) -> ModelMargin:
     """Update the model from identified modes and give its flutter speed with a band.
 
     Parameters
@@ -97,7 +117,15 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
         per speed; NaN stds use the floors.
     prior_rel_std : {name: relative std} of the free parameters; DEFAULT_PRIOR_REL_STD.
     decay_floor_per_s, decay_floor_rel, imag_floor_rel : std floors (1/s, -, -).
+    reweight_passes : fits repeated with the stds and floors at the fitted model's poles
+        (0: at the identified poles only, the old weighting).
+    max_std_rescale : limit of the factor |Re lambda_model| / |Re lambda_identified| on a
+        decay-rate std (-): a reading near zero damping keeps some weight.
     """
+    if not (isinstance(reweight_passes, int) and reweight_passes >= 0):
+        raise ParameterError(f"model update: reweight_passes = {reweight_passes!r} (-) must be a whole number >= 0.")
+    if not (math.isfinite(max_std_rescale) and max_std_rescale >= 1.0):
+        raise ParameterError(f"model update: max_std_rescale = {max_std_rescale!r} (-) must be >= 1.")
     prior = dict(prior_rel_std or DEFAULT_PRIOR_REL_STD)
     names = tuple(prior)
     x0 = np.array([float(getattr(params, n)) for n in names])
@@ -112,9 +140,8 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
             continue
         s_re = np.nan_to_num(np.atleast_1d(np.asarray(s_re, float)), nan=0.0)
         s_im = np.nan_to_num(np.atleast_1d(np.asarray(s_im, float)), nan=0.0)
-        sr = np.hypot(s_re, decay_floor_per_s + decay_floor_rel * np.abs(lam.real))
-        si = np.hypot(s_im, imag_floor_rel * np.abs(lam.imag))
-        obs.append((float(U), lam[ok], sr[ok], si[ok]))
+        obs.append([float(U), lam[ok], *_stds(lam[ok], lam[ok], s_re[ok], s_im[ok], decay_floor_per_s,
+                                              decay_floor_rel, imag_floor_rel, 1.0), s_re[ok], s_im[ok]])
     if not obs:
         raise DataError("model update: no finite identified eigenvalue.")
     n_data = 2 * sum(o[1].size for o in obs)
@@ -125,7 +152,7 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
     def data_res(logx: np.ndarray) -> np.ndarray:
         model = AeroelasticModel(build(logx))
         out = []
-        for U, lam, sr, si in obs:
+        for U, lam, sr, si, _s_re, _s_im in obs:
             lm = oscillatory_eigenvalues(np.linalg.eigvals(model.state_matrix(U)))[0]
             for k in range(lam.size):
                 if not np.all(np.isfinite(lm)):
@@ -140,6 +167,17 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
 
     try:
         sol = least_squares(residuals, np.log(x0), method="trf", x_scale=sig_p)
+        for _ in range(reweight_passes):
+            # stds at the fitted model's poles, so a reading's weight does not follow its own error
+            model = AeroelasticModel(build(sol.x))
+            for o in obs:
+                lm = oscillatory_eigenvalues(np.linalg.eigvals(model.state_matrix(o[0])))[0]
+                if not np.all(np.isfinite(lm)):
+                    continue
+                m = np.array([lm[int(np.argmin(np.abs(lm - v)))] for v in o[1]])
+                o[2], o[3] = _stds(o[1], m, o[4], o[5], decay_floor_per_s, decay_floor_rel, imag_floor_rel,
+                                   max_std_rescale)
+            sol = least_squares(residuals, sol.x, method="trf", x_scale=sig_p)
     except ValueError as exc:
         raise SolverError(f"model update failed: {exc}") from exc
     J = sol.jac
