@@ -12,7 +12,8 @@ And, with ``--estimate`` (no ROS needed), the cost of one estimate of the core
 (``OnlineEstimator.update``, and its ``_measured_amplitudes`` alone) in a steady LCO
 (bristol_model1 at 1.06 U_f, RigSimulator, seed 5), clean and with 1 s of pitch samples
 missing in the last lco_window_s (the amplitude then fitted across the hole), against
-online.py as committed (git HEAD, bench_sensor_faults.head_online) in the same process.
+online.py as committed (git HEAD, bench_sensor_faults.head_online) in the same process; then
+the cost per sample of the live stuck/spike masking (online._Masker) for blocks of 0.1-2 s.
 
     .venv/bin/python bench/bench_estimator_intake.py [messages]
     .venv/bin/python bench/bench_estimator_intake.py --estimate
@@ -79,7 +80,29 @@ def estimate_cost() -> int:
         (un, mn), (uo, mo) = [[float(np.median(x)) for x in ms[k]] for k in ("new", "HEAD")]
         base = base or (uo, mo)  # HEAD gives no amplitude with a hole, at once: the clean window is the cost
         print(f"  {case:<21} | {un:13.0f} {uo:5.0f} {un / base[0]:6.2f} | {mn:25.0f} {mo:5.0f} {mn / base[1]:6.2f}")
+    masker_cost(b)
     return 0
+
+
+def masker_cost(b) -> None:
+    """Microseconds per sample of the live stuck/spike masking (online._Masker: the rules of
+    ``analyse`` on the waiting samples and MASK_CONTEXT_S before them), the 1 kHz pitch of ``b``
+    handed over in blocks of 0.1-2 s (the node hands the core what came since its last update)."""
+    from aeroelastic_twin.estimation.online import _Masker
+
+    print("live stuck/spike masking (online._Masker.release), 1 kHz pitch, us per sample (median of 5 passes)")
+    for block_s in (0.1, 0.5, 1.0, 2.0):
+        runs = []
+        for _ in range(5):
+            m, total = _Masker(), 0.0
+            for t0 in np.arange(b.t[0], b.t[-1], block_s):
+                sel = (b.t >= t0) & (b.t < t0 + block_s)
+                m.push(b.t[sel], b.pitch[sel])
+                c0 = time.perf_counter()
+                m.release()
+                total += time.perf_counter() - c0
+            runs.append(1e6 * total / b.t.size)
+        print(f"  blocks of {block_s:3.1f} s: {float(np.median(runs)):6.2f} us/sample")
 
 
 def main(argv: list[str]) -> int:

@@ -30,7 +30,8 @@ bench_independent.run_online) and prints per fault class: estimates with a NaN m
 amplitude of the hit channel while the clean session's estimate is in LCO, the LCO-onset
 delay against the clean session, the amplitude error against the clean session's estimate
 at the same stamp (median / worst, in LCO), and estimates warning of a gain step (faulty /
-clean sessions).
+clean sessions). (The core masks stuck runs and spikes itself with ``analyse``'s rules,
+online._Masker; the glitch filter only refuses values far out of range.)
 
 Seeds 0-35 are the tuning seeds (thresholds of the clipped-amplitude fit and of the
 gain-step check were chosen on them); 100-171 the report seeds (``--report``).

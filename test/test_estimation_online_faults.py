@@ -1,5 +1,5 @@
 """The live estimator (OnlineEstimator) on a limit cycle read by faulty sensors: samples
-missing (a dropout) and a step of one sensor's gain. Reference throughout: the same
+missing (a dropout), a sensor stuck mid-swing and a step of one sensor's gain. Reference throughout: the same
 estimator fed the fault-free record of the same simulation (bristol_model1 at 1.06 U_f on
 its large cycle, RigSimulator, 40 s settling then 28 s fed in 0.5 s blocks as the node
 feeds it; gust 0.01 m/s, seed 5: the record of test_estimation_lco's live clipped test).
@@ -110,3 +110,33 @@ def test_a_live_gain_step_of_one_sensor_is_named_and_a_clean_lco_raises_no_warni
         assert "amplitude ratio stepped" not in x.message and "gain_step" not in x.events
         assert math.isnan(x.values["amplitude_ratio_step"])
         assert not any("gain change" in w for w in x.warnings)
+
+
+def held(t: np.ndarray, x: np.ndarray, n: int, hold_s: float, seed: int) -> np.ndarray:
+    """``x`` with ``n`` runs of ``hold_s`` where the sensor holds its last reading (stuck
+    mid-swing), after FAULT_AT_S (bench_sensor_faults.inject's ``stuck``)."""
+    rng = np.random.default_rng(seed)
+    y = x.copy()
+    lo, m = int(np.searchsorted(t, t[0] + FAULT_AT_S)), int(round(hold_s / np.median(np.diff(t))))
+    for i in np.sort(rng.choice(np.arange(lo, t.size - m - 1, 3 * m), n, replace=False)):
+        y[i:i + m] = y[i]
+    return y
+
+
+def test_a_live_lco_with_a_stuck_pitch_keeps_its_pitch_amplitude(rig, clean):
+    """6 runs of 0.3 s in which the encoder holds its reading mid-swing, in a steady LCO.
+    The live core masks them with ``analyse``'s stuck rule (sample_faults.invalid_samples,
+    via online._Masker) and bridges them with the fit to the valid samples (online._bridge),
+    so the pitch amplitude stays within 2 % of the clean record's (the tolerance of the
+    data-quality tests, test_session_quality.py), with the event masked_samples:encoder/pitch.
+    Before, the held samples entered the cycles as read."""
+    params, b = rig
+    faulty = live(params, b, pitch=(b.t, held(b.t, b.pitch, 6, 0.3, 3)))
+    ref = {round(x.stamp_s, 3): x for x in clean}
+    hit = [x for x in faulty if x.stamp_s >= b.t[0] + FAULT_AT_S + 2.0]
+    assert len(hit) >= 5
+    assert any("masked_samples:encoder/pitch" in x.events for x in faulty)
+    for x in hit:
+        c = ref[round(x.stamp_s, 3)]
+        assert c.lco_onset and x.lco_onset
+        assert x.lco_measured_pitch_amplitude_rad == pytest.approx(c.lco_measured_pitch_amplitude_rad, rel=0.02)

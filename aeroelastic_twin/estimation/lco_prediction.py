@@ -17,6 +17,8 @@ a subcritical warning down to the fold speed, and calibration on measured amplit
 - The measured amplitudes that calibrate it, from faulty sensors: a clipped signal's cycle
   fitted to its samples off the rail (:func:`clipped_amplitude`), and a step of one sensor's
   gain named (:func:`mark_gain_step`); used by ``analyse`` and the live estimator alike.
+  The samples they are fitted to are first masked by :mod:`sample_faults` (the same
+  detector offline and live).
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from aeroelastic_twin.errors import NoFlutterError, ParameterError, SolverError
+from aeroelastic_twin.estimation.sample_faults import rail_mask  # noqa: F401 - the rail of clipped_amplitude's callers
 from aeroelastic_twin.nonlinear.normal_form import LcoPrediction, hopf_normal_form
 from aeroelastic_twin.physics.model import AeroelasticModel
 from aeroelastic_twin.physics.parameters import RigParameters
@@ -177,34 +180,6 @@ BLOCK_CYCLES = 4
 #: dropout, or a masked run too long to fill, removed); session.quality.GAP_SPACINGS is it.
 #: Clock jitter of 0.5 ms on a 1 kHz encoder stays under 3 (bench_sensor_faults.py).
 HOLE_SPACINGS = 5.0
-
-
-def rail_mask(x: np.ndarray, valid: np.ndarray | None = None, band: float = 0.05,
-              min_count: int = 10) -> np.ndarray:
-    """Samples held at the record's extreme value when that is a rail (saturation): the
-    extreme is held on more samples than lie in the ``band`` (fraction of the spread) just
-    inside it (a sine dwells less there than at its peak quantum; a clipped one more), on
-    at least ``min_count``, in at least 3 separate runs (a rest at the extreme is one run).
-    ``valid`` : samples to consider (default all)."""
-    x = np.asarray(x, dtype=np.float64)
-    valid = np.isfinite(x) if valid is None else valid & np.isfinite(x)
-    out = np.zeros(x.size, bool)
-    v = x[valid]
-    if v.size < 10:
-        return out
-    lo, hi = float(v.min()), float(v.max())
-    u = np.unique(v)
-    quantum = float(np.min(np.diff(u))) if u.size > 1 else 0.0
-    width = band * (hi - lo)
-    if width < 3.0 * quantum:  # a few counts of motion (a rest): no rail can be told apart
-        return out
-    for edge, inside in ((hi, (v < hi) & (v >= hi - width)), (lo, (v > lo) & (v <= lo + width))):
-        at = valid & (x == edge)
-        n_at = int(at.sum())
-        runs = int(np.count_nonzero(np.diff(np.r_[0, at.astype(np.int8)]) == 1))
-        if n_at >= max(min_count, 1) and n_at > int(inside.sum()) and runs >= 3:
-            out |= at
-    return out
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,11 @@ What it does, each ``update_period_s`` of sample time:
 - gives the model-based flutter speed of the current model (updated from the identified
   modes by model_update when ``model_update`` is on), and the LCO amplitude the normal
   form predicts (lco_prediction), calibrated on the measured amplitude after onset;
-- flags LCO onset, sensor dropout, NaN and out-of-order samples, speed changes and time
-  jumps as events, and sets a level OK / WARN / ERROR from the flutter margin.
+- masks the pitch's and plunge's stuck runs with the rule of ``analyse`` (LIVE_MASK_RULES;
+  ``_Masker``: sample_faults.invalid_samples and fill_gaps, a delay of MASK_LOOKAHEAD
+  samples), the long masked runs left as holes that the LCO fit bridges;
+- flags LCO onset, sensor dropout, NaN, out-of-order and masked samples, speed changes and
+  time jumps as events, and sets a level OK / WARN / ERROR from the flutter margin.
 
 Flutter margin (dimensionless): the Zimmerman-Weissenburger margin expressed as the
 fraction of dynamic pressure left, 1 - q / q_f, where q_f is the root of the fitted ZW
@@ -274,7 +277,7 @@ class _Channel:
         if t.size:
             self._chunks_t.append(t)
             self._chunks_v.append(v)
-            self.last_stamp = float(t[-1])
+            self.last_stamp = max(self.last_stamp, float(t[-1]))  # a masked topic's: set on receipt
             self.dropped_out = False
 
     def consolidate(self, keep_from: float) -> None:
@@ -297,6 +300,92 @@ class _Channel:
         return np.isfinite(self.last_stamp)
 
 
+#: Seconds of decided samples the detector sees before the newest (its robust range and
+#: spread span a cycle or more of the slowest LCO), and samples it waits for past a sample
+#: before deciding it (the 11-sample burst median and the neighbour after a burst).
+MASK_CONTEXT_S = 2.0
+MASK_LOOKAHEAD = 16
+#: A constant run reaching the newest sample is held back until the signal leaves it (a
+#: sensor stuck mid-swing is told by its exit jump), for at most this long (s).
+MASK_MAX_HOLD_S = 0.5
+#: The rules the live detector applies. Not ``spike``: its limit is a fraction of the robust
+#: range of the samples it sees, and 2 s of a quiet stretch have a far smaller range than the
+#: record ``analyse`` judges, so on clean coloured plunge noise it masked 13 of 60539 samples
+#: that ``analyse`` keeps (bench_independent seed 100, test_estimation_live_offline: the live
+#: answer then differed from the offline one by 0.02 %). One code path first; live spikes
+#: are left to the node's range filter until the limit carries the record's range.
+LIVE_MASK_RULES = ("stuck",)
+
+
+class _Masker:
+    """The LIVE_MASK_RULES of ``analyse`` on a live position channel, and its repair:
+    sample_faults.invalid_samples (session.quality.check_channel's detector), then
+    sample_faults.fill_gaps (mask_session's): a masked run of at most ``max_fill_s`` is
+    spline-filled, a longer one dropped (a hole, bridged by the LCO fit: ``_bridge``).
+    Samples wait here until MASK_LOOKAHEAD newer ones came (and, in a constant run or a
+    masked run at the end, until it ends); each :meth:`release` runs the rules on the
+    waiting samples with MASK_CONTEXT_S of decided ones before, so the cost per sample does
+    not grow with the estimator's windows."""
+
+    def __init__(self) -> None:
+        from aeroelastic_twin.estimation.sample_faults import QualityRules
+
+        self.rules = QualityRules()
+        self.reset()
+
+    def reset(self) -> None:
+        # decided samples (raw values, valid by the rules): the rules' context
+        self._ct, self._cv, self._cok = np.empty(0), np.empty(0), np.empty(0, bool)
+        self._pt: list[np.ndarray] = []  # waiting
+        self._pv: list[np.ndarray] = []
+        self.masked = {name: 0 for name in LIVE_MASK_RULES}
+
+    def push(self, t: np.ndarray, v: np.ndarray) -> None:
+        self._pt.append(t)
+        self._pv.append(v)
+
+    def release(self, final: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
+        """(stamps, values) of the samples decided, oldest first (masked ones filled or left
+        out), and how many were masked; ``final``: decide every waiting sample."""
+        from aeroelastic_twin.estimation.sample_faults import fill_gaps, invalid_samples
+
+        if not self._pt:
+            return np.empty(0), np.empty(0), 0
+        nc = self._ct.size
+        t = np.concatenate([self._ct, *self._pt])
+        x = np.concatenate([self._cv, *self._pv])
+        ok = np.concatenate([self._cok, np.ones(t.size - nc, bool)])
+        n = t.size
+        hits = invalid_samples(x, ok, self.rules)
+        bad = np.zeros(n, bool)
+        for name in LIVE_MASK_RULES:
+            bad |= hits.get(name, bad)
+        cut = n
+        if not final:
+            cut = n - MASK_LOOKAHEAD
+            moved = np.flatnonzero(x[1:] != x[:-1])
+            s = int(moved[-1]) + 1 if moved.size else 0  # a constant run at the end: its exit not seen yet
+            if n - s >= self.rules.min_run and t[-1] - t[s] < MASK_MAX_HOLD_S:
+                cut = min(cut, s)
+            while 0 < cut < n and bad[cut - 1] and bad[cut] and t[-1] - t[cut - 1] < MASK_MAX_HOLD_S:
+                cut -= 1  # a masked run is filled or dropped by its whole length: wait for its end
+        cut = max(cut, nc)
+        for name in LIVE_MASK_RULES:
+            if name in hits:
+                self.masked[name] += int(hits[name][nc:cut].sum())
+        ok[nc:] &= ~bad[nc:]  # decided up to cut; the waiting ones as the rules see them now
+        filled, keep = fill_gaps(t, x, ok, self.rules.max_fill_s)
+        rel = np.arange(nc, cut)
+        rel = rel[keep[nc:cut]]
+        out_t, out_v, masked = t[rel], filled[rel], int((~ok[nc:cut]).sum())
+        ctx = np.arange(cut)
+        if cut:
+            ctx = ctx[t[:cut] >= t[cut - 1] - MASK_CONTEXT_S]
+        self._ct, self._cv, self._cok = t[ctx], x[ctx], ok[ctx]
+        self._pt, self._pv = ([t[cut:]], [x[cut:]]) if cut < n else ([], [])
+        return out_t, out_v, masked
+
+
 class OnlineEstimator:
     """Live flutter margin, modal parameters and LCO prediction from sensor samples.
 
@@ -314,6 +403,8 @@ class OnlineEstimator:
         self.config = config or EstimatorConfig()
         self.params = params
         self._channels = {topic: _Channel(topic) for topic in TOPICS}
+        # pitch and plunge pass the offline stuck/spike rules before they reach the windows
+        self._maskers = {topic: _Masker() for topic in (PITCH, PLUNGE)}
         self._events: list[str] = []
         self._lco = None
         self._initial_params = params
@@ -350,6 +441,8 @@ class OnlineEstimator:
             ch.clear()
             ch.last_stamp = -np.inf
             ch.dropped_out = False
+        for m in self._maskers.values():
+            m.reset()
         self.dwells: list[DwellResult] = []  # final dwells, analysed as ``analyse`` does
         self._pending: list[DwellResult] = []  # dwells closed live, not final yet
         self._finished = None  # (dwells closed by finish(), live rows before it)
@@ -438,10 +531,12 @@ class OnlineEstimator:
         ch = self._channels[topic]
         self._newest = max(self._newest, float(t[-1]))
         self._resume()
+        if topic in self._maskers:  # to the windows once the detector has decided (``_release``)
+            ch.last_stamp, ch.dropped_out = max(ch.last_stamp, float(t[-1])), False
+            self._maskers[topic].push(t, v)
+            return
         if topic != SPEED:
             ch.append(t, v)
-            if topic in self._dwell_record:
-                self._dwell_record[topic].append(t, v)
             return
         self._segmenter.add(t, v)
         # Speed: split the block where it leaves the current dwell's band.
@@ -459,6 +554,18 @@ class OnlineEstimator:
             self._dwell_speed_sum += float(v[k])
             self._dwell_speed_n += 1
         ch.append(t[start:], v[start:])
+
+    def _release(self, final: bool = False) -> None:
+        """Hand the pitch and plunge samples the detector has decided (``_Masker``) to the
+        windows and the dwell record; masked samples filled or left out (event
+        ``masked_samples:<topic>``)."""
+        for topic, m in self._maskers.items():
+            t, v, masked = m.release(final)
+            if masked:
+                self._event(f"masked_samples:{topic}")
+            if t.size:
+                self._channels[topic].append(t, v)
+                self._dwell_record[topic].append(t, v)
 
     def _finish_dwell(self, stamp: float) -> None:
         """The live dwell ended at ``stamp`` (s): keep its window's modes until the dwell is
@@ -522,6 +629,7 @@ class OnlineEstimator:
         because the record ended are then open again (``_resume``)."""
         now = float(now_s)
         self._resume()
+        self._release(final=True)
         tail = self._close_final_dwells(self._segmenter.closed_copy(), now)
         self._finished = (len(tail), self._pending)
         self.dwells = self.dwells + tail
@@ -590,6 +698,7 @@ class OnlineEstimator:
         keep_from = now - cfg.window_s
         if np.isfinite(self._dwell_start):
             keep_from = max(keep_from, self._dwell_start)
+        self._release()
         for topic in (PITCH, PLUNGE, ACCEL):
             self._channels[topic].consolidate(keep_from)
         self._add_final_dwells(now)

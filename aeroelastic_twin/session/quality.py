@@ -27,9 +27,13 @@ amplitudes and frequencies. Each rule below finds one kind and can be turned off
            then the same limit to an 11-sample running median of the samples left (bursts).
 
 Masked samples are replaced by a cubic spline through the valid ones where the gap is at
-most ``max_fill_s`` long; longer gaps are removed. The identification uses the longest
-stretch without such a gap (``estimation.dwell_analysis.valid_span``); the LCO analysis the
-whole window, the cycle fitted to the valid samples across the holes
+most ``max_fill_s`` long; longer gaps are removed. The rules' detector (``QualityRules``,
+``invalid_samples``: stuck, rail, spike) and the fill (``fill_gaps``) live in
+estimation.lco_prediction, below both this module and the live estimator, which masks its
+pitch and plunge with them (``online._Masker``); their names are importable from here.
+The identification uses the longest stretch without such a gap
+(``estimation.dwell_analysis.valid_span``); the LCO analysis the whole window, the cycle
+fitted to the valid samples across the holes
 (``estimation.dwell_analysis._bridged``, ``lco_prediction.clipped_amplitude``). Counts,
 fractions and the time spans of what was masked are reported per channel
 (``ChannelQuality``), and so are gaps in the stamps (``stamp_gaps``: samples never
@@ -40,69 +44,32 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from aeroelastic_twin.errors import ParameterError
-from aeroelastic_twin.estimation.lco_prediction import HOLE_SPACINGS
 
-RULES = ("nan", "wrap", "stuck", "rail", "spike")
+# the rules' detector lives below both analyse and the live estimator (one code path); its
+# names stay importable from here
+from aeroelastic_twin.estimation.lco_prediction import HOLE_SPACINGS  # noqa: F401
+from aeroelastic_twin.estimation.sample_faults import (  # noqa: F401
+    RULES,
+    QualityRules,
+    _constant_runs,
+    _held_while_moving,
+    _quantum,
+    _runs,
+    _spikes,
+    _stuck,
+    fill_gaps,
+    invalid_samples,
+)
+
 #: Name of the sidecar file written into an imported bag folder.
 SIDECAR = "quality.yaml"
-
-
-@dataclass(frozen=True)
-class QualityRules:
-    """Which rules run and their thresholds (see the module docstring; units noted)."""
-
-    nan: bool = True
-    wrap: bool = True
-    stuck: bool = True
-    rail: bool = True
-    spike: bool = True
-    min_run: int = 3
-    range_quantile: float = 0.001
-    range_margin: float = 0.5
-    range_k: float = 8.0
-    rail_min_count: int = 10
-    rail_band: float = 0.05
-    spike_k: float = 8.0
-    spike_floor: float = 0.05
-    max_fill_s: float = 0.1
-    stuck_jump_k: float = 5.0
-    stuck_inside_min_run: int = 10
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name in RULES:
-                if not isinstance(v, bool):
-                    raise ParameterError(f"quality.{f.name} = {v!r}: expected true or false")
-            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ParameterError(f"quality.{f.name} = {v!r}: expected a finite number >= 0")
-
-    @classmethod
-    def without(cls, names: Iterable[str]) -> QualityRules:
-        """Default rules with those in ``names`` turned off."""
-        names = list(names)
-        bad = [n for n in names if n not in RULES]
-        if bad:
-            raise ParameterError(f"quality rule {bad[0]!r} unknown; rules are {', '.join(RULES)}")
-        return cls(**{n: False for n in names})
-
-    @classmethod
-    def none(cls) -> QualityRules:
-        """Every rule off: the record is taken as it is."""
-        return cls.without(RULES)
-
-    def enabled(self) -> list[str]:
-        return [r for r in RULES if getattr(self, r)]
-
-    def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass(frozen=True)
@@ -181,24 +148,6 @@ class ChannelQuality:
 # ---------------------------------------------------------------- the rules
 
 
-def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start and end (exclusive) indices of the True runs of ``mask``."""
-    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
-    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-
-
-def _constant_runs(x: np.ndarray, min_run: int) -> np.ndarray:
-    """True on samples inside runs of at least ``min_run`` equal values."""
-    same = np.r_[False, x[1:] == x[:-1]]  # equal to the previous sample
-    starts, ends = _runs(same)
-    long = ends - starts + 1 >= min_run
-    # +1 at each long run's first sample (s - 1), -1 after its last: cumsum marks the runs
-    edges = np.zeros(x.size + 1, np.int64)
-    np.add.at(edges, starts[long] - 1, 1)
-    np.add.at(edges, ends[long], -1)
-    return np.cumsum(edges[:-1]) > 0
-
-
 def unwrap_angle(x: np.ndarray) -> tuple[np.ndarray, int]:
     """Angles (rad) brought within pi of their circular mean; returns them and how many moved."""
     finite = np.isfinite(x)
@@ -211,109 +160,13 @@ def unwrap_angle(x: np.ndarray) -> tuple[np.ndarray, int]:
     return y, moved
 
 
-def _quantum(v: np.ndarray) -> float:
-    """Smallest step between distinct values (an ADC or encoder's resolution; 0 if constant)."""
-    u = np.unique(v)
-    return float(np.min(np.diff(u))) if u.size > 1 else 0.0
-
-
-def _stuck(x: np.ndarray, valid: np.ndarray, rules: QualityRules, inside: bool = True) -> np.ndarray:
-    """Samples in constant runs outside the robust range, and (``inside``) those inside it
-    that the signal jumps into or out of (see the module docstring)."""
-    runs = _constant_runs(x, rules.min_run) & valid
-    if not runs.any():
-        return runs
-    free = x[valid & ~runs]
-    if free.size < 10:
-        return np.zeros(x.size, bool)
-    lo, hi = np.quantile(free, [rules.range_quantile, 1 - rules.range_quantile])
-    med = float(np.median(free))
-    sigma = 1.4826 * float(np.median(np.abs(free - med)))
-    # a record at rest flickers by a count or two: never narrower than 10 counts
-    width = max(rules.range_margin * (hi - lo), 10.0 * _quantum(free))
-    lo, hi = min(lo - width, med - rules.range_k * sigma), max(hi + width, med + rules.range_k * sigma)
-    out = runs & ((x < lo) | (x > hi))
-    if not inside:
-        return out
-    ok = valid & (x >= lo) & (x <= hi)
-    return out | _held_while_moving(x, runs & ok, ok, rules)
-
-
-def _held_while_moving(x: np.ndarray, runs: np.ndarray, ok: np.ndarray, rules: QualityRules) -> np.ndarray:
-    """Constant runs inside the range that the signal enters or leaves by a jump: a sensor
-    frozen (or reset to 0) mid-swing resumes far from where it stopped, while a real hold (a
-    quantised peak, a rest) is left by a count or two. ``ok``: the valid samples inside the
-    range; a jump is measured to the nearest of them within 3 samples of the run (a glitch
-    beside a rest is not a jump of the rest)."""
-    out = np.zeros(x.size, bool)
-    starts, ends = _runs(runs)
-    long = ends - starts >= rules.stuck_inside_min_run
-    if not long.any():
-        return out
-    pair = ok[1:] & ok[:-1]
-    d = np.abs(np.diff(x))[pair]
-    moving = d[d > 0]  # an encoder's counts: the step of the motion, not its holds
-    if moving.size < 10:
-        return out
-    limit = max(rules.stuck_jump_k * float(np.median(moving)), 3.0 * _quantum(x[ok]))
-    idx = np.flatnonzero(ok)
-
-    def lone(j: int, other: int) -> bool:
-        # a neighbour that itself jumped from its other side is a glitch (a spike beside a
-        # hold: 200 spikes in a quantised record had 15 % of it masked as stuck)
-        return 0 <= other < x.size and ok[other] and abs(x[j] - x[other]) > limit
-
-    for a, b in zip(starts[long], ends[long]):  # the run is x[a:b]
-        k = int(np.searchsorted(idx, a))
-        before = idx[k - 1] if k > 0 and a - idx[k - 1] <= 3 else None
-        k = int(np.searchsorted(idx, b))
-        after = idx[k] if k < idx.size and idx[k] - (b - 1) <= 3 else None
-        step_in = abs(x[a] - x[before]) if before is not None and not lone(before, before - 1) else 0.0
-        step_out = abs(x[after] - x[b - 1]) if after is not None and not lone(after, after + 1) else 0.0
-        if max(step_in, step_out) > limit:
-            out[a:b] = True
-    return out
-
-
 def _rail(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
     """Samples held at the record's extreme value when that is a rail (module docstring;
     estimation.lco_prediction.rail_mask, the test the LCO amplitude fit uses)."""
-    from aeroelastic_twin.estimation.lco_prediction import rail_mask
+    from aeroelastic_twin.estimation.sample_faults import rail_mask
 
     return rail_mask(x, valid, rules.rail_band, rules.rail_min_count)
 
-
-def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
-    """Single samples far from the running median of their valid neighbours."""
-    from scipy.ndimage import median_filter
-
-    out = np.zeros(x.size, bool)
-    idx = np.flatnonzero(valid)
-    if idx.size < 10:
-        return out
-    v = x[idx]
-    r = v - median_filter(v, size=5, mode="nearest")
-    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
-    lo, hi = np.quantile(v, [0.01, 0.99])
-    limit = max(rules.spike_k * sigma, rules.spike_floor * float(hi - lo), 4.0 * _quantum(v))
-    if limit <= 0:
-        return out
-    out[idx[np.abs(r) > limit]] = True
-    # a burst of 3-5 glitched samples holds the 5-sample median: an 11-sample median of the
-    # samples left sees past it (bench_sensor_faults.py: bursts of 1-5 samples left the LCO
-    # amplitude up to 15 % off, flagged but unmasked)
-    keep = idx[np.abs(r) <= limit]
-    if keep.size >= 11:
-        r2 = x[keep] - median_filter(x[keep], size=11, mode="nearest")
-        starts, ends = _runs(np.abs(r2) > limit)
-        for a, b in zip(starts, ends):
-            # a burst: at most 5 adjacent samples, between adjacent valid neighbours that
-            # agree (the signal comes back); a step, a gap or a rail's edge does not
-            if b - a > 5 or a == 0 or b >= keep.size or keep[b] - keep[a - 1] != b - a + 1:
-                continue
-            if abs(x[keep[b]] - x[keep[a - 1]]) <= limit:
-                out[keep[a:b]] = True
-    return out
 
 
 def _spans(t: np.ndarray, bad: np.ndarray, merge_s: float = 0.1) -> list[tuple[float, float]]:
@@ -362,13 +215,10 @@ def check_channel(t: np.ndarray, x: np.ndarray, rules: QualityRules | None = Non
         x = np.where(work, y, x)
         if rules.stuck:
             counts["stuck"] = int(hit.sum())
-    for name, rule in (("stuck", _stuck), ("rail", _rail), ("spike", _spikes)):
-        if getattr(rules, name):
-            hit = rule(x, work, rules)
-            counts[name] = counts.get(name, 0) + int(hit.sum())
-            work &= ~hit
-            if name != "rail":  # a rail's samples are real readings: kept, never filled
-                valid &= ~hit
+    for name, hit in invalid_samples(x, work, rules).items():  # stuck, rail, spike (the live estimator's too)
+        counts[name] = counts.get(name, 0) + int(hit.sum())
+        if name != "rail":  # a rail's samples are real readings: kept, never filled
+            valid &= ~hit
     report = ChannelQuality(channel, topic, unit, int(x.size), counts, _spans(t, ~valid),
                             valid=valid, gaps_s=stamp_gaps(t))
     return x, report
@@ -401,29 +251,6 @@ def stamp_gaps(t: np.ndarray) -> list[tuple[float, float]]:
 
 
 # ---------------------------------------------------------------- sessions
-
-
-def fill_gaps(t: np.ndarray, x: np.ndarray, valid: np.ndarray, max_fill_s: float
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """Replace invalid samples by a cubic spline through the valid ones in gaps of at most
-    ``max_fill_s`` (s); returns (x filled, keep) where ``keep`` drops the longer gaps."""
-    from scipy.interpolate import CubicSpline
-
-    x = np.asarray(x, dtype=np.float64).copy()
-    keep = valid.copy()
-    if valid.all() or valid.sum() < 4:
-        return x, keep
-    starts, ends = _runs(~valid)
-    short = np.zeros(x.size, bool)
-    for s, e in zip(starts, ends):
-        inner = s > 0 and e < x.size
-        if inner and t[e] - t[s - 1] <= max_fill_s:
-            short[s:e] = True
-    if short.any():
-        x[short] = CubicSpline(t[valid], x[valid])(t[short])
-        keep |= short
-    return x, keep
-
 
 MIN_CYCLES = 3.0
 
