@@ -21,6 +21,7 @@ from aeroelastic_twin.discrepancy.diagnose import diagnose
 from aeroelastic_twin.discrepancy.evaluation import DiagnoseSettings
 from aeroelastic_twin.discrepancy.features import experiment_from_session
 from aeroelastic_twin.jsonable import jsonable
+from aeroelastic_twin.viz.report import markdown
 
 bench = dd.independent_bench()
 
@@ -30,7 +31,7 @@ def _diagnose(seed: int, rig: str, kind: str, truth: str, dwell_s: float):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the plunge-offset notice
         exp = experiment_from_session(sim["session"])
-        return diagnose(prior, exp, DiagnoseSettings(n_jobs=1))
+        return diagnose(prior, exp, DiagnoseSettings(n_jobs=1)), exp
 
 
 def test_weak_spring_change_below_flutter_is_undetermined():
@@ -38,7 +39,7 @@ def test_weak_spring_change_below_flutter_is_undetermined():
     0.55-0.92 U_f (report seed 100, 15 s dwells): the old answer was `none` (training gap
     below 0.4). The quadratic spring is not excluded: its detectable change is larger than
     the change that moves the LCO at 1.05 U_f by 10 %."""
-    d = _diagnose(100, "bristol_model1.yaml", "below", "quad", 15.0)
+    d, exp = _diagnose(100, "bristol_model1.yaml", "below", "quad", 15.0)
     assert d.missing_effect == "undetermined", d.reason
     assert "pitch_quadratic_stiffness" in d.reason and "larger plucks" in d.reason
     det = {x.name: x for x in d.detectability}
@@ -48,6 +49,12 @@ def test_weak_spring_change_below_flutter_is_undetermined():
     assert quad.detectable > 0.3 * 751.6
     doc = json.loads(json.dumps(jsonable(d.to_dict())))
     assert "pitch_quadratic_stiffness" in doc["not_excluded"]
+    # report.md carries the table: the spring that decides `undetermined` is first, not excluded
+    text = markdown(d, exp, {})
+    table = text.split("## Detectability")[1].split("## Ranking")[0]
+    rows = [r for r in table.splitlines() if r.startswith("| ") and not r.startswith("| candidate")]
+    assert len(rows) == len(d.detectability) and rows[0].endswith("| **no** |")
+    assert f"| pitch_quadratic_stiffness | k_a1 (N m/rad^2) | 752 | {quad.detectable:.3g} |" in table
 
 
 def test_exact_model_lco_session_stays_none_with_every_effect_excluded():
@@ -55,7 +62,7 @@ def test_exact_model_lco_session_stays_none_with_every_effect_excluded():
     100, 15 s dwells): the LCO excites the springs, so every candidate is excluded (its
     detectable change at most the change that matters) and the answer stays `none`; the
     cubic spring is pinned to a few % of its 107 N m/rad^3."""
-    d = _diagnose(100, "abdelkefi2013.yaml", "lco", "exact", 15.0)
+    d, _ = _diagnose(100, "abdelkefi2013.yaml", "lco", "exact", 15.0)
     assert d.missing_effect == "none", d.reason
     assert d.detectability and all(x.excluded for x in d.detectability), [x.text() for x in d.detectability]
     cubic = next(x for x in d.detectability if x.name == "pitch_cubic_stiffness")

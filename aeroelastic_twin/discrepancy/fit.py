@@ -158,7 +158,33 @@ def screen(problem: Problem, item: tuple[Candidate, np.ndarray, np.ndarray]) -> 
         r = r0 + J * float(theta[0] - start[0])
         if chi0 - float(r @ r) > best.score:
             best = Screened(cand, chi0 - float(r @ r), theta, obj.cache)
+    if cand.family[0] == "parameter":
+        # A linear-parameter error is signed and the features are curved in it near mode
+        # coalescence: on bristol_model1 below flutter k_h x 0.95 moves U_f by 5.7 %, and the
+        # secant from +5 % predicted half the change and a chi^2 drop below three other
+        # candidates, so it was never fitted (bench_discrepancy_independent tuning seeds 0-2:
+        # pitch_damping_error named). The other side is probed too, and a parabola through
+        # the three replays gives the predicted optimum.
+        quad = _quadratic_optimum(obj, cand, start, r0, _probe_step(cand))
+        if quad is not None and chi0 - quad[1] > best.score:
+            best = Screened(cand, chi0 - quad[1], quad[0], obj.cache)
     return best
+
+
+def _quadratic_optimum(obj: Objective, cand: Candidate, start: np.ndarray, r0: np.ndarray, step: float
+                       ) -> tuple[np.ndarray, float] | None:
+    """(optimum, predicted chi^2) of the residuals modelled as a parabola in the scaled
+    parameter through "no change" and probes at +-``step`` (None: a probe diverged)."""
+    rp, rm = obj(start + step), obj(start - step)
+    if max(np.max(np.abs(rp)), np.max(np.abs(rm))) >= PENALTY_Z or not np.all(np.isfinite(rp + rm)):
+        return None
+    a, b = (rp - rm) / (2 * step), (rp + rm - 2 * r0) / (2 * step**2)
+    # within twice the probed span only: a parabola is not trusted far beyond its points
+    lo, hi = max(cand.lower[0], start[0] - 2 * step), min(cand.upper[0], start[0] + 2 * step)
+    d = np.linspace(lo, hi, 161) - start[0]
+    chi = [float(np.sum((r0 + a * x + b * x * x) ** 2)) for x in d]
+    k = int(np.argmin(chi))
+    return np.array([start[0] + d[k]]), chi[k]
 
 
 def _probe_step(cand: Candidate) -> float:

@@ -232,3 +232,21 @@ def where_text(gaps: list[FeatureGap], limit: int = 12) -> list[str]:
         out.append(f"{kind} of {sig or 'rig'} at {U:g} m/s: {len(zs)} feature(s), worst z = {zmax:+.1f} "
                    f"(model {'above' if zmax > 0 else 'below'} measurement)")
     return out
+
+
+def detectability_table(det: tuple[Any, ...] | list[Any]) -> list[str]:
+    """Markdown rows of the detectability of every candidate (detectability.Detectability):
+    the smallest change the data would have revealed, the change that matters, and whether
+    the candidate is excluded; the ones not excluded first (they decide `undetermined`)."""
+    if not det:
+        return ["- not assessed (a named step or no one-parameter candidate)"]
+
+    def g(v: float) -> str:
+        return f"{v:.3g}" if isinstance(v, (int, float)) and math.isfinite(v) else "-"
+
+    rows = ["| candidate | parameter | model value | detectable (3 sigma) | matters | criterion | excluded |",
+            "|---|---|---|---|---|---|---|"]
+    for d in sorted(det, key=lambda d: (d.excluded, d.name)):
+        rows.append(f"| {d.name} | {d.param} ({d.unit}) | {g(d.model_value)} | {g(d.detectable)} | {g(d.matters)} | "
+                    f"{d.criterion} | {'yes' if d.excluded else '**no**'} |")
+    return rows

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from aeroelastic_twin.discrepancy.features import MeasuredExperiment
-from aeroelastic_twin.discrepancy.results import Diagnosis
+from aeroelastic_twin.discrepancy.results import Diagnosis, detectability_table
 from aeroelastic_twin.jsonable import jsonable
 from aeroelastic_twin.physics.parameters import save_parameters
 from aeroelastic_twin.viz.plotting import add_legend, pyplot, save_figure
@@ -83,6 +83,7 @@ def markdown(diag: Diagnosis, exp: MeasuredExperiment, files: dict[str, str]) ->
               f"{diag.gap_train_after:.3g}).", "",
           *_steps_table(diag), "## Where the baseline disagrees (|z| > 3)", ""]
     L += [f"- {w}" for w in diag.where] or ["- nowhere beyond noise"]
+    L += ["", "## Detectability (what these data could have shown)", "", *detectability_table(diag.detectability)]
     L += ["", "## Ranking", "",
           "| candidate | k | AIC | evidence ratio | train gap | held-out gap | plausible | parameters | note |",
           "|---|---|---|---|---|---|---|---|---|"]
