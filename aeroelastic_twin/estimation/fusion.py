@@ -71,11 +71,16 @@ class FusionSettings:
         seeds 0-39 the damping extrapolation used with a 38 % band was 13 % low.
     model_based : also compute the model-based margin when a model is given.
     model_decay_floor_per_s, model_decay_floor_rel : floor of the decay-rate std in the
-        model update, abs (1/s) + rel |Re lambda| (at the fitted model's pole): the model-form
-        allowance (a nonlinear rig's damping at finite amplitude is not the linear model's).
-        0.1 (was 0.2, chosen before the identification's stds were calibrated): on tuning
-        seeds (campaign 0-39, independent 130-149) the used poles' z-scores have rms 0.98 and
-        5.2 % beyond 1.96 with it (0.81 and 2.6 % with 0.2: the data were under-weighted).
+        model update, abs (1/s) + rel |Re lambda|: the model-form allowance (a nonlinear
+        rig's damping at finite amplitude is not the linear model's).
+    model_reweight_passes : model_margin's ``reweight_passes`` (stds re-evaluated at the
+        fitted model's poles). 0, with the 20 % floor: with 2 passes and a 10 % floor the
+        campaign report median fell 1.93 -> 1.39 % (the low bias of bristol_model1 from
+        readings too lightly damped weighing most), but a slow sweep (test_estimation_sweep:
+        abdelkefi2013, 6 -> 10.4 m/s, prior = truth) went from +4.1 % to +10.3 % with the
+        truth outside its band: a sweep window's pluck decays are read at the window's start
+        speed and carried at its mean, and the reweighting trusts them more. Off until the
+        rows carry their speed span (docs/estimation.md "Model-based margin").
     n_draws : Monte Carlo draws of the data-driven bands. seed : their seed.
     band_calibration : factor on the fused sigma: the 95th percentile of
         |U_true - U_fused| / sigma over 1.96 on the tuning seeds 0-39 of
@@ -85,10 +90,8 @@ class FusionSettings:
         correlated combination, fallback halves: docs/estimation.md) 1.79 / 1.96, so 0.92
         (the same rule on independent tuning seeds 130-149: 1.21 / 1.96); re-derived with the
         model update's weights at the model's poles and its 10 % floor: 1.57 / 1.96, i.e.
-        0.80 (independent tuning 1.22 / 1.96, hidden-structure tuning seeds 130-143 0.83);
-        kept at 0.92 all the same, a margin for the model-form error of parameters the
-        update does not free (bench_independent --hidden-structure): at 0.80 the report
-        sets cover 57 of 61, at 0.92 58 of 61 (docs/estimation.md "Model-based margin").
+        0.80 (independent tuning 1.22 / 1.96, hidden-structure tuning seeds 130-143 0.83)
+        with model_reweight_passes 2; 0.92 kept, with the reweighting off (model_reweight_passes).
     narrow_half_width : the headline has a ``narrow_band`` when its upper 95 % half-width
         is at most this fraction of U_f; wider gets a 'wide band' warning. On tuning
         seeds 0-39 the 11 sessions at or under 5 % had |error| <= 4.1 %: not a guarantee.
@@ -105,7 +108,8 @@ class FusionSettings:
     extrapolation_band_factor: float = 3.0
     model_based: bool = True
     model_decay_floor_per_s: float = 0.01
-    model_decay_floor_rel: float = 0.1
+    model_decay_floor_rel: float = 0.2
+    model_reweight_passes: int = 0
     max_band_rel: float = 0.3
     n_draws: int = 1000
     seed: int = 0
@@ -436,7 +440,7 @@ def _model_based(rows, good, others, params, s: FusionSettings) -> MethodResult:
         return MethodResult(name, reason="no well-identified mode to update the model from")
     try:
         mm = model_margin(params, obs, decay_floor_per_s=s.model_decay_floor_per_s,
-                          decay_floor_rel=s.model_decay_floor_rel)
+                          decay_floor_rel=s.model_decay_floor_rel, reweight_passes=s.model_reweight_passes)
     except (DataError, ParameterError, SolverError) as exc:
         return MethodResult(name, reason=f"model update failed: {exc}")
     reason = mm.check_failure()
