@@ -330,7 +330,8 @@ class _Masker:
     def __init__(self) -> None:
         from aeroelastic_twin.estimation.sample_faults import QualityRules
 
-        self.rules = QualityRules()
+        # only the live rules run: the others' hits would be thrown away on every update
+        self.rules = QualityRules.without(n for n in ("stuck", "rail", "spike") if n not in LIVE_MASK_RULES)
         self.reset()
 
     def reset(self) -> None:
@@ -874,9 +875,8 @@ class OnlineEstimator:
                         self._amplitude_notes.append(fit.note(*name))
                         continue
                     amps[j] = self._amplitude_read[j] = float(c.amplitude)
-                    if clipped.any():
-                        fit = clipped_amplitude(ch.t[sel], ch.v[sel] - ch.v[sel].mean(), ~clipped, c.frequency_hz,
-                                                read=amps[j])
+                    if clipped.any():  # t, x: the window as sampled, mean removed
+                        fit = clipped_amplitude(t, x, ~clipped, c.frequency_hz, read=amps[j])
                         amps[j], self._amplitude_std[j] = fit.amplitude, fit.std
                         self._amplitude_notes.append(fit.note(*name))
                 except DataError:
