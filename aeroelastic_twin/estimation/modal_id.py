@@ -46,6 +46,10 @@ class ModalIdSettings:
     f_min_hz, f_max_hz : frequency band of admissible poles (Hz); f_max_hz None = 0.45 fs.
     max_damping : admissible damping ratios are in (-max_damping, max_damping).
     n_segments : segments of the jackknife uncertainty estimate (>= 3; 0 disables it).
+    skip_lags : the Toeplitz matrix starts at lag 1 + skip_lags (R_k = C A^(k-1) G holds at
+        every lag, so the modes are unchanged). A coloured input's short correlation shows
+        in the short lags; skipping them did not reduce the flutter mode's bias under
+        Dryden gusts (docs/estimation.md "SSI under turbulence"), so 0.
     """
 
     block_rows: int = 30
@@ -55,6 +59,7 @@ class ModalIdSettings:
     f_max_hz: float | None = None
     max_damping: float = 0.8
     n_segments: int = 8
+    skip_lags: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.block_rows, int) or self.block_rows < 2:
@@ -75,6 +80,8 @@ class ModalIdSettings:
             raise ParameterError(f"max_damping = {self.max_damping!r}: must be in (0, 1].")
         if not isinstance(self.n_segments, int) or (self.n_segments != 0 and self.n_segments < 3):
             raise ParameterError(f"n_segments = {self.n_segments!r}: must be 0 or an integer >= 3.")
+        if isinstance(self.skip_lags, bool) or not isinstance(self.skip_lags, int) or self.skip_lags < 0:
+            raise ParameterError(f"skip_lags = {self.skip_lags!r} samples: must be an integer >= 0.")
 
 
 @dataclass(frozen=True)
@@ -155,20 +162,20 @@ def covariance_sums(y: np.ndarray, max_lag: int, n_segments: int = 1) -> tuple[n
     return S, np.diff(edges).astype(float)
 
 
-def _toeplitz(R: np.ndarray, i: int) -> np.ndarray:
-    """Block Toeplitz of R_1..R_(2i-1): block (r, c) = R_(i + r - c)."""
+def _toeplitz(R: np.ndarray, i: int, skip: int = 0) -> np.ndarray:
+    """Block Toeplitz of R_(1+skip)..R_(2i-1+skip): block (r, c) = R_(i + r - c + skip)."""
     n_out = R.shape[1]  # outputs per block
     T = np.empty((i * n_out, i * n_out))
     for r in range(i):
         for c in range(i):
-            T[r * n_out:(r + 1) * n_out, c * n_out:(c + 1) * n_out] = R[i + r - c]
+            T[r * n_out:(r + 1) * n_out, c * n_out:(c + 1) * n_out] = R[i + r - c + skip]
     return T
 
 
-def _poles_all_orders(R: np.ndarray, i: int, orders: tuple[int, ...], dt: float):
+def _poles_all_orders(R: np.ndarray, i: int, orders: tuple[int, ...], dt: float, skip: int = 0):
     """Continuous poles and output mode shapes for every order, from one SVD."""
     n_out = R.shape[1]  # outputs per block
-    T = _toeplitz(R, i)
+    T = _toeplitz(R, i, skip)
     # gesvd: much faster than numpy's gesdd on small matrices when BLAS threads compete
     U, s, Vt = scipy.linalg.svd(T, full_matrices=False, lapack_driver="gesvd", check_finite=False)
     out = []
@@ -294,8 +301,8 @@ def identify_modes(y: np.ndarray, sample_rate_hz: float, settings: ModalIdSettin
     y = np.asarray(y, dtype=float)
     if y.ndim == 1:
         y = y[:, None]
-    if y.ndim != 2 or y.shape[0] < 8 * settings.block_rows:
-        raise DataError(f"record of shape {y.shape}: need at least {8 * settings.block_rows} "
+    if y.ndim != 2 or y.shape[0] < 8 * settings.block_rows + settings.skip_lags:
+        raise DataError(f"record of shape {y.shape}: need at least {8 * settings.block_rows + settings.skip_lags} "
                         f"samples of (N, channels) for block_rows = {settings.block_rows}.")
     if not np.all(np.isfinite(y)):
         raise DataError("record contains NaN or infinite samples; drop them first.")
@@ -312,11 +319,12 @@ def identify_modes(y: np.ndarray, sample_rate_hz: float, settings: ModalIdSettin
     f_max = settings.f_max_hz if settings.f_max_hz is not None else 0.45 * sample_rate_hz
     i = settings.block_rows
     n_seg = max(settings.n_segments, 1)
-    S, counts = covariance_sums(y, 2 * i, n_seg)
+    skip = settings.skip_lags
+    S, counts = covariance_sums(y, 2 * i + skip, n_seg)
     total = S.sum(axis=0)
     cnt = counts.sum()
     R = total / cnt
-    lam, shapes, stability = _select(_poles_all_orders(R, i, settings.orders, dt), settings, f_max,
+    lam, shapes, stability = _select(_poles_all_orders(R, i, settings.orders, dt, skip), settings, f_max,
                                      reference)
     nan = np.full(lam.size, np.nan)
     f_std, z_std, s_std = nan.copy(), nan.copy(), nan.copy()
@@ -326,7 +334,7 @@ def identify_modes(y: np.ndarray, sample_rate_hz: float, settings: ModalIdSettin
         for s in range(n_seg):
             R_s = (total - S[s]) / (cnt - counts[s])
             try:
-                lam_s, _, _ = _select(_poles_all_orders(R_s, i, settings.orders, dt), settings, f_max,
+                lam_s, _, _ = _select(_poles_all_orders(R_s, i, settings.orders, dt, skip), settings, f_max,
                                       lam)
             except DataError:
                 continue
