@@ -47,3 +47,50 @@ def test_bad_reweighting_settings_are_a_one_line_error_naming_the_field(kw, fiel
     with pytest.raises(ParameterError, match=field) as err:
         model_margin(load_parameters("abdelkefi2013.yaml"), obs, **kw)
     assert "\n" not in str(err.value)
+
+
+def _bristol_poles(M, U: float) -> np.ndarray:
+    return oscillatory_eigenvalues(np.linalg.eigvals(M.state_matrix(U)))[0]
+
+
+def test_each_pole_is_evaluated_at_the_speed_it_was_read_at():
+    """Readings that are the rig's exact poles 4 % below their rows' speeds (a decay read early
+    in a rising sweep window): with their own speeds the update returns the rig's own flutter
+    speed (physics.flutter, the prior is the rig) to 0.1 %; carried at the rows' speeds (the
+    old rows) it read +2.6 %. Old code: a row had no pole speeds (the 6-tuple did not unpack)."""
+    prior = load_parameters("bristol_model1.yaml")
+    M = AeroelasticModel(prior)
+    U_f = flutter_speed(M).flutter_speed_mps
+    own, carried = [], []
+    for U in np.linspace(0.55, 0.9, 5) * U_f:
+        lam = _bristol_poles(M, 0.96 * U)
+        sr, si = 0.1 * np.abs(lam.real), 0.002 * np.abs(lam.imag)
+        own.append((U, lam, sr, si, np.full(2, 0.96 * U), np.zeros(2)))
+        carried.append((U, lam, sr, si))
+    assert model_margin(prior, own, decay_floor_rel=0.1).flutter_speed_mps / U_f - 1 == pytest.approx(0, abs=1e-3)
+    assert model_margin(prior, carried, decay_floor_rel=0.1).flutter_speed_mps / U_f - 1 > 0.015
+
+
+def test_the_speed_spread_of_a_reading_enters_its_std():
+    """Poles read at speeds scattered by 0.4 m/s (std) about the speed they are carried at,
+    with identification stds of 1 % (floors off): with the spread stated, |d lambda / dU| x
+    0.4 m/s joins each std and chi^2/dof is near its expectation for honest stds, 1 (32 dof;
+    measured 0.31-0.97, mean 0.64: slightly conservative); without it, 8-69 (6 draws,
+    bristol_model1, prior = rig)."""
+    prior = load_parameters("bristol_model1.yaml")
+    M = AeroelasticModel(prior)
+    U_f = flutter_speed(M).flutter_speed_mps
+    rng = np.random.default_rng(5)
+    chi2 = {True: [], False: []}
+    for _ in range(6):
+        obs = []
+        for U in np.linspace(0.5, 0.9, 9) * U_f:
+            e = 0.4 * rng.standard_normal(2)
+            lam = np.array([_bristol_poles(M, U + e[k])[k] for k in range(2)])
+            obs.append((U, lam, 0.01 * np.abs(lam.real), 0.0005 * np.abs(lam.imag), np.full(2, U), np.full(2, 0.4)))
+        for stated in (True, False):
+            m = model_margin(prior, obs if stated else [o[:5] for o in obs], decay_floor_per_s=1e-4,
+                             decay_floor_rel=0.0, imag_floor_rel=0.0, reweight_passes=0)
+            chi2[stated].append(m.chi2_per_dof)
+    assert 0.5 < np.mean(chi2[True]) < 1.5
+    assert min(chi2[False]) > 5

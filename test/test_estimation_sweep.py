@@ -14,6 +14,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from aeroelastic_twin.bags import bagio
@@ -49,3 +50,63 @@ def test_a_slow_sweep_predicts_flutter_with_the_truth_in_the_band(sweep_analysis
     assert fp["flutter_speed_low_mps"] <= truth <= fp["flutter_speed_high_mps"]
     assert fp["flutter_speed_low_mps"] > fp["highest_stable_speed_mps"]  # above every speed flown stable
     assert not math.isfinite(result.lco_onset_speed_mps)  # the sweep ends at 0.95 U_f: no LCO
+
+
+# -- each reading at its own speed (issue 12, session 8) ------------------------------------
+def _bristol_ramp():
+    """bristol_model1 from 9.0 m/s (0.5 U_f) ramped to 12.6 m/s in 90 s (0.8 m/s per 20 s
+    window), turbulence 0.03 m/s, a 4 mm pluck 1 s into its first sweep window (11.65 s)."""
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.simulator import RigSimulator
+    from aeroelastic_twin.session.data import SessionData
+
+    params = load_parameters("bristol_model1.yaml")
+    sched = SpeedSchedule.from_segments([{"speed": 9.0, "dwell": 10}, {"ramp_to": 12.6, "duration": 90}])
+    b = RigSimulator(params, schedule=sched, turbulence_intensity_mps=0.03, plucks=[(12.65, 0.004)],
+                     seed=3).run(float(sched.duration))
+    return SessionData.from_arrays(pitch=(b.t, b.pitch, b.pitch_rate), plunge=(b.accel_t, b.plunge, b.plunge_rate),
+                                   accel=(b.accel_t, b.accel), airspeed=(b.airspeed_t, b.airspeed)), params
+
+
+def test_an_early_pluck_in_a_sweep_window_is_read_at_the_speed_of_its_own_samples():
+    """The flutter mode (0.62 1/s) decays in ~7 s, so a pluck 1 s into a 20 s window is read
+    over its first third, 0.2 m/s below the window's mean speed. Reference: the smoothed
+    airspeed over the samples the decay was fitted on (the fit's span, its note). Where the
+    free decay is the reading (the SSI's std unknown: combine_estimates keeps the decay), the
+    pole carries that speed; with the SSI's own std, the combination's speed lies between the
+    two readings'. Old code: every pole at the window's mean speed (no pole speeds)."""
+    import dataclasses
+    import re
+
+    from aeroelastic_twin.estimation.dwell_analysis import DwellAnalysisSettings, DwellRecord, identification_input
+    from aeroelastic_twin.estimation.dwell_id import at_speeds, identify_ssi, with_free_decay
+    from aeroelastic_twin.estimation.fusion import SpeedModes
+    from aeroelastic_twin.session.analysis import dwell_segments
+
+    session, params = _bristol_ramp()
+    span = next(s for s in dwell_segments(session, AnalysisSettings()) if s.sweep)
+    assert span.start_s == pytest.approx(11.65, abs=0.1) and span.end_s - span.start_s == pytest.approx(20.0)
+    settings = DwellAnalysisSettings.of(AnalysisSettings())
+    p, h = session.pitch, session.plunge
+    dset, rec = settings.id_settings(), DwellRecord(p.t, p["alpha"], h.t, h["h"])
+    y_id, _ = identification_input(rec, span.start_s + settings.id_settle_s, span.end_s, settings.id_rate_hz)
+    ssi, _ = identify_ssi(y_id, dset, None)
+    u_ssi, sd_ssi = span.speed_over(span.start_s + settings.id_settle_s, span.end_s)
+    y, _ = identification_input(rec, span.start_s, span.end_s, settings.decay_rate_hz)
+    speed = span.speed_at(span.start_s + (np.arange(y.shape[0]) + 0.5) / settings.decay_rate_hz)
+    n = ssi.eigenvalues.size
+    results = {}
+    for case, base in (("decay alone", dataclasses.replace(ssi, decay_rate_std=np.full(n, np.inf))),
+                       ("combined", ssi)):
+        modes, note = with_free_decay(y, dset, at_speeds(base, np.full(n, u_ssi), np.full(n, sd_ssi)), None,
+                                      speed=speed)
+        a, b = (float(x) for x in re.search(r"fitted over ([\d.]+)-([\d.]+) s", note).groups())
+        results[case] = (modes, span.speed_over(span.start_s + a, span.start_s + b)[0])
+    modes, u_decay = results["decay alone"]
+    j = int(np.argmin(modes.decay_rates))  # the flutter mode
+    assert u_decay < span.speed_mps - 0.15  # the early third of a rising window
+    assert modes.pole_speeds_mps[j] == pytest.approx(u_decay, abs=0.01)
+    row = SpeedModes.from_estimate(span.speed_mps, modes)
+    assert row.speed_mps == span.speed_mps and row.pole_speeds([j])[0][0] == pytest.approx(u_decay, abs=0.01)
+    modes, _ = results["combined"]
+    assert u_decay - 1e-6 <= modes.pole_speeds_mps[j] <= u_ssi + 1e-6

@@ -15,7 +15,9 @@
    mode's damping less than its identification error).
 2. ``analyse_dwell`` characterises and identifies one dwell from the raw pitch and plunge
    samples: LCO characterisation (lco.characterize) from ``settle_s``, SSI from
-   ``id_settle_s`` and the free decay from the dwell's start (estimation.dwell_id).
+   ``id_settle_s`` and the free decay from the dwell's start (estimation.dwell_id); each
+   pole carries the mean smoothed airspeed over the samples it was read on (the SSI
+   window, each decay's own span; ``DwellSpan.speed_over``, dwell_id.DwellModes).
 3. ``flutter_rows`` picks the rows the fusion gets: up-sweep dwells with modes, in time
    order, up to the first limit cycle, one per speed (the latest).
 """
@@ -23,7 +25,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -84,7 +86,11 @@ class DwellAnalysisSettings:
 class DwellSpan:
     """One dwell: mean (smoothed) airspeed (m/s), start and end (s), 'up' or 'down' (the
     speed rose or fell from the previous dwell; 'up' for the first), position (0, 1, ...),
-    and whether it is a window of a slow sweep rather than a constant speed."""
+    and whether it is a window of a slow sweep rather than a constant speed.
+
+    ``airspeed_t`` (s) and ``airspeed_mps`` (m/s): the smoothed airspeed over the dwell
+    (``SpeedSegmenter`` fills them; empty otherwise), so that each reading of the dwell
+    carries the speed it was measured at (``speed_over``)."""
 
     speed_mps: float
     start_s: float
@@ -92,10 +98,28 @@ class DwellSpan:
     direction: str
     index: int
     sweep: bool = False
+    airspeed_t: np.ndarray = field(default_factory=lambda: np.zeros(0), compare=False, repr=False)
+    airspeed_mps: np.ndarray = field(default_factory=lambda: np.zeros(0), compare=False, repr=False)
 
     @property
     def duration_s(self) -> float:
         return self.end_s - self.start_s
+
+    def speed_at(self, t: np.ndarray) -> np.ndarray:
+        """The smoothed airspeed (m/s) at stamps ``t`` (s); the dwell's speed without samples."""
+        t = np.asarray(t, dtype=float)
+        if self.airspeed_t.size < 2:
+            return np.full(t.shape, self.speed_mps)
+        return np.interp(t, self.airspeed_t, self.airspeed_mps)
+
+    def speed_over(self, t0: float, t1: float) -> tuple[float, float]:
+        """Mean and std (m/s) of the smoothed airspeed over [t0, t1) (s): the speed a reading
+        fitted there was measured at, and its spread. The dwell's speed and 0 without samples."""
+        t, u = self.airspeed_t, self.airspeed_mps
+        i0, i1 = np.searchsorted(t, [t0, t1])
+        if i1 - i0 < 1:
+            return (float(np.interp(0.5 * (t0 + t1), t, u)), 0.0) if t.size >= 2 else (self.speed_mps, 0.0)
+        return float(np.mean(u[i0:i1])), float(np.std(u[i0:i1]))
 
 
 # ---------------------------------------------------------------- the split
@@ -135,6 +159,7 @@ class SpeedSegmenter:
         self._starts: list[int] = []  # first sample of each run
         self._anchor = math.nan
         self._closed = False
+        self._profiles: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def add(self, t: np.ndarray, U: np.ndarray) -> None:
         if self._closed:
@@ -281,10 +306,21 @@ class SpeedSegmenter:
             previous_end = end
         marked += self._sweep_windows(previous_end, record_end, latest_start)
         out = []
+        n = len(self._smooth)
         for k, (speed, start, end, final, sweep) in enumerate(marked):
             direction = "up" if k == 0 or speed >= marked[k - 1][0] else "down"
-            out.append((DwellSpan(speed, start, end, direction, k, sweep), final))
+            profile = self._profile(start, end, n) if final else ()  # a dwell is analysed once final
+            out.append((DwellSpan(speed, start, end, direction, k, sweep, *profile), final))
         return out
+
+    def _profile(self, start: float, end: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Stamps (s) and smoothed speeds (m/s) over [start, end) (s), cached: the live core
+        asks for the dwells at every update, and a final dwell's samples no longer change."""
+        i0, i1 = bisect.bisect_left(self._t, start, 0, n), bisect.bisect_left(self._t, end, 0, n)
+        key = (i0, i1)
+        if key not in self._profiles:
+            self._profiles[key] = (np.asarray(self._t[i0:i1]), np.asarray(self._smooth[i0:i1]))
+        return self._profiles[key]
 
 
 def split_dwells(t: np.ndarray, U: np.ndarray, end_s: float, settings: DwellAnalysisSettings
@@ -607,7 +643,7 @@ def analyse_dwell(rec: DwellRecord, span: DwellSpan, settings: DwellAnalysisSett
     span : the dwell (SpeedSegmenter). settings : DwellAnalysisSettings.
     reference : the model's two poles at the dwell's speed (1/s, ``model_reference``).
     """
-    from aeroelastic_twin.estimation.dwell_id import identify_ssi, with_free_decay
+    from aeroelastic_twin.estimation.dwell_id import at_speeds, identify_ssi, with_free_decay
 
     s = settings
     t0, t1 = _settled(span, s.settle_s)  # kept whole: holes are bridged by _lco_characters
@@ -629,11 +665,18 @@ def analyse_dwell(rec: DwellRecord, span: DwellSpan, settings: DwellAnalysisSett
                 "rising toward flutter; not told apart on a sweep): not used")
     if is_lco:
         modes, note = None, "LCO: modes not identified"
+    if modes is not None:
+        # the SSI reading's speed: the mean over its window (on a sweep not the window's mean
+        # when the id window is shorter; on a dwell the same to pitot noise)
+        u, u_std = span.speed_over(*id_window)
+        modes = at_speeds(modes, np.full(modes.eigenvalues.size, u), np.full(modes.eigenvalues.size, u_std))
     if modes is not None and s.free_decay:
         y_decay, names = identification_input(rec, span.start_s, span.end_s, s.decay_rate_hz)
         if "h" in names:
+            # each free decay's speed: the airspeed at the bin centres of the rows it is fitted on
+            speed = span.speed_at(span.start_s + (np.arange(y_decay.shape[0]) + 0.5) / s.decay_rate_hz)
             try:
-                modes, why = with_free_decay(y_decay, dset, modes, reference)
+                modes, why = with_free_decay(y_decay, dset, modes, reference, speed=speed)
             except DataError as exc:  # the free decays add to the SSI modes; their failure keeps them
                 why = f"free decays not used: {exc}"
             note = "; ".join(x for x in (note, why) if x)

@@ -18,10 +18,14 @@ estimator share (pure numpy/scipy).
    floors) on the tuning seeds (docs/estimation.md, "Free-decay stds: calibrated"). With
    ``decay_tail_ratio`` < 1 a fit starts once the envelope has fallen below that fraction
    of the peak (off by default: see docs/estimation.md, "The low bias on bristol_model1").
+3. given the airspeed per sample (``with_free_decay(..., speed=)``) and SSI modes read at
+   their window's speed (``at_speeds``), each pole carries the speed it was read at
+   (``DwellModes``): a decay's the mean over the samples it was fitted on, a combined
+   pole's the same weighted combination of its readings' speeds.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -260,6 +264,84 @@ def _linear_poles(fit: ModalEstimate, lin: ModalEstimate, dstd: np.ndarray, fstd
 
 
 @dataclass(frozen=True)
+class DwellModes(ModalEstimate):
+    """A dwell's modes with the airspeed each pole was read at (``at_speeds``).
+
+    Attributes (besides ModalEstimate's)
+    ----------
+    pole_speeds_mps : (n_modes,) mean airspeed over the samples of the pole's readings (the
+        SSI window, each free decay's own span), combined with the weights that combined
+        the readings (m/s). On a sweep window a pluck's decay is read below the window's
+        mean speed when the pluck comes early.
+    pole_speed_std_mps : (n_modes,) spread (std) of the airspeed over those samples (m/s).
+    """
+
+    pole_speeds_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    pole_speed_std_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def to_dict(self) -> dict:
+        return {**super().to_dict(), "pole_speeds_mps": self.pole_speeds_mps.tolist(),
+                "pole_speed_std_mps": self.pole_speed_std_mps.tolist()}
+
+
+def at_speeds(modes: ModalEstimate, speeds_mps: np.ndarray, std_mps: np.ndarray) -> DwellModes:
+    """``modes`` as DwellModes read at ``speeds_mps`` (n_modes,) with spreads ``std_mps`` (m/s)."""
+    base = {f.name: getattr(modes, f.name) for f in fields(ModalEstimate)}
+    return DwellModes(**base, pole_speeds_mps=np.asarray(speeds_mps, float),
+                      pole_speed_std_mps=np.asarray(std_mps, float))
+
+
+def _mixture(w: np.ndarray, u: np.ndarray, sd: np.ndarray) -> tuple[float, float]:
+    """Weighted mean (m/s) of the readings' speeds ``u`` with weights ``w`` (>= 0, the
+    weights their poles were combined with) and the spread of the pooled samples: each
+    reading's own spread ``sd`` and the scatter of the means (m/s)."""
+    w = np.asarray(w, float) / np.sum(w)
+    mean = float(np.sum(w * u))
+    return mean, float(np.sqrt(np.sum(w * (np.asarray(sd) ** 2 + (np.asarray(u) - mean) ** 2))))
+
+
+def _pair_weight(sa: float, sb: float, rho: float) -> float:
+    """Weight of estimate a in modal_id's correlated mean of a and b (stds sa, sb,
+    correlation rho): 1 or 0 where that mean keeps one of them alone."""
+    cov = rho * sa * sb
+    den, wa, wb = sa**2 + sb**2 - 2 * cov, sb**2 - cov, sa**2 - cov
+    if wa <= 0 or wb <= 0 or den <= 0:
+        return 1.0 if sa <= sb else 0.0
+    return wa / den
+
+
+def _combined_speeds(ssi: DwellModes, decay: ModalEstimate, combined: ModalEstimate,
+                     decay_speeds: tuple[np.ndarray, np.ndarray], rho: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per mode of ``combined`` (modal_id.combine_estimates of ``ssi`` and ``decay``): the
+    speed (m/s) and spread of its pole, from the SSI reading's and the matched decay pole's
+    (``decay_speeds``: per pole of ``decay``), by the branch combine_estimates took (the
+    mode's method: the SSI's, the decay's, or their correlated mean with its weights)."""
+    u, sd = np.array(ssi.pole_speeds_mps, float), np.array(ssi.pole_speed_std_mps, float)
+    labels = combined.method.split(",")
+    if len(labels) != u.size:
+        return u, sd
+    for j, label in enumerate(labels):
+        if label == ssi.method:
+            continue
+        # the decay pole combined into mode j: finite std, nearest to it (combine_estimates' match)
+        ks = [k for k in range(decay.eigenvalues.size)
+              if np.isfinite(decay.decay_rate_std[k]) and decay.decay_rate_std[k] > 0
+              and _nearest(ssi.eigenvalues, decay.eigenvalues[k]) == j
+              and abs(ssi.eigenvalues[j] - decay.eigenvalues[k]) / abs(decay.eigenvalues[k]) <= 0.3]
+        if not ks:
+            continue
+        k = ks[0]
+        ub, sdb = float(decay_speeds[0][k]), float(decay_speeds[1][k])
+        if label == decay.method:
+            u[j], sd[j] = ub, sdb
+        else:
+            sa = float(ssi.decay_rate_std[j])
+            w = _pair_weight(sa, float(decay.decay_rate_std[k]), rho) if np.isfinite(sa) and sa > 0 else 0.0
+            u[j], sd[j] = _mixture(np.array([w, 1.0 - w]), np.array([u[j], ub]), np.array([sd[j], sdb]))
+    return u, sd
+
+
+@dataclass(frozen=True)
 class DecayEvent:
     """One free decay found in a dwell (samples of the decay-rate record).
 
@@ -432,13 +514,23 @@ def combine_events(fits: list[ModalEstimate], modes: ModalEstimate) -> tuple[Mod
     Consistency check: where the events scatter more than their stds say (Birge ratio
     above 1), the combined std is multiplied by that ratio. A mode no event saw keeps
     the pole of ``modes`` with an infinite std (combine_estimates then ignores it)."""
+    est, worst, _speeds = _combine_events(fits, modes, None)
+    return est, worst
+
+
+def _combine_events(fits: list[ModalEstimate], modes: ModalEstimate,
+                    speeds: list[tuple[float, float]] | None
+                    ) -> tuple[ModalEstimate, float, tuple[np.ndarray, np.ndarray]]:
+    """``combine_events``, and per mode the speed (m/s) and spread of the combined pole from
+    the events' ``speeds`` ((mean, std) per fit, m/s; NaN without), with the same weights."""
     lam = np.array(modes.eigenvalues, dtype=complex)
     dstd = np.full(lam.size, np.inf)
     fstd = np.full(lam.size, np.inf)
+    u_out, sd_out = np.full(lam.size, np.nan), np.full(lam.size, np.nan)
     worst = 1.0
     for j in range(lam.size):
-        re, wr, im, wi = [], [], [], []
-        for f in fits:
+        re, wr, im, wi, us = [], [], [], [], []
+        for i, f in enumerate(fits):
             d = np.abs(f.eigenvalues - lam[j]) / abs(lam[j])
             k = int(np.argmin(d))
             sb, fb = f.decay_rate_std[k], f.frequency_std_hz[k]
@@ -450,6 +542,7 @@ def combine_events(fits: list[ModalEstimate], modes: ModalEstimate) -> tuple[Mod
             wr.append(sb**-2)
             im.append(f.eigenvalues[k].imag)
             wi.append((2 * np.pi * fb) ** -2)
+            us.append(speeds[i] if speeds is not None else (np.nan, np.nan))
         if not re:
             continue
         m_re, s_re, b_re = _weighted_mean(np.array(re), np.array(wr))
@@ -457,10 +550,15 @@ def combine_events(fits: list[ModalEstimate], modes: ModalEstimate) -> tuple[Mod
         lam[j] = complex(m_re, m_im)
         dstd[j], fstd[j] = s_re, s_im / (2 * np.pi)
         worst = max(worst, b_re)
-    return replace(modes, eigenvalues=lam, frequencies_hz=lam.imag / (2 * np.pi),
-                   damping_ratios=-lam.real / np.abs(lam), decay_rate_std=dstd, frequency_std_hz=fstd,
-                   damping_std=dstd / np.abs(lam), method="free-decay", amplitude_dependence=(),
-                   pluck_decay=None), worst
+        u, sd = np.array(us, float).T
+        u_out[j], sd_out[j] = _mixture(np.array(wr), u, sd)  # the decay rates' weights: what the speed moves
+    est = replace(modes, eigenvalues=lam, frequencies_hz=lam.imag / (2 * np.pi),
+                  damping_ratios=-lam.real / np.abs(lam), decay_rate_std=dstd, frequency_std_hz=fstd,
+                  damping_std=dstd / np.abs(lam), method="free-decay", amplitude_dependence=(),
+                  pluck_decay=None)
+    if isinstance(est, DwellModes):  # modes carried the SSI's speeds: these are the events'
+        est = replace(est, pole_speeds_mps=u_out, pole_speed_std_mps=sd_out)
+    return est, worst, (u_out, sd_out)
 
 
 def _nearest(poles: np.ndarray, lam: complex) -> int:
@@ -519,23 +617,31 @@ def fit_decay_events(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate, re
     background = _background(y, events, period)
     fits, last = [], ""
     for e in events:
-        k1 = tail_start(y[:, 0] - np.median(y[:, 0]), e.start, e.end, s.decay_tail_ratio, period,
-                        int(s.decay_tail_min_s * rate))
-        fit, why = _fit_event(y[k1:e.end], s, modes, reference, background)
+        fit, why = _fit_event(y[_fitted_start(y, e, s, period):e.end], s, modes, reference, background)
         fits.append(fit)
         last = why or last
     return events, fits, last
 
 
+def _fitted_start(y: np.ndarray, e: DecayEvent, s: DwellIdSettings, period: int) -> int:
+    """First sample of event ``e`` the fit uses (``tail_start``; e.start unless s.decay_tail_ratio < 1)."""
+    return tail_start(y[:, 0] - np.median(y[:, 0]), e.start, e.end, s.decay_tail_ratio, period,
+                      int(s.decay_tail_min_s * s.decay_rate_hz))
+
+
 def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
-                    reference: np.ndarray | None) -> tuple[ModalEstimate, str]:
+                    reference: np.ndarray | None, speed: np.ndarray | None = None) -> tuple[ModalEstimate, str]:
     """``modes`` combined with the free decays found anywhere in ``y`` ([h, alpha] at
     s.decay_rate_hz over the dwell), and a note.
 
     Every event is fitted by damped sinusoids over its own span (``fit_decay_events``),
     the events are combined by inverse variance with a consistency check
     (``combine_events``), and the result with the SSI modes (modal_id.combine_estimates).
-    The largest event gives the forecast's pluck envelope and the amplitude dependence."""
+    The largest event gives the forecast's pluck envelope and the amplitude dependence.
+
+    ``speed`` (m/s, one per row of ``y``) and ``modes`` a DwellModes (the SSI reading's
+    speeds): the result is a DwellModes whose poles carry the speed they were read at, each
+    event's the mean over the rows it was fitted on, combined as the poles were."""
     rate = s.decay_rate_hz
     events, fits, last = fit_decay_events(y, s, modes, reference)
     if not events:
@@ -548,12 +654,25 @@ def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
     if not fitted:
         return replace(modes, pluck_decay=pluck), f"free-decay fit failed ({len(events)} events): {last}"
     main = fits[big] if fits[big] is not None else fits[fitted[0]]
+    # each event's speed: the mean (and spread) of the airspeed over the rows it was fitted on
+    tracked = speed is not None and isinstance(modes, DwellModes) and len(speed) == y.shape[0]
+    ev_speeds = None
+    if tracked:
+        period = _period_samples(modes, rate)
+        fitted_rows = [speed[_fitted_start(y, events[i], s, period):events[i].end] for i in fitted]
+        ev_speeds = [(float(np.mean(u)), float(np.std(u))) if u.size else (np.nan, np.nan) for u in fitted_rows]
     if len(fitted) == 1:
         decay, birge = fits[fitted[0]], 1.0
+        n = decay.eigenvalues.size
+        decay_speeds = (np.full(n, ev_speeds[0][0]), np.full(n, ev_speeds[0][1])) if tracked else None
     else:
-        decay, birge = combine_events([fits[i] for i in fitted], modes)
-    combined = replace(combine_estimates(modes, paired_poles(decay, modes), correlation=s.ssi_decay_correlation),
+        decay, birge, decay_speeds = _combine_events([fits[i] for i in fitted], modes, ev_speeds)
+    paired = paired_poles(decay, modes)
+    combined = replace(combine_estimates(modes, paired, correlation=s.ssi_decay_correlation),
                        amplitude_dependence=main.amplitude_dependence, pluck_decay=pluck)
+    if tracked:
+        combined = at_speeds(combined, *_combined_speeds(modes, paired, combined, decay_speeds,
+                                                         s.ssi_decay_correlation))
     spans = ", ".join(f"{events[i].start / rate:.1f}-{events[i].end / rate:.1f} s" for i in fitted)
     note = f"free decay fitted over {spans}" if len(fitted) == 1 else \
         f"{len(fitted)} free decays fitted ({spans}; Birge ratio {birge:.2f})"

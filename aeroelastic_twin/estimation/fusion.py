@@ -78,9 +78,14 @@ class FusionSettings:
         campaign report median fell 1.93 -> 1.39 % (the low bias of bristol_model1 from
         readings too lightly damped weighing most), but a slow sweep (test_estimation_sweep:
         abdelkefi2013, 6 -> 10.4 m/s, prior = truth) went from +4.1 % to +10.3 % with the
-        truth outside its band: a sweep window's pluck decays are read at the window's start
-        speed and carried at its mean, and the reweighting trusts them more. Off until the
-        rows carry their speed span (docs/estimation.md "Model-based margin").
+        truth outside its band. Session 8 gave each pole the speed it was read at
+        (SpeedModes.pole_speeds_mps): the sweep still reads +10.3 % (12.020 m/s, 12.022
+        before), so the speed was not the cause; sweep seeds 1-9 read +1.5 .. +10.3 % (median
+        4.6 %) with it, -2.8 .. +4.1 % (1.8 %) without. The sweep windows' flutter-mode stds
+        are too small (rms z 1.28 over 99 windows) and their errors absolute, not relative
+        (the same with the springs removed), while the reweighting scales a reading's std by
+        |Re lambda_model| / |Re lambda|: near flutter it trusts readings more damped than the
+        model (docs/estimation.md "Why the reweighting is off").
     n_draws : Monte Carlo draws of the data-driven bands. seed : their seed.
     band_calibration : factor on the fused sigma: the 95th percentile of
         |U_true - U_fused| / sigma over 1.96 on the tuning seeds 0-39 of
@@ -92,6 +97,7 @@ class FusionSettings:
         model update's weights at the model's poles and its 10 % floor: 1.57 / 1.96, i.e.
         0.80 (independent tuning 1.22 / 1.96, hidden-structure tuning seeds 130-143 0.83)
         with model_reweight_passes 2; 0.92 kept, with the reweighting off (model_reweight_passes).
+        Re-checked in session 8 (rows with their poles' speeds): 0.915 off, 0.801 on.
     narrow_half_width : the headline has a ``narrow_band`` when its upper 95 % half-width
         is at most this fraction of U_f; wider gets a 'wide band' warning. On tuning
         seeds 0-39 the 11 sessions at or under 5 % had |error| <= 4.1 %: not a guarantee.
@@ -124,9 +130,14 @@ class SpeedModes:
 
     Attributes
     ----------
-    speed_mps : tunnel speed (m/s). eigenvalues : (k,) poles (1/s, Im > 0).
+    speed_mps : tunnel speed (m/s), the dwell's mean. eigenvalues : (k,) poles (1/s, Im > 0).
     decay_rate_std : (k,) std of -Re lambda (1/s). frequency_std_hz : (k,) (Hz).
     damping_std : (k,) std of the damping ratio (-). stability : (k,) fraction of orders.
+    pole_speeds_mps : (k,) the speed each pole was read at (m/s; the mean over its
+        readings' samples, dwell_id.DwellModes; NaN or missing: ``speed_mps``).
+    pole_speed_std_mps : (k,) the airspeed's spread over those samples (m/s; 0 if missing).
+    The tracking, checks, data-driven methods and the constraint use ``speed_mps``; the
+    model update evaluates each pole's model eigenvalue at its own speed.
     """
 
     speed_mps: float
@@ -135,17 +146,34 @@ class SpeedModes:
     frequency_std_hz: np.ndarray
     damping_std: np.ndarray
     stability: np.ndarray
+    pole_speeds_mps: np.ndarray | None = None
+    pole_speed_std_mps: np.ndarray | None = None
 
     @classmethod
     def from_estimate(cls, speed_mps: float, modes: Any) -> "SpeedModes":
-        """From a modal_id.ModalEstimate identified at ``speed_mps`` (m/s)."""
+        """From a modal_id.ModalEstimate identified at ``speed_mps`` (m/s); a
+        dwell_id.DwellModes gives its poles' own speeds."""
         n = np.asarray(modes.eigenvalues).size
         nan = np.full(n, np.nan)
         return cls(float(speed_mps), np.asarray(modes.eigenvalues, complex),
                    np.asarray(getattr(modes, "decay_rate_std", nan), float),
                    np.asarray(getattr(modes, "frequency_std_hz", nan), float),
                    np.asarray(getattr(modes, "damping_std", nan), float),
-                   np.asarray(getattr(modes, "stability", np.ones(n)), float))
+                   np.asarray(getattr(modes, "stability", np.ones(n)), float),
+                   getattr(modes, "pole_speeds_mps", None), getattr(modes, "pole_speed_std_mps", None))
+
+    def pole_speeds(self, ks: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Speeds (m/s) and speed spreads (m/s) of poles ``ks``: their own, else the row's and 0."""
+        u = np.full(len(ks), float(self.speed_mps))
+        sd = np.zeros(len(ks))
+        for n, k in enumerate(ks):
+            if self.pole_speeds_mps is not None and len(self.pole_speeds_mps) > k \
+                    and math.isfinite(self.pole_speeds_mps[k]):
+                u[n] = float(self.pole_speeds_mps[k])
+            if self.pole_speed_std_mps is not None and len(self.pole_speed_std_mps) > k \
+                    and math.isfinite(self.pole_speed_std_mps[k]):
+                sd[n] = float(self.pole_speed_std_mps[k])
+        return u, sd
 
 
 @dataclass(frozen=True)
@@ -434,8 +462,9 @@ def _model_based(rows, good, others, params, s: FusionSettings) -> MethodResult:
     for i, j in good.items():
         r = rows[i]
         ks = [j] + ([second[i]] if i in second else [])
+        # each pole at the speed it was read at (a sweep window's pluck comes early: below the mean)
         obs.append((r.speed_mps, r.eigenvalues[ks], _arr(r.decay_rate_std, ks),
-                    2 * np.pi * _arr(r.frequency_std_hz, ks)))
+                    2 * np.pi * _arr(r.frequency_std_hz, ks), *r.pole_speeds(ks)))
     if not obs:
         return MethodResult(name, reason="no well-identified mode to update the model from")
     try:

@@ -19,6 +19,12 @@ std times |Re lambda_m| (the ratio |Re lambda_m| / |Re lambda| limited to
 1/``max_std_rescale``..``max_std_rescale``), the floors at lambda_m, and the fit is repeated
 (iteratively reweighted least squares).
 
+Each pole's speed: an observation may give every pole the speed it was read at (the mean
+airspeed over its readings' samples, dwell_id.DwellModes) and that speed's spread; the
+model's eigenvalue is evaluated at the pole's own speed, and |d lambda_model / dU| times
+the spread is added to its stds in quadrature (within a sweep window the speed a reading
+describes is known only to its spread).
+
 Uncertainty: Gauss-Newton covariance (J^T J)^-1 of log theta at the solution, scaled
 by chi^2/dof of the data residuals when it exceeds 1, propagated to U_f by its finite-
 difference gradient; the band is U_f +/- 1.96 sigma.
@@ -97,6 +103,54 @@ def _stds(lam: np.ndarray, ref: np.ndarray, s_re: np.ndarray, s_im: np.ndarray, 
     return sr, si
 
 
+@dataclass
+class _Obs:
+    """One speed's identified poles: row speed (m/s), poles lam (1/s), their raw real and
+    imaginary stds (1/s), each pole's own speed and the speed's spread (m/s), and the stds
+    the fit uses (sr, si, 1/s: floors, reweighting and the speed spread applied)."""
+
+    speed: float
+    lam: np.ndarray
+    s_re: np.ndarray
+    s_im: np.ndarray
+    speeds: np.ndarray
+    speed_std: np.ndarray
+    sr: np.ndarray = None
+    si: np.ndarray = None
+
+
+def _poles(model: AeroelasticModel, U: float) -> np.ndarray:
+    return oscillatory_eigenvalues(np.linalg.eigvals(model.state_matrix(U)))[0]
+
+
+def _matched(model: AeroelasticModel, speeds: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """The model's pole nearest each identified pole ``lam[k]``, at its speed ``speeds[k]``."""
+    out = np.full(lam.size, np.nan, complex)
+    for k in range(lam.size):
+        lm = _poles(model, float(speeds[k]))
+        if np.all(np.isfinite(lm)):
+            out[k] = lm[int(np.argmin(np.abs(lm - lam[k])))]
+    return out
+
+
+def _speed_derivative(model: AeroelasticModel, speeds: np.ndarray, lam: np.ndarray, spread: np.ndarray
+                      ) -> np.ndarray:
+    """d lambda_model / dU (1/s per m/s) of the model pole matched to each identified pole,
+    by central differences; 0 where the speed has no spread (nothing to carry)."""
+    out = np.zeros(lam.size, complex)
+    for k in np.flatnonzero(spread > 0):
+        u = float(speeds[k])
+        h = max(1e-3 * abs(u), 1e-3)
+        m0 = _matched(model, np.array([u]), lam[k:k + 1])[0]
+        if not np.isfinite(m0):
+            continue
+        mp = _matched(model, np.array([u + h]), np.array([m0]))[0]
+        mn = _matched(model, np.array([u - h]), np.array([m0]))[0]
+        if np.isfinite(mp) and np.isfinite(mn):
+            out[k] = (mp - mn) / (2 * h)
+    return out
+
+
 def _flutter(params: Any) -> float:
     try:
         return float(flutter_speed(AeroelasticModel(params)).flutter_speed_mps)
@@ -113,8 +167,12 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
     Parameters
     ----------
     params : prior RigParameters (from the config).
-    observations : (speed m/s, eigenvalues (k,) 1/s, real std (k,) 1/s, imag std (k,) 1/s)
-        per speed; NaN stds use the floors.
+    observations : (speed m/s, eigenvalues (k,) 1/s, real std (k,) 1/s, imag std (k,) 1/s
+        [, pole speeds (k,) m/s [, pole speed spreads (k,) m/s]]) per speed; NaN stds use
+        the floors. Each pole's model eigenvalue is evaluated at its own speed (the mean
+        over the samples it was read on; default the row's), and |d lambda_model / dU|
+        times its speed spread is added to its stds in quadrature (the prior model's
+        derivative on the first fit, the fitted model's on the reweighting passes).
     prior_rel_std : {name: relative std} of the free parameters; DEFAULT_PRIOR_REL_STD.
     decay_floor_per_s, decay_floor_rel, imag_floor_rel : std floors (1/s, -, -).
     reweight_passes : fits repeated with the stds and floors at the fitted model's poles
@@ -133,50 +191,72 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
         raise ParameterError(f"model update: prior values {dict(zip(names, x0))} must be positive.")
     sig_p = np.log1p(np.array([prior[n] for n in names]))
     obs = []
-    for U, lam, s_re, s_im in observations:
+    for o in observations:
+        U, lam, s_re, s_im = o[:4]
         lam = np.atleast_1d(np.asarray(lam, complex))
         ok = np.isfinite(lam)
         if not (math.isfinite(U) and ok.any()):
             continue
-        s_re = np.nan_to_num(np.atleast_1d(np.asarray(s_re, float)), nan=0.0)
-        s_im = np.nan_to_num(np.atleast_1d(np.asarray(s_im, float)), nan=0.0)
-        obs.append([float(U), lam[ok], *_stds(lam[ok], lam[ok], s_re[ok], s_im[ok], decay_floor_per_s,
-                                              decay_floor_rel, imag_floor_rel, 1.0), s_re[ok], s_im[ok]])
+        s_re = np.nan_to_num(np.atleast_1d(np.asarray(s_re, float)), nan=0.0)[ok]
+        s_im = np.nan_to_num(np.atleast_1d(np.asarray(s_im, float)), nan=0.0)[ok]
+        # each pole's own speed (the mean over its readings' samples) and the speed's spread there
+        u_k = np.broadcast_to(np.asarray(o[4], float), lam.shape)[ok] if len(o) > 4 else np.full(ok.sum(), U)
+        u_k = np.where(np.isfinite(u_k), u_k, float(U))
+        sd_u = np.broadcast_to(np.asarray(o[5], float), lam.shape)[ok] if len(o) > 5 else np.zeros(ok.sum())
+        sd_u = np.where(np.isfinite(sd_u) & (sd_u > 0), sd_u, 0.0)
+        if np.any(u_k <= 0) or np.any(~np.isfinite(u_k)):
+            raise ParameterError(f"model update: pole speeds {u_k.tolist()} m/s must be positive.")
+        obs.append(_Obs(float(U), lam[ok], s_re, s_im, u_k, sd_u))
     if not obs:
         raise DataError("model update: no finite identified eigenvalue.")
-    n_data = 2 * sum(o[1].size for o in obs)
+    n_data = 2 * sum(o.lam.size for o in obs)
 
     def build(logx: np.ndarray):
         return params.replace(**{n: float(v) for n, v in zip(names, np.exp(logx))})
 
+    def weigh(model: AeroelasticModel | None) -> None:
+        """The stds at the identified poles (model None) or at ``model``'s, with the speed
+        spread's share (|d lambda / dU| times the spread, in quadrature, from ``model`` or
+        the prior's)."""
+        for o in obs:
+            ref = o.lam
+            if model is not None:
+                m = _matched(model, o.speeds, o.lam)
+                if not np.all(np.isfinite(m)):
+                    continue
+                ref = m
+            sr, si = _stds(o.lam, ref, o.s_re, o.s_im, decay_floor_per_s, decay_floor_rel, imag_floor_rel,
+                           1.0 if model is None else max_std_rescale)
+            d = _speed_derivative(model or prior_model, o.speeds, o.lam, o.speed_std)
+            o.sr, o.si = np.hypot(sr, np.abs(d.real) * o.speed_std), np.hypot(si, np.abs(d.imag) * o.speed_std)
+
     def data_res(logx: np.ndarray) -> np.ndarray:
         model = AeroelasticModel(build(logx))
         out = []
-        for U, lam, sr, si, _s_re, _s_im in obs:
-            lm = oscillatory_eigenvalues(np.linalg.eigvals(model.state_matrix(U)))[0]
-            for k in range(lam.size):
+        cache: dict[float, np.ndarray] = {}
+        for o in obs:
+            for k in range(o.lam.size):
+                u = float(o.speeds[k])
+                if u not in cache:
+                    cache[u] = _poles(model, u)
+                lm = cache[u]
                 if not np.all(np.isfinite(lm)):
                     out += [1e3, 1e3]
                     continue
-                m = lm[int(np.argmin(np.abs(lm - lam[k])))]
-                out += [(m.real - lam[k].real) / sr[k], (m.imag - lam[k].imag) / si[k]]
+                m = lm[int(np.argmin(np.abs(lm - o.lam[k])))]
+                out += [(m.real - o.lam[k].real) / o.sr[k], (m.imag - o.lam[k].imag) / o.si[k]]
         return np.array(out)
 
     def residuals(logx: np.ndarray) -> np.ndarray:
         return np.concatenate([data_res(logx), (logx - np.log(x0)) / sig_p])
 
+    prior_model = AeroelasticModel(params)
     try:
+        weigh(None)
         sol = least_squares(residuals, np.log(x0), method="trf", x_scale=sig_p)
         for _ in range(reweight_passes):
             # stds at the fitted model's poles, so a reading's weight does not follow its own error
-            model = AeroelasticModel(build(sol.x))
-            for o in obs:
-                lm = oscillatory_eigenvalues(np.linalg.eigvals(model.state_matrix(o[0])))[0]
-                if not np.all(np.isfinite(lm)):
-                    continue
-                m = np.array([lm[int(np.argmin(np.abs(lm - v)))] for v in o[1]])
-                o[2], o[3] = _stds(o[1], m, o[4], o[5], decay_floor_per_s, decay_floor_rel, imag_floor_rel,
-                                   max_std_rescale)
+            weigh(AeroelasticModel(build(sol.x)))
             sol = least_squares(residuals, sol.x, method="trf", x_scale=sig_p)
     except ValueError as exc:
         raise SolverError(f"model update failed: {exc}") from exc
@@ -202,4 +282,4 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
         params=new, updated={n: float(getattr(new, n)) for n in names},
         rel_std={n: float(math.sqrt(cov[k, k])) for k, n in enumerate(names)},
         flutter_speed_mps=U_f, low_mps=lo, high_mps=hi, prior_flutter_speed_mps=_flutter(params),
-        chi2_per_dof=chi2_dof, n_modes_observed=sum(o[1].size for o in obs))
+        chi2_per_dof=chi2_dof, n_modes_observed=sum(o.lam.size for o in obs))
