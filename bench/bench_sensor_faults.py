@@ -29,9 +29,14 @@ amplitude (clean amplitude within 1.96 std), nulls; then each session.
 bench_independent.run_online) and prints per fault class: estimates with a NaN measured
 amplitude of the hit channel while the clean session's estimate is in LCO, the LCO-onset
 delay against the clean session, the amplitude error against the clean session's estimate
-at the same stamp (median / worst, in LCO), and estimates warning of a gain step (faulty /
-clean sessions). (The core masks stuck runs and spikes itself with ``analyse``'s rules,
-online._Masker; the glitch filter only refuses values far out of range.)
+at the same stamp (median / worst, in LCO), estimates warning of a gain step (faulty /
+clean sessions), the samples the core masked in the clean sessions (none expected), and for
+spikes and stuck runs the hit channel's samples not passed on as read live against those
+``analyse``'s rules mask on the whole faulty record (session.quality.check_channel). (The
+core masks stuck runs and spikes itself with ``analyse``'s rules, online._Masker, the spike
+limit on the record's scale so far; the glitch filter only refuses values far out of range.)
+"Before" is online.py as committed (git HEAD) on the faulty session; its clean session is
+the working tree's (the same where the working tree masks nothing in it).
 
 Seeds 0-35 are the tuning seeds (thresholds of the clipped-amplitude fit and of the
 gain-step check were chosen on them); 100-171 the report seeds (``--report``).
@@ -276,9 +281,12 @@ def head_online():
     return mod
 
 
-def live_estimates(params, a: dict, head: bool = False) -> list:
+def live_estimates(params, a: dict, head: bool = False, masks: dict | None = None) -> list:
     """(stamp s, onset, pitch amplitude rad, plunge amplitude m, message) of each estimate of
-    the live core fed the session ``a`` as the node would (its glitch filter, 0.5 s blocks)."""
+    the live core fed the session ``a`` as the node would (its glitch filter, 0.5 s blocks).
+    ``masks``: filled with, per channel, the samples the live masker masked by rule and the
+    stamps of the raw samples it did not pass on as read (masked: filled or dropped, or
+    refused by the glitch filter), up to the last sample it decided."""
     from aeroelastic_twin.estimation.online import OnlineEstimator
     from aeroelastic_twin.session.quality import StreamingChecker
 
@@ -301,6 +309,17 @@ def live_estimates(params, a: dict, head: bool = False) -> list:
         if e is not None:
             out.append((e.stamp_s, bool(e.lco_onset), e.lco_measured_pitch_amplitude_rad,
                         e.lco_measured_plunge_amplitude_m, e.message))
+    if masks is not None and hasattr(est, "_dwell_record"):
+        for name, topic in (("pitch", "encoder/pitch"), ("plunge", "plunge")):
+            rec = est._dwell_record[topic]
+            rec.consolidate(-np.inf)  # one dwell: every sample released so far
+            t, x = a[name][0], a[name][1]
+            upto = t <= rec.t[-1] if rec.t.size else np.zeros(t.size, bool)
+            k = np.searchsorted(rec.t, t[upto])
+            k = np.minimum(k, rec.t.size - 1)
+            as_read = (rec.t[k] == t[upto]) & (rec.v[k] == x[upto])
+            masks[name] = {"rules": dict(est._maskers[topic].masked), "removed": t[upto][~as_read],
+                           "decided_to_s": float(rec.t[-1]) if rec.t.size else -np.inf}
     return out
 
 
@@ -320,13 +339,29 @@ def run_live(spec: dict) -> dict:
         amplitude, mean = float(c["amplitude"]), float(c["mean"])
     faulty_a = inject(clean_a, spec, amplitude, mean)
     params = load_parameters(spec["rig"])
-    row = dict(spec, speed_mps=U, clean=live_estimates(params, clean_a), faulty=live_estimates(params, faulty_a))
-    # HEAD's estimates are the working tree's but for the gain-step check where no samples are
-    # missing (the clean sessions; gain steps): only the faulty session with holes is run again
-    unchanged = spec["fault"] in ("gain_step", "offset_step", "quantise", "clip")
-    same = [e[:4] + ("",) for e in row["faulty"]] if unchanged else None
+    mc, mf = {}, {}
+    row = dict(spec, speed_mps=U, clean=live_estimates(params, clean_a, masks=mc),
+               faulty=live_estimates(params, faulty_a, masks=mf))
+    # masked live on the clean session (should be none), and the hit channel's masked
+    # samples live against those ``analyse``'s rules mask on the whole faulty record
+    row["clean_masked"] = sum(n for m in mc.values() for n in m["rules"].values())
+    row["faulty_masked"] = {k: m["rules"] for k, m in mf.items()}
+    if spec["fault"] in ("spikes", "stuck"):
+        from aeroelastic_twin.session.quality import check_channel
+
+        ch = spec["channel"]
+        t, x = faulty_a[ch][0], faulty_a[ch][1]
+        rep = check_channel(t, x, angle=ch == "pitch")[1]
+        upto = t <= mf[ch]["decided_to_s"]
+        off = set(np.round(t[upto & ~rep.valid], 6))
+        on = set(np.round(mf[ch]["removed"], 6))
+        row["vs_offline"] = {"offline": len(off), "live": len(on), "live_only": len(on - off),
+                             "offline_only": len(off - on)}
+    # HEAD's estimates of the clean session are the working tree's where the working tree masks
+    # nothing in it (clean_masked 0: no hole, no masked sample; the bench prints the count):
+    # only the faulty session is run again (any fault may now be masked live, spikes too)
     row["head"] = dict(spec, clean=[e[:4] + ("",) for e in row["clean"]],
-                       faulty=same or live_estimates(params, faulty_a, True))
+                       faulty=live_estimates(params, faulty_a, True))
     row["wall_s"] = time.perf_counter() - t0
     return row
 
@@ -347,7 +382,8 @@ def live_figures(r: dict) -> dict:
             "err_median": float(np.median(np.abs(err))) if err else math.nan,
             "err_worst": float(err[int(np.argmax(np.abs(err)))]) if err else math.nan,
             "step_faulty": sum(step in f[4] for f in faulty), "step_clean": sum(step in e[4] for e in clean),
-            "step_first_s": next((f[0] for f in faulty if step in f[4]), math.nan)}
+            "step_first_s": next((f[0] for f in faulty if step in f[4]), math.nan),
+            "clean_masked": r.get("clean_masked", 0), "vs_offline": r.get("vs_offline")}
 
 
 def live_detail(r: dict) -> str:
@@ -357,14 +393,17 @@ def live_detail(r: dict) -> str:
             f"{json.dumps(extra):<34} in LCO {g['in_lco']:3d}, NaN {g['nan']:3d}, onset clean "
             f"{g['onset_clean_s']:6.1f} s delay {g['delay_s']:+5.1f} s, err median {100 * g['err_median']:5.2f} % "
             f"worst {100 * g['err_worst']:+6.2f} %, gain-step WARN {g['step_faulty']} (clean {g['step_clean']}, "
-            f"first {g['step_first_s']:.1f} s)")
+            f"first {g['step_first_s']:.1f} s), clean masked {g['clean_masked']}"
+            + (f", masked live / offline {v['live']} / {v['offline']} (live only {v['live_only']}, offline only "
+               f"{v['offline_only']})" if (v := g["vs_offline"]) else ""))
 
 
 def live_summary(rows: list[dict]) -> str:
     lines = ["| fault | sessions | estimates in LCO (clean) | NaN amplitude (hit channel) | "
              "onset delay: median / worst | onset lost | error vs clean: median / worst | "
-             "gain-step WARN: sessions faulty / clean |",
-             "|---|---|---|---|---|---|---|---|"]
+             "gain-step WARN: sessions faulty / clean | clean samples masked | "
+             "hit channel masked live / offline (live only, offline only) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for f in FAULTS:
         gs = [live_figures(r) for r in rows if r["fault"] == f]
         if not gs:
@@ -374,10 +413,14 @@ def live_summary(rows: list[dict]) -> str:
         worst = [g["err_worst"] for g in gs if math.isfinite(g["err_worst"])]
         w = worst[int(np.argmax(np.abs(worst)))] if worst else math.nan
         med = np.nanmedian([g["err_median"] for g in gs])
+        vs = [g["vs_offline"] for g in gs if g["vs_offline"]]
+        cmp = (f"{sum(v['live'] for v in vs)} / {sum(v['offline'] for v in vs)} ({sum(v['live_only'] for v in vs)}, "
+               f"{sum(v['offline_only'] for v in vs)})" if vs else "-")
         lines.append(f"| {f} | {len(gs)} | {sum(g['in_lco'] for g in gs)} | {sum(g['nan'] for g in gs)} | "
                      + (f"{np.median(d):+.1f} / {d[np.argmax(np.abs(d))]:+.1f} s | " if d.size else "- | ")
                      + f"{sum(g['lost'] for g in gs)} | {100 * med:.2f} % / {100 * w:+.2f} % | "
-                     f"{sum(g['step_faulty'] > 0 for g in gs)} / {sum(g['step_clean'] > 0 for g in gs)} |")
+                     f"{sum(g['step_faulty'] > 0 for g in gs)} / {sum(g['step_clean'] > 0 for g in gs)} | "
+                     f"{sum(g['clean_masked'] for g in gs)} | {cmp} |")
     return "\n".join(lines)
 
 

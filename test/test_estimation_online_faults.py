@@ -1,9 +1,9 @@
 """The live estimator (OnlineEstimator) on a limit cycle read by faulty sensors: samples
-missing (a dropout), a sensor stuck mid-swing and a step of one sensor's gain. Reference throughout: the same
-estimator fed the fault-free record of the same simulation (bristol_model1 at 1.06 U_f on
-its large cycle, RigSimulator, 40 s settling then 28 s fed in 0.5 s blocks as the node
-feeds it; gust 0.01 m/s, seed 5: the record of test_estimation_lco's live clipped test).
-docs/estimation.md "LCO amplitudes from faulty sensors" (live)."""
+missing (a dropout), a sensor stuck mid-swing, spike bursts and a step of one sensor's
+gain. Reference throughout: the same estimator fed the fault-free record of the same
+simulation (bristol_model1 at 1.06 U_f on its large cycle, RigSimulator, 40 s settling
+then 28 s fed in 0.5 s blocks as the node feeds it; gust 0.01 m/s, seed 5: the record of
+test_estimation_lco's live clipped test). docs/estimation.md "LCO amplitudes from faulty sensors" (live)."""
 from __future__ import annotations
 
 import math
@@ -37,11 +37,12 @@ def rig():
     return params, sim.run(FED_S)
 
 
-def live(params, b, pitch=None, plunge=None) -> list:
-    """Estimates of the record ``b`` with the pitch / plunge (stamps, values) replaced."""
+def live(params, b, pitch=None, plunge=None, est=None) -> list:
+    """Estimates of the record ``b`` with the pitch / plunge (stamps, values) replaced
+    (by ``est``, a new OnlineEstimator if None)."""
     pitch = pitch or (b.t, b.pitch)
     plunge = plunge or (b.accel_t, b.plunge)
-    est, out = OnlineEstimator(params, EstimatorConfig()), []
+    est, out = est or OnlineEstimator(params, EstimatorConfig()), []
     for t0 in np.arange(b.t[0], b.t[-1], 0.5):
         feeds = ((pitch, est.add_pitch), (plunge, est.add_plunge), ((b.airspeed_t, b.airspeed), est.add_speed))
         for (t, v), add in feeds:
@@ -140,3 +141,87 @@ def test_a_live_lco_with_a_stuck_pitch_keeps_its_pitch_amplitude(rig, clean):
         c = ref[round(x.stamp_s, 3)]
         assert c.lco_onset and x.lco_onset
         assert x.lco_measured_pitch_amplitude_rad == pytest.approx(c.lco_measured_pitch_amplitude_rad, rel=0.02)
+
+
+def _not_passed_as_read(est, topic: str, t: np.ndarray, x: np.ndarray) -> tuple[set, float]:
+    """Stamps of the raw samples (t, x) the live masker did not pass on as read (filled or
+    dropped), up to the last sample it decided (one dwell: its record holds them all)."""
+    rec = est._dwell_record[topic]
+    rec.consolidate(-np.inf)
+    upto = t <= rec.t[-1]
+    k = np.minimum(np.searchsorted(rec.t, t[upto]), rec.t.size - 1)
+    as_read = (rec.t[k] == t[upto]) & (rec.v[k] == x[upto])
+    return set(t[upto][~as_read].tolist()), float(rec.t[-1])
+
+
+def test_a_live_lco_with_spike_bursts_on_the_pitch_masks_what_analyse_masks(rig, clean):
+    """40 bursts of 1-5 samples, 1.5-3 cycle amplitudes off (bench_sensor_faults' spikes,
+    smaller: within what the node's range filter passes), on the pitch of a steady LCO from
+    the record's start. The live spike rule, its limit on the scale of the record so far
+    (sample_faults.RecordScale), masks exactly the samples ``analyse``'s rules mask on the
+    whole record (session.quality.check_channel), and the pitch amplitude of every estimate
+    is within 0.5 % of the clean record's (the clean record masks nothing). Before, spikes
+    were not masked live (LIVE_MASK_RULES was stuck only) and entered the cycles as read."""
+    from aeroelastic_twin.interface import PITCH
+    from aeroelastic_twin.session.quality import check_channel
+
+    params, b = rig
+    rng = np.random.default_rng(7)
+    amplitude = 0.5 * float(np.ptp(b.pitch))
+    x = b.pitch.copy()
+    for i in rng.choice(np.arange(20, b.t.size - 20), 40, replace=False):
+        x[i:i + int(rng.integers(1, 6))] += rng.choice([-1, 1]) * rng.uniform(1.5, 3.0) * amplitude
+    est = OnlineEstimator(params, EstimatorConfig())
+    faulty = live(params, b, pitch=(b.t, x), est=est)
+    removed, upto = _not_passed_as_read(est, PITCH, b.t, x)
+    offline = check_channel(b.t, x, angle=True)[1]
+    assert offline.counts["spike"] > 40 and offline.counts.get("stuck", 0) == 0
+    assert removed == set(b.t[(b.t <= upto) & ~offline.valid].tolist())
+    assert est._maskers[PITCH].masked["spike"] == len(removed)
+    assert any("masked_samples:encoder/pitch" in e.events for e in faulty)
+    ref = {round(e.stamp_s, 3): e for e in clean}
+    hit = [e for e in faulty if ref[round(e.stamp_s, 3)].lco_onset]
+    assert len(hit) >= 5
+    for e in hit:
+        c = ref[round(e.stamp_s, 3)]
+        assert e.lco_onset
+        assert e.lco_measured_pitch_amplitude_rad == pytest.approx(c.lco_measured_pitch_amplitude_rad, rel=0.005)
+
+
+def test_clean_records_have_nothing_masked_live(rig, monkeypatch):
+    """Nothing masked live on clean records: this limit cycle (both channels) and the clean
+    coloured plunge noise of bench_independent seed 100's draw (test_estimation_live_offline's
+    session), where the spike rule on the 2 s windows alone masked 12 of 60539 samples that
+    ``analyse`` keeps (checked here by taking the record's scale away)."""
+    import importlib.util
+    from pathlib import Path
+
+    from aeroelastic_twin.estimation import online, sample_faults
+    from aeroelastic_twin.interface import PITCH, PLUNGE
+
+    params, b = rig
+    est = OnlineEstimator(params, EstimatorConfig())
+    live(params, b, est=est)
+    for topic in (PITCH, PLUNGE):
+        assert est._maskers[topic].masked == {"stuck": 0, "spike": 0}
+
+    spec = importlib.util.spec_from_file_location(
+        "bench_independent", Path(__file__).resolve().parents[1] / "bench" / "bench_independent.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    draw = bench.draw_spec(100)
+    draw.update(fractions=[0.42, 0.49, 0.6, 0.64, 0.7], dwells_s=[20.0] * 5, glitches=0)
+    s = bench.simulate(draw)["session"]
+
+    def masked(sig, key) -> int:
+        m = online._Masker()
+        for t0 in np.arange(0.0, s.end_s, 0.5):  # 0.5 s blocks, as the player sends them
+            i0, i1 = np.searchsorted(sig.t, [t0, t0 + 0.5])
+            m.push(sig.t[i0:i1], sig[key][i0:i1])
+            m.release()
+        m.release(final=True)
+        return sum(m.masked.values())
+
+    assert masked(s.pitch, "alpha") == 0 and masked(s.plunge, "h") == 0
+    monkeypatch.setattr(sample_faults.RecordScale, "scale", property(lambda self: None))
+    assert masked(s.plunge, "h") > 0  # the windows alone

@@ -570,3 +570,24 @@ def test_a_limit_cycle_amplitude_is_fitted_across_long_masked_runs() -> None:
     (seg,) = res.segments
     assert math.isnan(seg.lco["alpha"]["amplitude"])
     assert [n for n in res.notes if "pitch: " in n and "amplitude null: only" in n], res.notes
+
+
+def test_the_live_spike_scale_is_the_whole_record_s() -> None:
+    """sample_faults.RecordScale (the live spike limit's record scale, online._Masker) fed
+    20 min of a 1 kHz pitch in 1 s blocks, a cycle growing tenfold (0.01 -> 0.1 rad) in
+    noise: it holds a bounded subsample (at most its cap) and its spread (1-99 % quantiles)
+    and residual std are those of the whole record (numpy on all 1.2 M samples) within
+    1 % and 2 %."""
+    from aeroelastic_twin.estimation.sample_faults import RecordScale, spike_residual, spike_scale
+
+    rng = np.random.default_rng(SEED)
+    t = np.arange(0.0, 1200.0, 1e-3)
+    x = (0.01 + 0.09 * t / t[-1]) * np.sin(2 * np.pi * 4.0 * t) + 2e-4 * rng.standard_normal(t.size)
+    r = spike_residual(x)
+    whole = spike_scale(x, r)
+    rec = RecordScale()
+    for k in range(0, t.size, 1000):
+        rec.add(x[k:k + 1000], r[k:k + 1000])
+    assert rec._v.size <= rec.cap
+    assert rec.scale.spread == pytest.approx(whole.spread, rel=0.01)
+    assert rec.scale.sigma == pytest.approx(whole.sigma, rel=0.02)

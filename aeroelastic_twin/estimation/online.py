@@ -20,9 +20,10 @@ What it does, each ``update_period_s`` of sample time:
 - gives the model-based flutter speed of the current model (updated from the identified
   modes by model_update when ``model_update`` is on), and the LCO amplitude the normal
   form predicts (lco_prediction), calibrated on the measured amplitude after onset;
-- masks the pitch's and plunge's stuck runs with the rule of ``analyse`` (LIVE_MASK_RULES;
-  ``_Masker``: sample_faults.invalid_samples and fill_gaps, a delay of MASK_LOOKAHEAD
-  samples), the long masked runs left as holes that the LCO fit bridges;
+- masks the pitch's and plunge's stuck runs and spikes with the rules of ``analyse``
+  (LIVE_MASK_RULES; ``_Masker``: sample_faults.invalid_samples and fill_gaps, a delay of
+  MASK_LOOKAHEAD samples, the spike limit on the record's scale so far), the long masked
+  runs left as holes that the LCO fit bridges;
 - flags LCO onset, sensor dropout, NaN, out-of-order and masked samples, speed changes and
   time jumps as events, and sets a level OK / WARN / ERROR from the flutter margin.
 
@@ -308,13 +309,12 @@ MASK_LOOKAHEAD = 16
 #: A constant run reaching the newest sample is held back until the signal leaves it (a
 #: sensor stuck mid-swing is told by its exit jump), for at most this long (s).
 MASK_MAX_HOLD_S = 0.5
-#: The rules the live detector applies. Not ``spike``: its limit is a fraction of the robust
-#: range of the samples it sees, and 2 s of a quiet stretch have a far smaller range than the
-#: record ``analyse`` judges, so on clean coloured plunge noise it masked 13 of 60539 samples
-#: that ``analyse`` keeps (bench_independent seed 100, test_estimation_live_offline: the live
-#: answer then differed from the offline one by 0.02 %). One code path first; live spikes
-#: are left to the node's range filter until the limit carries the record's range.
-LIVE_MASK_RULES = ("stuck",)
+#: The rules the live detector applies (not ``rail``: its samples are kept as read anyway).
+#: The spike limit is a fraction of the robust range and spread of the samples the rule
+#: sees; on 2 s windows alone a quiet stretch masked 12 of 60539 clean plunge samples that
+#: ``analyse`` keeps (bench_independent seed 100, test_estimation_live_offline), so the live
+#: limit carries the record's scale as well (sample_faults.RecordScale: the larger of the two).
+LIVE_MASK_RULES = ("stuck", "spike")
 
 
 class _Masker:
@@ -325,18 +325,22 @@ class _Masker:
     Samples wait here until MASK_LOOKAHEAD newer ones came (and, in a constant run or a
     masked run at the end, until it ends); each :meth:`release` runs the rules on the
     waiting samples with MASK_CONTEXT_S of decided ones before, so the cost per sample does
-    not grow with the estimator's windows."""
+    not grow with the estimator's windows. The spike limit also sees the scale of every
+    sample decided valid since the session started (``RecordScale``), as ``analyse``'s
+    sees the whole record's."""
 
     def __init__(self) -> None:
-        from aeroelastic_twin.estimation.sample_faults import QualityRules
+        from aeroelastic_twin.estimation.sample_faults import QualityRules, RecordScale
 
         # only the live rules run: the others' hits would be thrown away on every update
         self.rules = QualityRules.without(n for n in ("stuck", "rail", "spike") if n not in LIVE_MASK_RULES)
+        self.record = RecordScale()
         self.reset()
 
     def reset(self) -> None:
         # decided samples (raw values, valid by the rules): the rules' context
         self._ct, self._cv, self._cok = np.empty(0), np.empty(0), np.empty(0, bool)
+        self.record.reset()
         self._pt: list[np.ndarray] = []  # waiting
         self._pv: list[np.ndarray] = []
         self.masked = {name: 0 for name in LIVE_MASK_RULES}
@@ -348,7 +352,7 @@ class _Masker:
     def release(self, final: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
         """(stamps, values) of the samples decided, oldest first (masked ones filled or left
         out), and how many were masked; ``final``: decide every waiting sample."""
-        from aeroelastic_twin.estimation.sample_faults import fill_gaps, invalid_samples
+        from aeroelastic_twin.estimation.sample_faults import fill_gaps, invalid_samples, spike_residual
 
         if not self._pt:
             return np.empty(0), np.empty(0), 0
@@ -357,7 +361,7 @@ class _Masker:
         x = np.concatenate([self._cv, *self._pv])
         ok = np.concatenate([self._cok, np.ones(t.size - nc, bool)])
         n = t.size
-        hits = invalid_samples(x, ok, self.rules)
+        hits = invalid_samples(x, ok, self.rules, self.record.scale)
         bad = np.zeros(n, bool)
         for name in LIVE_MASK_RULES:
             bad |= hits.get(name, bad)
@@ -375,6 +379,11 @@ class _Masker:
             if name in hits:
                 self.masked[name] += int(hits[name][nc:cut].sum())
         ok[nc:] &= ~bad[nc:]  # decided up to cut; the waiting ones as the rules see them now
+        if self.rules.spike:  # the newly decided valid samples join the record's scale
+            idx = np.flatnonzero(ok)
+            r = spike_residual(x[idx])
+            new = (idx >= nc) & (idx < cut)
+            self.record.add(x[idx[new]], r[new])
         filled, keep = fill_gaps(t, x, ok, self.rules.max_fill_s)
         rel = np.arange(nc, cut)
         rel = rel[keep[nc:cut]]

@@ -6,7 +6,8 @@ constant value), ``rail`` (samples at the channel's own extreme: clipping) and `
 (bursts of a few samples far from their neighbours), and :func:`fill_gaps`, the spline fill
 of short masked runs. It sits below both users so that they run one detector: ``analyse``
 (session.quality.check_channel, on a whole record) and the live estimator
-(online._Masker, on a streaming buffer with a few samples of lookahead).
+(online._Masker, on a streaming buffer with a few samples of lookahead; its spike limit
+also carries the scale of the record so far, :class:`RecordScale`, as a whole record's does).
 """
 from __future__ import annotations
 
@@ -195,8 +196,69 @@ def _held_while_moving(x: np.ndarray, runs: np.ndarray, ok: np.ndarray, rules: Q
 
 
 
-def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray:
-    """Single samples far from the running median of their valid neighbours."""
+@dataclass(frozen=True)
+class SpikeScale:
+    """The record-wide terms of the spike limit: the robust std of the residual to the
+    5-sample running median (1.4826 MAD) and the spread between the 1 % and 99 % quantiles
+    of the values (units of the channel)."""
+
+    sigma: float
+    spread: float
+
+
+def spike_residual(v: np.ndarray) -> np.ndarray:
+    """``v`` minus its 5-sample running median: what the spike rule measures."""
+    from scipy.ndimage import median_filter
+
+    return v - median_filter(v, size=5, mode="nearest")
+
+
+def spike_scale(v: np.ndarray, r: np.ndarray) -> SpikeScale:
+    """SpikeScale of values ``v`` and their residuals ``r`` (spike_residual)."""
+    lo, hi = np.quantile(v, [0.01, 0.99])
+    return SpikeScale(1.4826 * float(np.median(np.abs(r - np.median(r)))), float(hi - lo))
+
+
+class RecordScale:
+    """A streaming SpikeScale of everything a live channel has decided valid so far: a
+    uniform subsample of the record (every ``step``-th sample; when it exceeds ``cap``
+    every other one is dropped and the step doubles), so the cost per update stays bounded
+    over an hour of 1 kHz samples while the quantiles are those of the whole record so far
+    (the live spike limit must carry the record's range, as ``analyse``'s does: a 2 s
+    window of a quiet stretch spans far less)."""
+
+    def __init__(self, cap: int = 8192) -> None:
+        self.cap = cap
+        self.reset()
+
+    def reset(self) -> None:
+        self._v, self._r = np.empty(0), np.empty(0)
+        self._step, self._seen = 1, 0
+        self._scale: SpikeScale | None = None
+
+    def add(self, v: np.ndarray, r: np.ndarray) -> None:
+        """Values newly decided valid, oldest first, with their residuals (spike_residual)."""
+        if not v.size:
+            return
+        take = (self._seen + np.arange(v.size)) % self._step == 0
+        self._seen += v.size
+        self._v, self._r = np.r_[self._v, v[take]], np.r_[self._r, r[take]]
+        while self._v.size > self.cap:
+            self._v, self._r, self._step = self._v[::2], self._r[::2], 2 * self._step
+        self._scale = None
+
+    @property
+    def scale(self) -> SpikeScale | None:
+        """The record's SpikeScale so far; None before 10 samples."""
+        if self._scale is None and self._v.size >= 10:
+            self._scale = spike_scale(self._v, self._r)
+        return self._scale
+
+
+def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules, record: SpikeScale | None = None) -> np.ndarray:
+    """Single samples far from the running median of their valid neighbours. ``record``: the
+    scale of the whole record so far (the live detector, whose ``x`` is a short window): the
+    limit is then the larger of the window's and the record's."""
     from scipy.ndimage import median_filter
 
     out = np.zeros(x.size, bool)
@@ -204,10 +266,12 @@ def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray
     if idx.size < 10:
         return out
     v = x[idx]
-    r = v - median_filter(v, size=5, mode="nearest")
-    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
-    lo, hi = np.quantile(v, [0.01, 0.99])
-    limit = max(rules.spike_k * sigma, rules.spike_floor * float(hi - lo), 4.0 * _quantum(v))
+    r = spike_residual(v)
+    own = spike_scale(v, r)
+    sigma, spread = own.sigma, own.spread
+    if record is not None:
+        sigma, spread = max(sigma, record.sigma), max(spread, record.spread)
+    limit = max(rules.spike_k * sigma, rules.spike_floor * spread, 4.0 * _quantum(v))
     if limit <= 0:
         return out
     out[idx[np.abs(r) > limit]] = True
@@ -235,11 +299,13 @@ def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> np.ndarray
     return out
 
 
-def invalid_samples(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> dict[str, np.ndarray]:
+def invalid_samples(x: np.ndarray, valid: np.ndarray, rules: QualityRules,
+                    record: SpikeScale | None = None) -> dict[str, np.ndarray]:
     """The enabled rules ``stuck``, ``rail``, ``spike`` in that order on the finite samples
     ``valid`` of ``x``, each on the samples the ones before left: rule -> (N,) True where it
     hit. A rail's samples are real readings (kept by the caller); stuck and spike samples
-    are invalid. The detector of session.quality.check_channel and of the live estimator."""
+    are invalid. The detector of session.quality.check_channel and of the live estimator
+    (which passes ``record``, the spike scale of its record so far: ``_spikes``)."""
     work = valid & np.isfinite(x)
     out = {}
     for name in ("stuck", "rail", "spike"):
@@ -250,7 +316,7 @@ def invalid_samples(x: np.ndarray, valid: np.ndarray, rules: QualityRules) -> di
         elif name == "rail":
             hit = rail_mask(x, work, rules.rail_band, rules.rail_min_count)
         else:
-            hit = _spikes(x, work, rules)
+            hit = _spikes(x, work, rules, record)
         out[name] = hit
         work = work & ~hit
     return out

@@ -29,8 +29,9 @@ amplitudes and frequencies. Each rule below finds one kind and can be turned off
 Masked samples are replaced by a cubic spline through the valid ones where the gap is at
 most ``max_fill_s`` long; longer gaps are removed. The rules' detector (``QualityRules``,
 ``invalid_samples``: stuck, rail, spike) and the fill (``fill_gaps``) live in
-estimation.lco_prediction, below both this module and the live estimator, which masks its
-pitch and plunge with them (``online._Masker``); their names are importable from here.
+estimation.sample_faults, below both this module and the live estimator, which masks its
+pitch and plunge with them (``online._Masker``: stuck and spike, the spike limit on the scale
+of the record so far, ``RecordScale``); their names are importable from here.
 The identification uses the longest stretch without such a gap
 (``estimation.dwell_analysis.valid_span``); the LCO analysis the whole window, the cycle
 fitted to the valid samples across the holes
