@@ -28,7 +28,11 @@ Seeds 0-2 are the tuning seeds (looked at while fixing: 0-1 in the campaign, 2 f
 discontinuity detector); report seeds start at 100 (docs/discrepancy.md has both tables).
 
     .venv/bin/python bench/bench_discrepancy_independent.py [--seeds 100 101] [--rigs abdelkefi2013.yaml]
-        [--kinds lco below] [--truths old|new|all|exact cubic k_h ...] [--json F]
+        [--kinds lco below] [--truths old|new|all|exact cubic k_h ...] [--max-candidates K]
+        [--screen-only] [--json F]
+
+Each row also says where the score test ranked the expected candidate (``screen rank``);
+``--screen-only`` runs the score test alone (how many singles must be fitted to reach it).
 """
 from __future__ import annotations
 
@@ -46,6 +50,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bench_independent as bi  # noqa: E402
 
+from aeroelastic_twin.discrepancy import diagnose as dg  # noqa: E402
 from aeroelastic_twin.discrepancy.diagnose import diagnose  # noqa: E402
 from aeroelastic_twin.discrepancy.evaluation import DiagnoseSettings  # noqa: E402
 from aeroelastic_twin.discrepancy.features import experiment_from_session  # noqa: E402
@@ -225,14 +230,48 @@ def flutter_shift(prior, change: dict) -> float:
     return hidden / bi.IndependentRig(bi.rig_dict(prior), prior.aero).flutter_speed()[0] - 1
 
 
-def run_case(seed: int, rig: str, kind: str, truth: str, jobs: int = 1) -> dict:
+def screen_rank(named_scores: list[tuple[str, float]], expected: str) -> int | None:
+    """1-based rank of ``expected`` among the score test's singles (best predicted drop
+    first), None when it was not screened (pruned, or no screening ran)."""
+    order = [n for n, _ in sorted(named_scores, key=lambda x: -x[1])]
+    return order.index(expected) + 1 if expected in order else None
+
+
+def run_screen(seed: int, rig: str, kind: str, truth: str, jobs: int = 1) -> dict:
+    """The score test alone (no fits): where the expected candidate ranks, for choosing how
+    many singles to fit (``DiagnoseSettings.max_candidates``)."""
     t0 = time.perf_counter()
     sim, prior, change = simulate_case(seed, rig, kind, truth)
     with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        exp = experiment_from_session(sim["session"])
+        problem, _, _ = dg._problem(prior, exp, DiagnoseSettings(n_jobs=jobs))
+        ev = dg.evaluate(problem.base, exp, problem.measured, problem.settings)
+        train = list(problem.train_names)
+        r0, r0p = dg.residuals(problem.measured, ev, train), dg.residuals(problem.measured, ev, train, use_proxy=False)
+        screened, _ = dg.screen_all(problem, ev, dg.single_candidates(problem.base, problem.measured), r0, r0p)
+    scores = [(x.cand.name, x.score) for x in screened if x.score > 0]
+    expected = TRUTHS[truth][1]
+    return {"seed": seed, "rig": rig.split(".")[0], "kind": kind, "truth": truth,
+            "gap_train": dg.overall_gap(r0p), "rank": screen_rank(scores, expected),
+            "top": [f"{n} {sc:.0f}" for n, sc in sorted(scores, key=lambda x: -x[1])[:8]],
+            "chi0": float(r0 @ r0), "wall_s": time.perf_counter() - t0}
+
+
+def run_case(seed: int, rig: str, kind: str, truth: str, jobs: int = 1, max_candidates: int | None = None) -> dict:
+    t0 = time.perf_counter()
+    sim, prior, change = simulate_case(seed, rig, kind, truth)
+    settings = DiagnoseSettings(n_jobs=jobs)
+    if max_candidates is not None:
+        settings = replace(settings, max_candidates=max_candidates)
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the plunge-offset notice
         exp = experiment_from_session(sim["session"])
-        d = diagnose(prior, exp, DiagnoseSettings(n_jobs=jobs))
+        d = diagnose(prior, exp, settings)
     expected = TRUTHS[truth][1]
+    # where the score test put the expected candidate (None: not screened, e.g. `none` at once)
+    scores = [(r.name, r.score) for r in d.ranking
+              if "+" not in r.name and r.name != "none" and math.isfinite(r.score) and r.score > 0]
     got = outcome_class(d.missing_effect, expected)
     # a linear change that moves the flutter speed less than F does not matter (abdelkefi2013's
     # plunge damping is 0.011 kg/s: c_h x 0.6 moves U_f by -0.1 %): `none` is right there too
@@ -252,6 +291,7 @@ def run_case(seed: int, rig: str, kind: str, truth: str, jobs: int = 1) -> dict:
         true_error = params[key] / value(prior, change) - 1
     return {"seed": seed, "rig": rig.split(".")[0], "kind": kind, "truth": truth, "hidden": change,
             "named": d.missing_effect, "class": got, "ok": bool(ok), "honest": bool(honest),
+            "screen_rank": screen_rank(scores, expected),
             "flutter_shift": shift, "matters": bool(matters), "parameter_error": true_error,
             "gap_train": d.gap_train_before,
             "gap_before": d.gap_before, "gap_after": d.gap_after, "parameters": params,
@@ -283,16 +323,23 @@ def main(argv=None) -> int:
     ap.add_argument("--truths", nargs="+", default=["old"], choices=list(TRUTHS) + list(GROUPS),
                     help="truth labels or groups: old (default, the earlier tables), new, all")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes of each diagnosis")
+    ap.add_argument("--max-candidates", type=int, help="singles fitted after the score test (default: the "
+                    "DiagnoseSettings value)")
+    ap.add_argument("--screen-only", action="store_true", help="the score test alone: the expected candidate's rank")
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args(argv)
     args.truths = list(dict.fromkeys(t for name in args.truths for t in GROUPS.get(name, [name])))
+    if args.max_candidates is not None and not 1 <= args.max_candidates <= 30:
+        ap.error(f"--max-candidates = {args.max_candidates}: expected an integer in 1..30")
+    if args.screen_only:
+        return screen_main(args)
     rows = []
     t0 = time.perf_counter()
     for seed in args.seeds:
         for rig in args.rigs:
             for kind in args.kinds:
                 for truth in args.truths:
-                    r = run_case(seed, rig, kind, truth, args.jobs)
+                    r = run_case(seed, rig, kind, truth, args.jobs, args.max_candidates)
                     rows.append(r)
                     print(f"seed {seed:4d} {r['rig']:14s} {kind:5s} {truth:9s} -> {r['named']:48s} "
                           f"{'ok ' if r['ok'] else 'BAD'} gap train {r['gap_train']:6.2f} score "
@@ -301,7 +348,8 @@ def main(argv=None) -> int:
                              else "")
                           + (f"(does not matter: U_f moves {100 * r['flutter_shift']:+.2f} %) " if not r["matters"]
                              else "") +
-                          f"({r['wall_s']:.0f} s) not excluded {r['not_excluded']} | {r['reason'][:110]}",
+                          f"({r['wall_s']:.0f} s) screen rank {r['screen_rank']} "
+                          f"not excluded {r['not_excluded']} | {r['reason'][:110]}",
                           flush=True)
     print(f"\n{len(rows)} diagnoses in {time.perf_counter() - t0:.0f} s; seeds {args.seeds}")
     print(confusion(rows))
@@ -312,6 +360,28 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1, default=lambda x: None if isinstance(x, float) and math.isnan(x) else x)
+    return 0
+
+
+def screen_main(args) -> int:
+    """--screen-only: the expected candidate's rank in the score test, per case and overall."""
+    rows = []
+    for seed in args.seeds:
+        for rig in args.rigs:
+            for kind in args.kinds:
+                for truth in args.truths:
+                    if TRUTHS[truth][1] == "none":
+                        continue
+                    r = run_screen(seed, rig, kind, truth, args.jobs)
+                    rows.append(r)
+                    print(f"seed {seed:4d} {r['rig']:14s} {kind:5s} {truth:12s} rank {str(r['rank']):>4s} gap train "
+                          f"{r['gap_train']:6.2f} chi0 {r['chi0']:9.0f} ({r['wall_s']:.0f} s) {r['top']}", flush=True)
+    ranks = [r["rank"] for r in rows if r["gap_train"] >= DiagnoseSettings().none_gap]
+    for k in range(1, 11):
+        print(f"expected candidate within the top {k:2d}: {sum(x is not None and x <= k for x in ranks)}/{len(ranks)}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
     return 0
 
 

@@ -129,3 +129,18 @@ def test_plunge_stiffness_error_below_flutter_is_named_not_a_damping_error():
         d = diagnose(prior, experiment_from_session(sim["session"]), DiagnoseSettings(n_jobs=1))
     assert d.missing_effect == "plunge_stiffness_error", d.reason
     assert d.parameters["plunge_stiffness_error"]["dk_h"] == pytest.approx(-0.05 * prior.k_h, rel=0.05)
+
+
+def test_static_imbalance_error_in_an_lco_is_named_when_it_ranks_fifth_in_the_score_test():
+    """bristol_model1 with x_a x 1.15 hidden (x_a 0.24 -> 0.276 semi-chords: U_f -4.8 %), the
+    LCO dwells at 1.03-1.09 U_f (tuning seed 0 of the bench, 20 s dwells). The score test's
+    predictions put static_imbalance_error 5th (k_a0's and k_h's parabolas predict more of the
+    drop than a fit of them gives); with the 3 best fitted a pair of stiffness errors or
+    free-play + k_h was named (docs/discrepancy.md, tuning seeds 0-2). Fitting the best 5 and
+    pairing the best 3 fits names it, and its fitted dx_a is the hidden change within 5 %."""
+    sim, prior, change = bench.simulate_case(0, "bristol_model1.yaml", "lco", "x_a")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the plunge-offset notice
+        d = diagnose(prior, experiment_from_session(sim["session"]), DiagnoseSettings(n_jobs=1))
+    assert d.missing_effect == "static_imbalance_error", d.reason
+    assert d.parameters["static_imbalance_error"]["dx_a"] == pytest.approx(0.15 * prior.x_a, rel=0.05)

@@ -41,6 +41,8 @@ PHYSICAL_PAIRS = (("pitch_quadratic_stiffness", "pitch_cubic_stiffness"),)
 #: (h, alpha, k_a1) -> -(h, alpha, k_a1), so a branch-only grid screens k_a1 > 0 alone
 #: and the sign is taken from the mean-pitch drift (diagnose._quadratic_sign_from_mean).
 SIGN_SYMMETRIC = ("pitch_quadratic_stiffness",)
+#: Kinds of effect that cannot make an isolated limit cycle (linear changes).
+LINEAR_KINDS = ("linear_damping", "sensor")
 #: Plausible range of a present coefficient, in multiples of its present value.
 PRESENT_RANGE = (0.01, 10.0)
 #: A fitted parameter within this many fit scales (1 %) of a bound is "on" it: the fit

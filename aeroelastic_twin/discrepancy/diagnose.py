@@ -29,6 +29,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from aeroelastic_twin.discrepancy.candidates import (
+    LINEAR_KINDS,
     NONE,
     PARAMETER_ERRORS,
     PHYSICAL_PAIRS,
@@ -78,8 +79,11 @@ from aeroelastic_twin.errors import DataError
 from aeroelastic_twin.physics.effects import EFFECTS
 from aeroelastic_twin.physics.parameters import RigParameters
 
-#: Kinds of effect that cannot make an isolated limit cycle (linear changes).
-LINEAR_KINDS = ("linear_damping", "sensor")
+#: Fitted singles paired when one effect is not enough (the best by AIC; a pair costs a
+#: bounded least-squares fit of two parameters, several times a single's replays).
+PAIR_POOL = 3
+#: Singles fitted when the score test is a grid over the plausible range (no replays).
+GRID_CANDIDATES = 3
 
 
 def default_holdout(speeds: list[float]) -> tuple[float, ...]:
@@ -180,13 +184,22 @@ def search(problem: Problem, ev_base: ModelEvaluation | None = None, detect: boo
                           f"baseline agrees within noise: training gap {gap_train:.2f} < {s.none_gap}",
                           problem.base, ev_base)
         return _with_detectability(out, problem, cands, {}) if detect else out
-    pruned = _pruned_by_signature(problem.base, cands, ev_base, problem.measured)
-    screened = parallel_map(screen, problem, [(c, r0, r0p) for c in cands if c.name not in pruned], s.n_jobs)
-    screened.sort(key=lambda x: -x.score)
+    screened, pruned = screen_all(problem, ev_base, cands, r0, r0p)
     results = _fit_best(problem, screened, chi0)
     ranking = _ranking(results, screened, pruned, chi0, len(r0), base_res)
     out = _decide(problem, ev_base, ranking[0], ranking[1:], gap_train, gap_score, cands)
     return _with_detectability(out, problem, cands, {x.cand.name: x.cache for x in screened}) if detect else out
+
+
+def screen_all(problem: Problem, ev_base: ModelEvaluation, cands: list[Candidate], r0: np.ndarray,
+               r0p: np.ndarray) -> tuple[list[Screened], dict[str, str]]:
+    """(the score test's outcomes, best predicted drop first; the candidates pruned by
+    signature, with the reason)."""
+    pruned = _pruned_by_signature(problem.base, cands, ev_base, problem.measured)
+    screened = parallel_map(screen, problem, [(c, r0, r0p) for c in cands if c.name not in pruned],
+                            problem.settings.n_jobs)
+    screened.sort(key=lambda x: -x.score)
+    return screened, pruned
 
 
 def _with_detectability(out: StepOutcome, problem: Problem, cands: list[Candidate], caches: dict) -> StepOutcome:
@@ -232,9 +245,13 @@ def _pruned_by_signature(base: RigParameters, cands: list[Candidate], ev_base: M
 
 
 def _fit_best(problem: Problem, screened: list[Screened], chi0: float) -> dict[str, tuple[CandidateResult, np.ndarray]]:
-    """Fit the best singles of the score test, then pairs when one effect is not enough."""
+    """Fit the best singles of the score test, then pairs of the best fitted singles when
+    one effect is not enough."""
     s = problem.settings
-    top = [x for x in screened[: s.max_candidates] if x.score > 0]
+    # A grid over the plausible range (branch-only problems) finds each single's minimum, so
+    # its ranking needs no more fits; the score test of replays only predicts it.
+    k = min(s.max_candidates, GRID_CANDIDATES) if problem.cheap else s.max_candidates
+    top = [x for x in screened[:k] if x.score > 0]
     out = {}
     for res, theta in parallel_map(fit, problem, [(x.cand, x.theta, x.cache, x.score, "") for x in top],
                                    s.n_jobs):
@@ -245,8 +262,11 @@ def _fit_best(problem: Problem, screened: list[Screened], chi0: float) -> dict[s
     if best.gap_train <= s.none_gap:  # one effect is enough
         return out
     items = []
-    # Branch-only pair fits start from a grid (~600 branch solves each): pair the best two.
-    pool = [x.cand for x in top[:2]] if problem.cheap else [x.cand for x in top]
+    # Pairs of the best fitted singles (by AIC, not by the score test's prediction: the fits
+    # say which singles explain most); their number grows as the square, so the pool stays
+    # at PAIR_POOL. Branch-only pair fits start from a grid (~600 branch solves each): two.
+    by_fit = sorted(top, key=lambda x: out[x.cand.name][0].aic)
+    pool = [x.cand for x in top[:2]] if problem.cheap else [x.cand for x in by_fit[:PAIR_POOL]]
     for a, b in _pairs(pool, {x.cand.name: x.cand for x in screened}):
         pc = pair_candidate(a, b)
         if problem.cheap:  # one fit per grid start, each its own task

@@ -44,7 +44,10 @@ class DiagnoseSettings:
     n_windows : windows per segment (-). output_rate_hz : replay sampling (Hz).
     dt_s : replay integration step (s), None = 2.5 ms, or 1 ms with friction or free-play.
     holdout_speeds : speeds held out for scoring (m/s); None = every other interior speed.
-    max_candidates : singles fitted after the score test (-). try_pairs : also fit pairs.
+    max_candidates : singles fitted after the score test (-; the score test only predicts
+    a fit's drop, and the right candidate ranked 4th-5th on tuning sessions; 3 when the
+    score test is a grid over the plausible range). try_pairs : also fit pairs (of the
+    best 3 fitted singles).
     none_gap : training gap below which the model agrees within noise (-; picked on the
     negative controls of seeds 3 and 5, whose training gaps are 0.11-0.29: the relative
     floors of the feature sigmas make agreement read below 1).
@@ -65,7 +68,7 @@ class DiagnoseSettings:
     output_rate_hz: float = 200.0
     dt_s: float | None = None
     holdout_speeds: tuple[float, ...] | None = None
-    max_candidates: int = 3
+    max_candidates: int = 5
     try_pairs: bool = True
     none_gap: float = 0.4
     min_explained: float = 0.5

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from aeroelastic_twin.discrepancy.candidates import Candidate, is_plausible
+from aeroelastic_twin.discrepancy.candidates import LINEAR_KINDS, Candidate, is_plausible
 from aeroelastic_twin.discrepancy.evaluation import (
     PENALTY_Z,
     DiagnoseSettings,
@@ -32,6 +32,7 @@ from aeroelastic_twin.discrepancy.evaluation import (
 from aeroelastic_twin.discrepancy.features import Feature, MeasuredExperiment
 from aeroelastic_twin.discrepancy.results import CandidateResult
 from aeroelastic_twin.errors import ParameterError
+from aeroelastic_twin.physics.effects import EFFECTS
 from aeroelastic_twin.physics.parameters import RigParameters
 
 
@@ -158,33 +159,53 @@ def screen(problem: Problem, item: tuple[Candidate, np.ndarray, np.ndarray]) -> 
         r = r0 + J * float(theta[0] - start[0])
         if chi0 - float(r @ r) > best.score:
             best = Screened(cand, chi0 - float(r @ r), theta, obj.cache)
-    if cand.family[0] == "parameter":
+    if _two_sided(cand):
         # A linear-parameter error is signed and the features are curved in it near mode
         # coalescence: on bristol_model1 below flutter k_h x 0.95 moves U_f by 5.7 %, and the
         # secant from +5 % predicted half the change and a chi^2 drop below three other
         # candidates, so it was never fitted (bench_discrepancy_independent tuning seeds 0-2:
         # pitch_damping_error named). The other side is probed too, and a parabola through
-        # the three replays gives the predicted optimum.
+        # the three replays gives the predicted optimum. The damping errors and the sensor
+        # offset are linear changes too: probed from the positive side only, c_h x 0.6 (a
+        # negative dc_h) was predicted a quarter of its drop and screened out behind k_a0's
+        # parabola on bristol_model1 `lco`.
         quad = _quadratic_optimum(obj, cand, start, r0, _probe_step(cand))
         if quad is not None and chi0 - quad[1] > best.score:
             best = Screened(cand, chi0 - quad[1], quad[0], obj.cache)
     return best
 
 
+def _two_sided(cand: Candidate) -> bool:
+    """True for a signed linear change: a linear-parameter error, a damping error, the
+    pitch-sensor offset (probed on both sides of "no change" in the score test)."""
+    if cand.n_params != 1 or cand.lower[0] >= cand.start[0]:
+        return False
+    if cand.family[0] == "parameter":
+        return True
+    name = cand.keys[0][0]
+    return cand.family[0] == "effect" and name in EFFECTS and EFFECTS[name].kind in LINEAR_KINDS
+
+
 def _quadratic_optimum(obj: Objective, cand: Candidate, start: np.ndarray, r0: np.ndarray, step: float
                        ) -> tuple[np.ndarray, float] | None:
     """(optimum, predicted chi^2) of the residuals modelled as a parabola in the scaled
-    parameter through "no change" and probes at +-``step`` (None: a probe diverged)."""
-    rp, rm = obj(start + step), obj(start - step)
+    parameter through "no change" and probes at +``step`` and -``step`` (nearer when the
+    plausible range ends closer: a damping error may not make the damping negative;
+    None: a probe diverged)."""
+    x0 = float(start[0])
+    up, dn = step, min(step, 0.9 * (x0 - cand.lower[0]))
+    rp, rm = obj(start + up), obj(start - dn)
     if max(np.max(np.abs(rp)), np.max(np.abs(rm))) >= PENALTY_Z or not np.all(np.isfinite(rp + rm)):
         return None
-    a, b = (rp - rm) / (2 * step), (rp + rm - 2 * r0) / (2 * step**2)
+    # r(x) = r0 + a x + b x^2 through (-dn, rm), (0, r0), (up, rp)
+    b = ((rp - r0) / up + (rm - r0) / dn) / (up + dn)
+    a = (rp - r0) / up - b * up
     # within twice the probed span only: a parabola is not trusted far beyond its points
-    lo, hi = max(cand.lower[0], start[0] - 2 * step), min(cand.upper[0], start[0] + 2 * step)
-    d = np.linspace(lo, hi, 161) - start[0]
+    lo, hi = max(cand.lower[0], x0 - 2 * dn), min(cand.upper[0], x0 + 2 * up)
+    d = np.linspace(lo, hi, 161) - x0
     chi = [float(np.sum((r0 + a * x + b * x * x) ** 2)) for x in d]
     k = int(np.argmin(chi))
-    return np.array([start[0] + d[k]]), chi[k]
+    return np.array([x0 + d[k]]), chi[k]
 
 
 def _probe_step(cand: Candidate) -> float:
