@@ -35,7 +35,7 @@ from aeroelastic_twin.estimation.modal_id import (
     ModalEstimate,
     ModalIdSettings,
     background_scatter,
-    combine_estimates,
+    combine_estimates_weighted,
     half_difference,
     identify_free_decay,
     identify_free_decay_checked,
@@ -300,44 +300,18 @@ def _mixture(w: np.ndarray, u: np.ndarray, sd: np.ndarray) -> tuple[float, float
     return mean, float(np.sqrt(np.sum(w * (np.asarray(sd) ** 2 + (np.asarray(u) - mean) ** 2))))
 
 
-def _pair_weight(sa: float, sb: float, rho: float) -> float:
-    """Weight of estimate a in modal_id's correlated mean of a and b (stds sa, sb,
-    correlation rho): 1 or 0 where that mean keeps one of them alone."""
-    cov = rho * sa * sb
-    den, wa, wb = sa**2 + sb**2 - 2 * cov, sb**2 - cov, sa**2 - cov
-    if wa <= 0 or wb <= 0 or den <= 0:
-        return 1.0 if sa <= sb else 0.0
-    return wa / den
-
-
-def _combined_speeds(ssi: DwellModes, decay: ModalEstimate, combined: ModalEstimate,
-                     decay_speeds: tuple[np.ndarray, np.ndarray], rho: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per mode of ``combined`` (modal_id.combine_estimates of ``ssi`` and ``decay``): the
-    speed (m/s) and spread of its pole, from the SSI reading's and the matched decay pole's
-    (``decay_speeds``: per pole of ``decay``), by the branch combine_estimates took (the
-    mode's method: the SSI's, the decay's, or their correlated mean with its weights)."""
+def _combined_speeds(ssi: DwellModes, weight_ssi: np.ndarray, source: np.ndarray,
+                     decay_speeds: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Per mode of the combination of ``ssi`` and the decay poles
+    (modal_id.combine_estimates_weighted: the SSI reading's weight per mode and the decay
+    pole combined into it, -1 none): the speed (m/s) and spread of its pole, the readings'
+    speeds (``decay_speeds``: per decay pole) mixed with the same weights."""
     u, sd = np.array(ssi.pole_speeds_mps, float), np.array(ssi.pole_speed_std_mps, float)
-    labels = combined.method.split(",")
-    if len(labels) != u.size:
-        return u, sd
-    for j, label in enumerate(labels):
-        if label == ssi.method:
-            continue
-        # the decay pole combined into mode j: finite std, nearest to it (combine_estimates' match)
-        ks = [k for k in range(decay.eigenvalues.size)
-              if np.isfinite(decay.decay_rate_std[k]) and decay.decay_rate_std[k] > 0
-              and _nearest(ssi.eigenvalues, decay.eigenvalues[k]) == j
-              and abs(ssi.eigenvalues[j] - decay.eigenvalues[k]) / abs(decay.eigenvalues[k]) <= 0.3]
-        if not ks:
-            continue
-        k = ks[0]
-        ub, sdb = float(decay_speeds[0][k]), float(decay_speeds[1][k])
-        if label == decay.method:
-            u[j], sd[j] = ub, sdb
-        else:
-            sa = float(ssi.decay_rate_std[j])
-            w = _pair_weight(sa, float(decay.decay_rate_std[k]), rho) if np.isfinite(sa) and sa > 0 else 0.0
-            u[j], sd[j] = _mixture(np.array([w, 1.0 - w]), np.array([u[j], ub]), np.array([sd[j], sdb]))
+    for j, k in enumerate(source):
+        if k >= 0:
+            w = float(weight_ssi[j])
+            u[j], sd[j] = _mixture(np.array([w, 1.0 - w]), np.array([u[j], decay_speeds[0][k]]),
+                                   np.array([sd[j], decay_speeds[1][k]]))
     return u, sd
 
 
@@ -667,12 +641,11 @@ def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
         decay_speeds = (np.full(n, ev_speeds[0][0]), np.full(n, ev_speeds[0][1])) if tracked else None
     else:
         decay, birge, decay_speeds = _combine_events([fits[i] for i in fitted], modes, ev_speeds)
-    paired = paired_poles(decay, modes)
-    combined = replace(combine_estimates(modes, paired, correlation=s.ssi_decay_correlation),
-                       amplitude_dependence=main.amplitude_dependence, pluck_decay=pluck)
+    combined, weight_ssi, source = combine_estimates_weighted(modes, paired_poles(decay, modes),
+                                                              correlation=s.ssi_decay_correlation)
+    combined = replace(combined, amplitude_dependence=main.amplitude_dependence, pluck_decay=pluck)
     if tracked:
-        combined = at_speeds(combined, *_combined_speeds(modes, paired, combined, decay_speeds,
-                                                         s.ssi_decay_correlation))
+        combined = at_speeds(combined, *_combined_speeds(modes, weight_ssi, source, decay_speeds))
     spans = ", ".join(f"{events[i].start / rate:.1f}-{events[i].end / rate:.1f} s" for i in fitted)
     note = f"free decay fitted over {spans}" if len(fitted) == 1 else \
         f"{len(fitted)} free decays fitted ({spans}; Birge ratio {birge:.2f})"

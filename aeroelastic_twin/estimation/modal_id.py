@@ -541,16 +541,16 @@ def identify_free_decay(y: np.ndarray, sample_rate_hz: float, initial: np.ndarra
         duration_s=y.shape[0] / sample_rate_hz, method="free-decay")
 
 
-def _correlated_mean(xa: float, sa: float, xb: float, sb: float, rho: float) -> tuple[float, float]:
+def _correlated_mean(xa: float, sa: float, xb: float, sb: float, rho: float) -> tuple[float, float, float]:
     """Minimum-variance mean of two estimates with stds sa, sb and error correlation rho
-    (-), and its std; the smaller-std estimate alone where rho makes a weight negative
-    (rho >= the ratio of the stds: the other adds nothing)."""
+    (-), its std and the weight of a in it; the smaller-std estimate alone where rho makes a
+    weight negative (rho >= the ratio of the stds: the other adds nothing)."""
     cov = rho * sa * sb
     den = sa**2 + sb**2 - 2 * cov
     wa, wb = sb**2 - cov, sa**2 - cov
     if wa <= 0 or wb <= 0 or den <= 0:
-        return (xa, sa) if sa <= sb else (xb, sb)
-    return (wa * xa + wb * xb) / den, float(np.sqrt(sa**2 * sb**2 * (1 - rho**2) / den))
+        return (xa, sa, 1.0) if sa <= sb else (xb, sb, 0.0)
+    return (wa * xa + wb * xb) / den, float(np.sqrt(sa**2 * sb**2 * (1 - rho**2) / den)), float(wa / den)
 
 
 def combine_estimates(a: ModalEstimate, b: ModalEstimate, max_sigma: float = 3.0,
@@ -563,12 +563,21 @@ def combine_estimates(a: ModalEstimate, b: ModalEstimate, max_sigma: float = 3.0
     ``correlation`` (-, in [0, 1)): the correlation of the two estimates' errors (SSI and
     a free decay of the same record see the same background); 0 is independent.
     """
+    return combine_estimates_weighted(a, b, max_sigma, correlation)[0]
+
+
+def combine_estimates_weighted(a: ModalEstimate, b: ModalEstimate, max_sigma: float = 3.0,
+                               correlation: float = 0.0) -> tuple[ModalEstimate, np.ndarray, np.ndarray]:
+    """:func:`combine_estimates`, and per mode of the result the weight of ``a``'s decay
+    rate in it (1: a alone, 0: b alone) and the index of the pole of ``b`` combined into it
+    (-1: none), so that a quantity carried by the readings (their speed) is combined alike."""
     if not (0.0 <= correlation < 1.0):
         raise ParameterError(f"correlation = {correlation!r}: must be in [0, 1).")
     lam, dstd, fstd, zstd = (np.array(x, dtype=v) for x, v in
                              ((a.eigenvalues, complex), (a.decay_rate_std, float),
                               (a.frequency_std_hz, float), (a.damping_std, float)))
     methods = [a.method] * lam.size
+    weight_a, source_b = np.ones(lam.size), np.full(lam.size, -1)
     for k in range(b.eigenvalues.size):
         lb = b.eigenvalues[k]
         d = np.abs(lam - lb) / np.abs(lb)
@@ -590,9 +599,11 @@ def combine_estimates(a: ModalEstimate, b: ModalEstimate, max_sigma: float = 3.0
             if keep_b:
                 lam[j], dstd[j], fstd[j], zstd[j] = lb, sb, fb, b.damping_std[k]
                 methods[j] = b.method
+                weight_a[j], source_b[j] = 0.0, k
             continue
-        re, dstd[j] = _correlated_mean(lam[j].real, sa, lb.real, sb, correlation)
-        im, w_std = _correlated_mean(lam[j].imag, 2 * np.pi * fa, lb.imag, 2 * np.pi * fb, correlation)
+        re, dstd[j], weight_a[j] = _correlated_mean(lam[j].real, sa, lb.real, sb, correlation)
+        source_b[j] = k
+        im, w_std, _w = _correlated_mean(lam[j].imag, 2 * np.pi * fa, lb.imag, 2 * np.pi * fb, correlation)
         lam[j] = re + 1j * im
         fstd[j] = w_std / (2 * np.pi)
         zstd[j] = dstd[j] / abs(lam[j])
@@ -601,7 +612,7 @@ def combine_estimates(a: ModalEstimate, b: ModalEstimate, max_sigma: float = 3.0
         eigenvalues=lam, frequencies_hz=lam.imag / (2 * np.pi), damping_ratios=-lam.real / np.abs(lam),
         frequency_std_hz=fstd, damping_std=zstd, decay_rate_std=dstd, mode_shapes=a.mode_shapes,
         stability=a.stability, sample_rate_hz=a.sample_rate_hz, duration_s=a.duration_s,
-        method=",".join(methods), jackknife_eigenvalues=a.jackknife_eigenvalues)
+        method=",".join(methods), jackknife_eigenvalues=a.jackknife_eigenvalues), weight_a, source_b
 
 
 def _fit_half(y: np.ndarray, sample_rate_hz: float, lam: np.ndarray, k: int) -> ModalEstimate:
