@@ -591,3 +591,26 @@ def test_the_live_spike_scale_is_the_whole_record_s() -> None:
     assert rec._v.size <= rec.cap
     assert rec.scale.spread == pytest.approx(whole.spread, rel=0.01)
     assert rec.scale.sigma == pytest.approx(whole.sigma, rel=0.02)
+
+
+def test_pluck_decays_below_flutter_are_not_called_a_gain_step() -> None:
+    """A pluck's two modes decay at their own rates, so the pitch/plunge amplitude ratio of a
+    decaying response moves by itself: on a clean slow sweep with 3 mm plucks every 20 s
+    (test_estimation_sweep.py's session) all 11 windows were named a sensor gain change.
+    Clean dwells below flutter, a 4 mm pluck each (abdelkefi2013 at 0.6 and 0.8 U_f): no
+    gain-step note; the gain step in a limit cycle is still named (test above)."""
+    from aeroelastic_twin.physics.flutter import flutter_speed
+    from aeroelastic_twin.physics.model import AeroelasticModel
+    from aeroelastic_twin.physics.parameters import load_parameters
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.simulator import RigSimulator
+
+    params = load_parameters("abdelkefi2013.yaml")
+    U_f = flutter_speed(AeroelasticModel(params)).flutter_speed_mps
+    speeds = [round(0.6 * U_f, 2), round(0.8 * U_f, 2)]
+    sim = RigSimulator(params, schedule=SpeedSchedule.steps(speeds, 30.0), turbulence_intensity_mps=0.02,
+                       plucks=[(8.0, 0.004), (38.0, 0.004)], seed=3)
+    b = sim.run(60.0)
+    result = analyse_session(block_session(b), show_progress=False)
+    assert len(result.segments) == 2 and not any(r.is_lco for r in result.segments)
+    assert [n for n in result.notes if "cycle amplitude steps" in n] == []

@@ -591,9 +591,12 @@ def _lco_characters(rec: DwellRecord, t0: float, t1: float, s: DwellAnalysisSett
         amp = d["amplitude"] if math.isfinite(d["amplitude"]) else c.amplitude
         if c.state in ("steady", "growing") and sustained and amp >= thresholds[key]:
             is_lco = True
-    if len(found) == 2 and not any(rail.any() for *_, rail in found.values()):
+    if is_lco and len(found) == 2 and not any(rail.any() for *_, rail in found.values()):
         # a step of one sensor's gain (not told on a clipped signal: its cycle amplitudes
-        # hold still at the rail while the other's follow the cycle)
+        # hold still at the rail while the other's follow the cycle). Only in a limit cycle
+        # (one mode shape; the live check runs after onset alike): a pluck's two modes decay
+        # at their own rates, so the ratio of a decaying response moves by itself (a slow
+        # sweep with plucks named all 11 clean windows a gain change)
         mark_gain_step(lco, {k: (c.cycle_times, c.cycle_amplitudes) for k, (_tr, _xr, c, _r) in found.items()})
     return lco, is_lco
 
