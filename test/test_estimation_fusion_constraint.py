@@ -30,3 +30,15 @@ def test_a_speed_decaying_within_its_std_is_not_a_stable_speed():
     assert fused.low_mps < 10.902  # the truth is not cut off
     clear = _row(params, 10.925, 0.002, decay_shift=0.03)  # the same decay, over 10 of its stds
     assert fuse_flutter_predictions(rows + [clear], params.rho, params=params).highest_stable_speed_mps == 10.925
+
+
+def test_without_a_rig_model_the_model_based_method_says_why_it_is_missing():
+    """`analyse` without --config has no model to update: the model-based method (on by
+    default, issue 12) was silently absent from the methods; now it is listed, unused, with
+    the reason. With the model (the rig's exact poles, docs/model.md U_f 10.90 m/s) it runs."""
+    params = load_parameters("abdelkefi2013.yaml")
+    rows = [_row(params, U, 0.01) for U in (7.0, 8.0, 9.0, 10.0)]
+    bare = fuse_flutter_predictions(rows, params.rho).method("model-based")
+    assert bare is not None and not bare.used and "--config" in bare.reason
+    full = fuse_flutter_predictions(rows, params.rho, params=params).method("model-based")
+    assert full is not None and full.used and abs(full.flutter_speed_mps / 10.90 - 1) < 0.01

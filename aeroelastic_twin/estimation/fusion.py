@@ -361,6 +361,8 @@ def fuse_flutter_predictions(rows: Sequence[SpeedModes], rho: float, *, params: 
         methods.append(model_based)
     elif params is not None and s.model_based:
         methods.append(model_based_method(rows, params, s))
+    elif s.model_based:  # said, so that a user who left out the rig knows what is missing
+        methods.append(MethodResult("model-based", reason="no rig model given (analyse --config RIG.yaml)"))
     methods = [_constrain(m, U_s, s.max_band_rel) for m in methods]
     return _fuse(methods, U_s, notes, track_info, s.band_calibration, s.narrow_half_width)
 
