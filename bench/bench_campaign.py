@@ -141,6 +141,7 @@ def run_session(spec: dict) -> dict:
     row["covered"] = bool(math.isfinite(U) and lo <= U_f <= hi)
     row["violation"] = bool(math.isfinite(U) and math.isfinite(U_s) and (U <= U_s or lo < U_s))
     row["false_onset"] = bool(math.isfinite(res.lco_onset_speed_mps))  # every speed < U_f
+    row["calm_warned"] = any("flown without a limit cycle" in w for w in f.warnings)
     return row
 
 

@@ -598,6 +598,8 @@ def outcome(res, sim: dict) -> dict:
     r["error"] = U / U_f - 1 if math.isfinite(U) else math.nan
     r["covered"] = bool(math.isfinite(U) and lo <= U_f <= hi)
     r["violation"] = bool(math.isfinite(U) and math.isfinite(U_st) and (U <= U_st or lo <= U_st))
+    # the fusion's warning of a headline below a speed flown without LCO (fusion._calm_checked)
+    r["calm_warned"] = any("flown without a limit cycle" in w for w in f.warnings)
     r["false_onset"] = bool(math.isfinite(onset) and not any(d["lco"] and abs(d["speed_mps"] - onset) < 0.05 * U_f
                                                                for d in truth))
     r["missed_onset"] = bool(lco_true and not math.isfinite(onset))
@@ -621,7 +623,7 @@ def print_row(r: dict) -> None:
     if r.get("exception") and "predicted_mps" not in r:
         print(f"seed {r['seed']:4d} {r['rig']:14s} EXCEPTION {r['exception'].strip().splitlines()[-1]}")
         return
-    flags = [k for k in ("violation", "false_onset", "missed_onset") if r[k]]
+    flags = [k for k in ("violation", "calm_warned", "false_onset", "missed_onset") if r.get(k)]
     amp = f" lco amp {100 * r['lco_amp_error']:+.1f} %" if math.isfinite(r["lco_amp_error"]) else ""
     q = (f" glitches {'flagged' if r['pitch_quality_warning'] else 'NOT FLAGGED'}" if r["glitches"] else "")
     live = (f" | live {fmt(r['online_mps'])} false onsets {r['online_false_onsets']}"
@@ -636,7 +638,7 @@ def print_row(r: dict) -> None:
 def table(rows: list[dict]) -> str:
     lines = [f"{'rig':15s} {'n':>3s} {'median|e|':>9s} {'worst|e|':>8s} {'coverage':>8s} {'nulls':>5s} "
              f"{'viol.':>5s} {'false onset':>11s} {'missed':>6s} {'lco amp |e|':>11s} {'glitches flagged':>16s} "
-             f"{'exceptions':>10s}"]
+             f"{'exceptions':>10s} {'calm warned':>11s}"]
     for rig in sorted({r["rig"] for r in rows}) + ["all"]:
         sel = [r for r in rows if rig in ("all", r["rig"])]
         done = [r for r in sel if "predicted_mps" in r]
@@ -653,7 +655,7 @@ def table(rows: list[dict]) -> str:
             f"{rig:15s} {len(sel):3d} {med:>9s} {worst:>8s} {cov:>8s} {len(done) - len(made):5d} "
             f"{sum(r['violation'] for r in done):5d} {sum(r['false_onset'] for r in done):11d} "
             f"{sum(r['missed_onset'] for r in done):6d} {amp_txt:>11s} {flagged:>16s} "
-            f"{sum(bool(r['exception']) for r in sel):10d}")
+            f"{sum(bool(r['exception']) for r in sel):10d} {sum(r.get('calm_warned', False) for r in done):11d}")
     return "\n".join(lines)
 
 

@@ -42,3 +42,29 @@ def test_without_a_rig_model_the_model_based_method_says_why_it_is_missing():
     assert bare is not None and not bare.used and "--config" in bare.reason
     full = fuse_flutter_predictions(rows, params.rho, params=params).method("model-based")
     assert full is not None and full.used and abs(full.flutter_speed_mps / 10.90 - 1) < 0.01
+
+
+def test_a_headline_below_a_speed_flown_without_lco_is_warned():
+    """The brief's first trust failure: a flutter prediction below a speed already flown
+    stable, said without a warning. A dwell flown without a limit cycle whose decay was not
+    measured beyond its std is no constraint (above), but a headline below it is warned
+    (rows: the rig's exact poles, U_f 10.90 m/s per docs/model.md)."""
+    from aeroelastic_twin.estimation.dwell_analysis import DwellSpan, calm_speeds
+
+    params = load_parameters("abdelkefi2013.yaml")
+    rows = [_row(params, U, 0.01) for U in (7.0, 8.0, 9.0, 10.0)]
+    quiet = fuse_flutter_predictions(rows, params.rho, params=params, calm_speeds_mps=[10.0])
+    assert abs(quiet.flutter_speed_mps / 10.90 - 1) < 0.02
+    assert quiet.highest_calm_speed_mps == 10.0
+    assert not any("flown without a limit cycle" in w for w in quiet.warnings)
+    # the same data, and the rig flown 11.5 m/s without an LCO: the session contradicts it
+    loud = fuse_flutter_predictions(rows, params.rho, params=params, calm_speeds_mps=[10.0, 11.5])
+    assert loud.flutter_speed_mps == quiet.flutter_speed_mps  # a warning, not a change
+    assert any("below 11.50 m/s, flown without a limit cycle" in w for w in loud.warnings)
+    assert loud.to_dict()["highest_calm_speed_mps"] == 11.5
+    # which dwells count: up-sweep ones with modes, up to the first limit cycle
+    modes = object()
+    spans = [(DwellSpan(8.0, 0, 30, "up", 0), False, modes), (DwellSpan(9.0, 30, 60, "up", 1), False, None),
+             (DwellSpan(10.0, 60, 90, "up", 2), False, modes), (DwellSpan(9.5, 90, 120, "down", 3), False, modes),
+             (DwellSpan(11.0, 120, 150, "up", 4), True, None), (DwellSpan(12.0, 150, 180, "up", 5), False, modes)]
+    assert calm_speeds(spans) == [8.0, 10.0]

@@ -719,6 +719,22 @@ def usable_dwells(dwells: list[tuple[DwellSpan, bool, Any]]) -> list[tuple[Dwell
     return out
 
 
+def calm_speeds(dwells: list[tuple[DwellSpan, bool, Any]]) -> list[float]:
+    """Speeds (m/s) of the up-sweep dwells flown without a limit cycle and with modes
+    identified (data to tell by), up to the first limit cycle, from (span, is_lco, modes) in
+    time order, whatever the flutter mode's damping read: past its flutter speed a rig grows
+    into an LCO, so a prediction below one of them contradicts the session (the fusion warns;
+    the constraint takes only decays measured beyond their std, as a dwell just above U_f may
+    not have grown yet)."""
+    out = []
+    for span, is_lco, modes in dwells:
+        if is_lco:
+            break
+        if span.direction == "up" and modes is not None:
+            out.append(float(span.speed_mps))
+    return out
+
+
 def flutter_rows(dwells: list[tuple[DwellSpan, bool, Any]]) -> list:
     """The fusion's rows (fusion.SpeedModes) of ``usable_dwells``: one per speed rounded to
     1 mm/s, the latest dwell at a speed winning."""

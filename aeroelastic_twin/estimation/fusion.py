@@ -26,6 +26,9 @@ Steps
    ``stable_decay_sigmas`` of its decay-rate std) at the highest stable speed U_s, so the
    flutter speed lies above it: a method whose estimate is at or below U_s is
    not used, and bands are truncated below at U_s.
+6. *Calm speeds*: a headline below a speed flown without a limit cycle (modes identified,
+   decay not measured beyond its std, so no constraint) gets a warning: past its flutter
+   speed a rig grows into an LCO, so the session contradicts it.
 
 No usable method gives a NaN headline with a stated reason, never a number.
 """
@@ -214,6 +217,7 @@ class FusedPrediction:
     warnings: tuple[str, ...] = ()
     flutter_mode_track: tuple[dict[str, float], ...] = ()
     narrow_band: bool = False
+    highest_calm_speed_mps: float = NAN
 
     @property
     def used_methods(self) -> tuple[str, ...]:
@@ -235,6 +239,7 @@ class FusedPrediction:
                 "flutter_speed_high_mps": _num(self.high_mps),
                 "used_methods": list(self.used_methods),
                 "highest_stable_speed_mps": _num(self.highest_stable_speed_mps),
+                "highest_calm_speed_mps": _num(self.highest_calm_speed_mps),
                 "reason": self.reason, "warnings": list(self.warnings),
                 "narrow_band": self.narrow_band,
                 "methods": [m.to_dict() for m in self.methods],
@@ -303,7 +308,8 @@ def _track_key(rows: Sequence[SpeedModes], tr: dict[int, int]) -> tuple[int, flo
 def fuse_flutter_predictions(rows: Sequence[SpeedModes], rho: float, *, params: Any = None,
                              settings: FusionSettings | None = None,
                              stable_speeds_mps: Sequence[float] | None = None,
-                             model_based: MethodResult | None = None) -> FusedPrediction:
+                             model_based: MethodResult | None = None,
+                             calm_speeds_mps: Sequence[float] | None = None) -> FusedPrediction:
     """Checked, fused, constrained flutter speed from modes identified at several speeds.
 
     Parameters
@@ -317,6 +323,9 @@ def fuse_flutter_predictions(rows: Sequence[SpeedModes], rho: float, *, params: 
     model_based : a model-based result computed before (the live estimator computes it
         once per finished dwell: it costs ~10 flutter solutions); used instead of
         recomputing it, checks and constraint applied as to the others.
+    calm_speeds_mps : speeds flown without a limit cycle (m/s, dwell_analysis.calm_speeds):
+        a headline below the highest of them gets a warning (not the constraint: there the
+        flutter mode's decay need not have been measured).
 
     Returns
     -------
@@ -364,7 +373,22 @@ def fuse_flutter_predictions(rows: Sequence[SpeedModes], rho: float, *, params: 
     elif s.model_based:  # said, so that a user who left out the rig knows what is missing
         methods.append(MethodResult("model-based", reason="no rig model given (analyse --config RIG.yaml)"))
     methods = [_constrain(m, U_s, s.max_band_rel) for m in methods]
-    return _fuse(methods, U_s, notes, track_info, s.band_calibration, s.narrow_half_width)
+    fused = _fuse(methods, U_s, notes, track_info, s.band_calibration, s.narrow_half_width)
+    return _calm_checked(fused, calm_speeds_mps)
+
+
+def _calm_checked(fused: FusedPrediction, calm_speeds_mps: Sequence[float] | None) -> FusedPrediction:
+    """``fused`` with the highest calm speed and, when the headline lies below it, a warning."""
+    from dataclasses import replace
+
+    U_c = max((float(u) for u in (calm_speeds_mps or []) if math.isfinite(u)), default=NAN)
+    warnings = list(fused.warnings)
+    U = fused.flutter_speed_mps
+    if math.isfinite(U) and math.isfinite(U_c) and U < U_c:
+        warnings.append(f"prediction {U:.2f} m/s is below {U_c:.2f} m/s, flown without a limit cycle: "
+                        f"the flutter speed is likely above it (the flutter mode's decay there was not "
+                        f"measured beyond its std, so it is no constraint)")
+    return replace(fused, warnings=tuple(warnings), highest_calm_speed_mps=U_c)
 
 
 def _damping_extrapolation(rows, good: dict[int, int], rho: float, s: FusionSettings,

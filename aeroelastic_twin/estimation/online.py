@@ -47,6 +47,7 @@ from aeroelastic_twin.estimation.dwell_analysis import (
     DwellSpan,
     SpeedSegmenter,
     analyse_dwell,
+    calm_speeds,
     flutter_rows,
     model_reference,
 )
@@ -795,9 +796,10 @@ class OnlineEstimator:
                 rows.append(SpeedModes.from_estimate(u, m))
         if self._initial_params is None:
             return None, rows
+        calm = calm_speeds([(d, d.lco, d.modes) for d in self.dwells])
         fused = fuse_flutter_predictions(rows, self._initial_params.rho, params=self._initial_params,
                                          settings=self.config.fusion_settings(),
-                                         model_based=self._model_based_of(final))
+                                         model_based=self._model_based_of(final), calm_speeds_mps=calm)
         self._predictions = {m.method: m for m in fused.methods}
         return fused, rows
 
@@ -1088,6 +1090,11 @@ class OnlineEstimator:
         if lco["gain_step"] is not None:
             warnings.append(lco["gain_step"].live_note())
         level, reasons = self._level(margin, lco, modes, forecast, speed, dropouts)
+        if pred is not None and pred.flutter_speed_mps < pred.highest_calm_speed_mps:
+            # the fusion's warning, on /diagnostics too: the session contradicts the headline
+            level = WARN if level == OK else level
+            reasons.append(f"prediction {pred.flutter_speed_mps:.2f} m/s below "
+                           f"{pred.highest_calm_speed_mps:.2f} m/s flown without LCO")
         reasons += notes
         if not reasons:
             reasons.append("identifying" if modes is None else "nominal")

@@ -317,11 +317,12 @@ def _predictions(results: list[SegmentResult], settings: AnalysisSettings, param
     path the live estimator uses. Returns (history of dicts, notes, final FusedPrediction
     or None).
     """
-    from aeroelastic_twin.estimation.dwell_analysis import usable_dwells
+    from aeroelastic_twin.estimation.dwell_analysis import calm_speeds, usable_dwells
     from aeroelastic_twin.estimation.fusion import FusionSettings, SpeedModes, fuse_flutter_predictions
 
     notes: list[str] = []
-    usable = usable_dwells([(r.segment, r.is_lco, r.modes) for r in results])  # the live rows too
+    dwells = [(r.segment, r.is_lco, r.modes) for r in results]
+    usable = usable_dwells(dwells)  # the live rows too
     fs = FusionSettings(seed=0)
     out: list[dict[str, Any]] = []
     fused = None
@@ -330,7 +331,9 @@ def _predictions(results: list[SegmentResult], settings: AnalysisSettings, param
         by_speed[round(seg.speed_mps, 3)] = SpeedModes.from_estimate(seg.speed_mps, modes)
         if len(by_speed) < 2 and k < len(usable) - 1:
             continue
-        fused = fuse_flutter_predictions(list(by_speed.values()), settings.rho, params=params, settings=fs)
+        calm = calm_speeds([d for d in dwells if d[0].end_s <= seg.end_s])
+        fused = fuse_flutter_predictions(list(by_speed.values()), settings.rho, params=params, settings=fs,
+                                         calm_speeds_mps=calm)
         d = fused.to_dict()
         d["after_speed_mps"] = float(seg.speed_mps)
         d["n_speeds"] = len(by_speed)
