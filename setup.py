@@ -29,7 +29,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
         ('share/' + PACKAGE_NAME, ['package.xml']),
-        ('share/' + PACKAGE_NAME + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + PACKAGE_NAME + '/config', sorted(glob('config/*.yaml')) + ['config/fastdds.xml']),
         ('share/' + PACKAGE_NAME + '/config/mappings', sorted(glob('config/mappings/*.yaml'))),
         ('share/' + PACKAGE_NAME + '/launch', sorted(glob('launch/*.launch.py'))),
         ('share/' + PACKAGE_NAME + '/data/bristol-flutter-rig', sorted(glob('data/bristol-flutter-rig/*.md'))

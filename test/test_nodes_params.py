@@ -139,3 +139,23 @@ def test_bad_files_given_to_nodes_give_one_line(ros_env, tmp_path):
         assert r.returncode == 1 and "Traceback" not in r.stderr, (node, r.stderr)
         assert [ln for ln in lines if not ln.startswith("warning: ")] == [lines[-1]], (node, r.stderr)
         assert lines[-1].startswith("error: ") and text in lines[-1] and str(tmp_path) in lines[-1], lines
+
+
+def test_nodes_load_the_shipped_fast_dds_profile_unless_the_user_chose_one(tmp_path):
+    """nodes/ros_common.dds_defaults: the shipped participant profile (config/fastdds.xml,
+    a 3 s lease: test_nodes_session's killed Rerun logger) is set before rclpy.init, but
+    a profile the user set, or another RMW, is left alone."""
+    import xml.etree.ElementTree as ET
+
+    from aeroelastic_twin.nodes.ros_common import FASTDDS_PROFILE_VARS, dds_defaults
+
+    env: dict[str, str] = {}
+    path = dds_defaults(env)
+    assert path is not None and all(env[v] == path for v in FASTDDS_PROFILE_VARS)
+    ns = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    lease = ET.parse(path).getroot().find(".//f:leaseDuration/f:sec", ns)
+    assert lease is not None and lease.text == "3"
+    mine = {"FASTRTPS_DEFAULT_PROFILES_FILE": str(tmp_path / "mine.xml")}
+    assert dds_defaults(mine) is None and mine == {"FASTRTPS_DEFAULT_PROFILES_FILE": str(tmp_path / "mine.xml")}
+    other = {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}
+    assert dds_defaults(other) is None and "FASTDDS_DEFAULT_PROFILES_FILE" not in other

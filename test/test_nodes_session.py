@@ -38,6 +38,12 @@ def test_short_session_writes_bag_rrd_report_and_summary(ros_env, ros_domain_id,
     assert "![session overview](session.png)" in (out / "report.md").read_text()
     assert (out / "session.png").stat().st_size > 20_000
     assert s["last_level"] in ("OK", "WARN", "ERROR")  # read back from estimator/estimate
+    # what the nodes said on /diagnostics, read back from the bag: above U_f the estimator
+    # raised ERROR (LCO) or at least WARN (margin), and a clean session has no node fault
+    assert s["faults"] == []
+    assert s["diagnostics"]["aeroelastic_twin: flutter margin"]["worst"] in ("WARN", "ERROR")
+    assert "aeroelastic_twin: simulator" in s["diagnostics"]
+    assert "- none: every node ended with code 0" in (out / "report.md").read_text()
     # large chunks (issue 17: 2,375 chunks before): one per scalar entity for a file
     # written in less than its 30 s flush latency, plus the one at close at most
     from rerun.chunk import RrdReader
@@ -46,3 +52,58 @@ def test_short_session_writes_bag_rrd_report_and_summary(ros_env, ros_domain_id,
                                  if not c.is_static and c.entity_path.startswith(("/sensors/pitch/alpha",
                                                                                   "/sensors/plunge/h")))
     assert chunks and max(chunks.values()) <= 2, chunks
+
+
+def _node_pid(module: str, marker: str) -> int | None:
+    """PID of the process running ``python -m module`` whose command line holds ``marker``."""
+    from pathlib import Path
+
+    for proc in Path("/proc").iterdir():
+        try:
+            cmd = (proc / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if module.encode() in cmd and any(marker.encode() in c for c in cmd):
+            return int(proc.name)
+    return None
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_a_node_that_dies_mid_session_is_reported_and_nothing_else_is_lost(ros_env, ros_domain_id, tmp_path):
+    """A fault of the live suite: the Rerun logger is killed 8 s into the session. Before,
+    the session stopped every node at once with a one-line error and wrote no report (the
+    bag ended there). Now it goes on: the bag holds every sample, the report and summary
+    name the fault, and the exit code is 1."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "session"
+    proc = subprocess.Popen([sys.executable, "-m", "aeroelastic_twin.cli", "session", "--output", str(out),
+                             "--speeds", "10,11.5", "--dwells", "22", "--json",
+                             "--domain-id", str(ros_domain_id)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ros_env)
+    try:
+        deadline = time.monotonic() + 60
+        sim_log = out / "logs" / "simulator.log"
+        while time.monotonic() < deadline and not (sim_log.exists() and "matched" in sim_log.read_text()):
+            time.sleep(0.5)
+        time.sleep(8.0)
+        pid = _node_pid("aeroelastic_twin.nodes.rerun_logger", str(out))
+        assert pid is not None, "the rerun_logger process was not found"
+        os.kill(pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, stderr[-3000:]
+    assert "rerun_logger exited early" in stderr and "going on without it" in stderr
+    s = json.loads(stdout)
+    assert any(f.startswith("rerun_logger exited early (code -9") for f in s["faults"]), s["faults"]
+    assert s["exit_codes"]["simulator"] == 0 and s["exit_codes"]["recorder"] == 0
+    # nothing else lost: every sample of the 45 s, the estimates, the report with the fault
+    assert s["samples"] == {"pitch": 45000, "plunge": 22500, "accel": 22500, "airspeed": 900}
+    assert s["estimates"] >= 40
+    report = (out / "report.md").read_text()
+    assert "## Faults and warnings" in report and "**rerun_logger exited early (code -9" in report

@@ -91,6 +91,9 @@ def test_install_tree_layout(colcon_workspace: Path, repo_root: Path) -> None:
     installed_configs = sorted(p.name for p in (prefix / "share" / PACKAGE / "config").glob("*.yaml"))
     assert source_configs, "config/ holds no *.yaml to install"
     assert installed_configs == source_configs
+    # the Fast DDS participant profile the nodes load (nodes/ros_common.dds_defaults)
+    assert (prefix / "share" / PACKAGE / "config" / "fastdds.xml").read_bytes() == \
+        (repo_root / "config" / "fastdds.xml").read_bytes()
 
 
 @pytest.mark.slow

@@ -180,48 +180,61 @@ def _start_node(name: str, out: Path, params_file: Path, env: dict[str, str]):
 
 
 def _watch_until_simulator_ends(procs: dict[str, subprocess.Popen], out: Path,
-                                wall_expected: float, deadline: float) -> None:
-    """Tick a progress bar each wall second until the simulator exits; RuntimeError when
-    another node exits early or the monotonic ``deadline`` (s) passes."""
+                                wall_expected: float, deadline: float) -> list[str]:
+    """Tick a progress bar each wall second until the simulator exits or the monotonic
+    ``deadline`` (s) passes. A node that exits early is said at once and the session goes
+    on (the others still record, estimate, log: nothing else is lost); returns the faults."""
     from aeroelastic_twin.progress import progress
     bar = progress(range(int(math.ceil(wall_expected)) + 1), desc="session (wall s)")
     it = iter(bar)
+    faults: list[str] = []
+    gone: set[str] = set()
+    start = time.monotonic()
     while procs["simulator"].poll() is None:
         for name in NODES:
-            if procs[name].poll() is not None:
-                raise RuntimeError(f"{name} exited early (code {procs[name].returncode}); "
-                                   f"see {out / 'logs' / (name + '.log')}")
+            if name not in gone and procs[name].poll() is not None:
+                gone.add(name)
+                faults.append(f"{name} exited early (code {procs[name].returncode}, "
+                              f"{time.monotonic() - start:.0f} s wall into the session); "
+                              f"see {out / 'logs' / (name + '.log')}")
+                print(f"session: {faults[-1]}; going on without it", file=sys.stderr)
         if time.monotonic() > deadline:
-            raise RuntimeError("the simulator did not finish in time; see logs/simulator.log")
+            faults.append("simulator did not finish in time; see logs/simulator.log")
+            print(f"session: {faults[-1]}", file=sys.stderr)
+            break
         time.sleep(1.0)
         next(it, None)
     bar.close()
+    return faults
 
 
 def _run_nodes(out: Path, files: dict[str, Path], env: dict[str, str], duration: float,
-               time_factor: float, wall0: float) -> tuple[dict[str, int | None], bool]:
+               time_factor: float, wall0: float) -> tuple[dict[str, int | None], bool, list[str]]:
     """Run the session: the listening nodes first, then the simulator; stop them all.
 
-    Returns the exit codes by node and whether Ctrl-C interrupted the session.
+    Returns the exit codes by node, whether Ctrl-C interrupted the session, and the faults
+    seen while it ran (nodes that exited early, a simulator that overran).
     """
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
     wall_expected = duration / time_factor
     interrupted = False
+    faults: list[str] = []
     try:
         for name in (*NODES, "simulator"):
             procs[name], logs[name] = _start_node(name, out, files[name], env)
         print(f"session: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {duration:g} s of tunnel time at "
               f"{time_factor:g}x (about {wall_expected:.0f} s), output {out}/", file=sys.stderr)
-        _watch_until_simulator_ends(procs, out, wall_expected, wall0 + wall_expected + 120.0)
-        _wait_for_estimator(out / "logs" / "estimator.log", procs["estimator"], timeout_s=60.0)
+        faults = _watch_until_simulator_ends(procs, out, wall_expected, wall0 + wall_expected + 120.0)
+        if procs["estimator"].poll() is None:
+            _wait_for_estimator(out / "logs" / "estimator.log", procs["estimator"], timeout_s=60.0)
     except KeyboardInterrupt:
         interrupted = True
     finally:
         codes = _stop(procs)
         for f in logs.values():
             f.close()
-    return codes, interrupted
+    return codes, interrupted, faults
 
 
 def _write_summary(summary: dict, out: Path, as_json: bool) -> None:
@@ -251,14 +264,14 @@ def run(args: argparse.Namespace) -> int:
     files = _write_node_params(out, args, cfg_file, speeds, times)
     env = _node_environment(args)
     wall0 = time.monotonic()
-    codes, interrupted = _run_nodes(out, files, env, times[-1], args.time_factor, wall0)
-    summary = summarise(out, params, speeds, dwells, times, args, codes)
+    codes, interrupted, faults = _run_nodes(out, files, env, times[-1], args.time_factor, wall0)
+    summary = summarise(out, params, speeds, dwells, times, args, codes, faults)
     summary["wall_time_s"] = round(time.monotonic() - wall0, 1)
     summary["interrupted"] = interrupted
     _write_summary(summary, out, args.json)
     if interrupted:
         return 130
-    return 0 if codes.get("simulator") == 0 and all(codes.get(n) == 0 for n in NODES) else 1
+    return 0 if not summary["faults"] else 1
 
 
 def _wait_for_estimator(log: Path, proc: subprocess.Popen, timeout_s: float, seen: int = 0) -> bool:

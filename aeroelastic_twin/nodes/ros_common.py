@@ -330,6 +330,32 @@ def wait_for_acks(publishers: Sequence[Any], limit_s: float = ACK_LIMIT_S) -> li
 TEARDOWN_LIMIT_S = 10.0
 
 
+#: Fast DDS reads its default participant profile from these (2.x the first, 3.x the second).
+FASTDDS_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def dds_defaults(env: dict[str, str] | None = None) -> str | None:
+    """Point Fast DDS at the shipped participant profile (config/fastdds.xml: a 3 s lease,
+    so a reader whose process died stops holding up reliable publishers after 3 s, not 20)
+    unless the user set a profile or another RMW. Sets ``env`` (default os.environ) before
+    rclpy.init, which creates the participant; returns the profile set, or None."""
+    import os
+
+    from aeroelastic_twin.resources import config_dirs
+
+    env = os.environ if env is None else env
+    if any(env.get(v) for v in FASTDDS_PROFILE_VARS) or "fastrtps" not in env.get("RMW_IMPLEMENTATION",
+                                                                                   "rmw_fastrtps_cpp"):
+        return None
+    # the shipped folders only: not a fastdds.xml that happens to be in the working folder
+    found = next((d / "fastdds.xml" for d in config_dirs() if (d / "fastdds.xml").is_file()), None)
+    if found is None:
+        return None  # a partial install: Fast DDS's own defaults
+    for v in FASTDDS_PROFILE_VARS:
+        env[v] = str(found)
+    return str(found)
+
+
 def run_node(make_node: Callable[[], Node], args: Sequence[str] | None, *,
              events_executor: bool = False) -> int:
     """Create a node, spin it until SIGINT/SIGTERM or it finishes, then close cleanly.
@@ -348,6 +374,7 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None, *,
     """
     stop = StopFlag()
     previous = stop.install()
+    dds_defaults()
     rclpy.init(args=list(args) if args is not None else None,
                signal_handler_options=SignalHandlerOptions.NO)
     # The node and its executor are held here only, so that _teardown releases them (their

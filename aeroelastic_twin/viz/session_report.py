@@ -53,6 +53,45 @@ def _recorded_estimates(bag: Path) -> list:
             for topic, msgtype, _, raw in iter_raw(bag) if topic.endswith(ESTIMATE)]
 
 
+#: Episodes kept per status in the report: the first ones say what went wrong first.
+MAX_EPISODES = 8
+
+
+def diagnostics_digest(bag: Path) -> dict:
+    """What the nodes said on /diagnostics, as the recorder wrote it: per status name, the
+    messages counted by level, the worst of OK/WARN/ERROR, and the WARN/ERROR/STALE episodes (one
+    starts when the level rises to WARN or above, or the message's first clause changes
+    there; the first MAX_EPISODES kept), with their log time (s) from the bag's first
+    message. The ERROR of a limit cycle above flutter is an episode too: the report says
+    what the operator saw."""
+    from aeroelastic_twin.bags.bagio import iter_raw, typestore
+    from aeroelastic_twin.interface import DIAGNOSTICS, LEVEL_NAMES
+
+    ts = typestore()
+    out: dict[str, dict] = {}
+    last: dict[str, tuple[int, str]] = {}
+    t0 = None
+    for topic, msgtype, t_ns, raw in iter_raw(bag):
+        t0 = t_ns if t0 is None else t0
+        if topic != DIAGNOSTICS:
+            continue
+        for st in ts.deserialize_cdr(raw, msgtype).status:
+            code = int(st.level[0] if isinstance(st.level, (bytes, bytearray)) else st.level)
+            d = out.setdefault(st.name, {"counts": {}, "worst_code": 0, "episodes": []})
+            name = LEVEL_NAMES.get(code, str(code))
+            d["counts"][name] = d["counts"].get(name, 0) + 1
+            if code <= 2:  # OK < WARN < ERROR; STALE (no fresh input: also at the end) apart
+                d["worst_code"] = max(d["worst_code"], code)
+            clause = st.message.split(";")[0]
+            if code > 0 and last.get(st.name) != (code, clause) and len(d["episodes"]) < MAX_EPISODES:
+                d["episodes"].append({"t_s": round((t_ns - t0) * 1e-9, 2), "level": name,
+                                      "message": st.message[:300]})
+            last[st.name] = (code, clause)
+    for d in out.values():
+        d["worst"] = LEVEL_NAMES.get(d.pop("worst_code"), "?")
+    return out
+
+
 def _last_finite(cols: dict, name: str, rows_ok: np.ndarray | None = None) -> float:
     """Last finite value of column ``name`` (optionally among ``rows_ok``); NaN if none."""
     col = cols[name]
@@ -114,13 +153,37 @@ def _plot_overview(s: dict, data, cols: dict, out: Path) -> None:
         s["plot_error"] = str(exc)
 
 
-def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
-    """Numbers of the session: truth from the model, estimates from the bag."""
+def node_faults(out: Path, codes: dict, faults: list[str]) -> list[str]:
+    """The session's faults (``faults``: what the session saw, e.g. a node that exited
+    early) and every node that ended with a non-zero code, with its log's last line."""
+    found = list(faults)
+    for name, code in codes.items():
+        if code == 0 or any(f.startswith(f"{name} ") for f in found):
+            continue
+        log = out / "logs" / f"{name}.log"
+        lines = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()] if log.exists() else []
+        found.append(f"{name} ended with code {code}" + (f"; its log ends: {lines[-1][:200]}" if lines else ""))
+    return found
+
+
+def _estimate_warnings(estimates: list) -> list[dict]:
+    """Each distinct operator warning of the estimates, with the first stamp (s) it came."""
+    seen: dict[str, float] = {}
+    for e in estimates:
+        for w in e.warnings:
+            seen.setdefault(w, e.stamp_s)
+    return [{"t_s": round(t, 2), "warning": w} for w, t in list(seen.items())[:MAX_EPISODES]]
+
+
+def summarise(out: Path, params, speeds, dwells, times, args, codes, faults: list[str] = ()) -> dict:
+    """Numbers of the session: truth from the model, estimates from the bag, and its faults
+    (``faults``: what the session itself saw; node_faults adds the exit codes)."""
     from aeroelastic_twin.bags.bagio import read_session
     from aeroelastic_twin.interface import estimate_columns
 
     s: dict = {"output": str(out), "config": params.name, "schedule_speeds_mps": speeds,
-               "schedule_dwells_s": dwells, "time_factor": args.time_factor, "exit_codes": codes}
+               "schedule_dwells_s": dwells, "time_factor": args.time_factor, "exit_codes": codes,
+               "faults": node_faults(out, codes, list(faults))}
     s.update(_model_truth(params))
     bag = out / "bag"
     s["files"] = {"bag": str(bag), "rrd": str(out / "session.rrd"), "report": str(out / "report.md"),
@@ -128,6 +191,7 @@ def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
     if not bag.exists():
         s["error"] = "no bag was written"
         return s
+    s["diagnostics"] = diagnostics_digest(bag)
     data = read_session(bag, require=(), show_progress=False)
     s["samples"] = {"pitch": int(data.pitch.t.size), "plunge": int(data.plunge.t.size),
                     "accel": int(data.accel.t.size), "airspeed": int(data.airspeed.t.size)}
@@ -140,6 +204,7 @@ def summarise(out: Path, params, speeds, dwells, times, args, codes) -> dict:
         s.update(_lco_estimates(cols))
         _plot_overview(s, data, cols, out)
         s["last_level"] = estimates[-1].level
+        s["estimate_warnings"] = _estimate_warnings(estimates)
     return s
 
 
@@ -173,9 +238,32 @@ def text_summary(s: dict) -> str:
     if fc:
         lines.insert(-1, f"  bifurcation forecast: {fc.get('criticality')} "
                          f"(confidence {fc.get('confidence', 0.0):.2f})")
+    for f in g("faults") or []:
+        lines.append(f"  FAULT: {f}")
+    for name, d in (g("diagnostics") or {}).items():
+        first = d["episodes"][0] if d["episodes"] else None
+        lines.append(f"  /diagnostics {name}: worst {d['worst']}"
+                     + (f", first at {first['t_s']:g} s: {first['message'][:120]}" if first else ""))
     if g("error"):
         lines.append(f"  error: {g('error')}")
     return "\n".join(lines)
+
+
+def _faults_markdown(s: dict) -> str:
+    """The report's section on faults, /diagnostics and the estimator's warnings."""
+    g = s.get
+    faults = "\n".join(f"- **{f}**" for f in g("faults") or []) or "- none: every node ended with code 0"
+    diag = []
+    for name, d in (g("diagnostics") or {}).items():
+        counts = ", ".join(f"{k} {v}" for k, v in d["counts"].items())
+        diag.append(f"| {name} | {d['worst']} | {counts} |")
+        diag += [f"| | {e['level']} at {e['t_s']:g} s | {e['message']} |" for e in d["episodes"]]
+    table = ("| status | level | messages |\n|---|---|---|\n" + "\n".join(diag)) if diag else \
+        "No /diagnostics were recorded."
+    warns = "\n".join(f"- {w['t_s']:g} s: {w['warning']}" for w in g("estimate_warnings") or []) or "- none"
+    return (f"## Faults and warnings\n\nNode faults:\n{faults}\n\n/diagnostics as recorded (log time "
+            f"from the bag's first message; the first {MAX_EPISODES} episodes at WARN or above per "
+            f"status):\n\n{table}\n\nThe estimator's warnings (first stamp):\n{warns}\n\n")
 
 
 def report_markdown(s: dict) -> str:
@@ -204,4 +292,5 @@ def report_markdown(s: dict) -> str:
             f"0.5-99.5 percentile range of the last 10 s of the final dwell. Samples recorded: "
             f"{g('samples')}; estimates recorded: {g('estimates')}.\n\n"
             + ("![session overview](session.png)\n\n" if (g("files") or {}).get("plot") else "")
+            + _faults_markdown(s)
             + f"## Files\n{files}\n")
