@@ -49,7 +49,7 @@ def node_parameters(stamp: str | None = None) -> dict[str, dict]:
         "estimator": {"rig_config": RIG_CONFIG, "min_dwell_s": MIN_DWELL_S,
                       "time_factor": TIME_FACTOR},  # scales its freshness deadlines
         "rerun_logger": {"output": f"twin_{stamp}.rrd", "rig_config": RIG_CONFIG},
-        "recorder": {"output": f"bag_{stamp}"},
+        "recorder": {"output": f"bag_{stamp}", "rig_config": RIG_CONFIG},
         "simulator": {
             "rig_config": RIG_CONFIG, "time_factor": TIME_FACTOR, "stop_after_s": times[-1],
             "wait_for_subscribers": len(LISTENERS), "schedule.times_s": times,

@@ -35,6 +35,11 @@ def test_short_session_writes_bag_rrd_report_and_summary(ros_env, ros_domain_id,
     assert 0.01 < s["measured_lco_pitch_amplitude_rad"] < 0.0594
     for key in ("bag", "rrd", "report", "summary", "plot"):
         assert (out / s["files"][key].split("/")[-1]).exists(), key
+    # the recorder stored the session's rig in the bag (custom_data), for analyse without --config
+    from aeroelastic_twin.bags.bagio import bag_rig
+    from aeroelastic_twin.physics.parameters import load_parameters
+
+    assert bag_rig(out / "bag") == (load_parameters("abdelkefi2013.yaml"), "")
     assert "![session overview](session.png)" in (out / "report.md").read_text()
     assert (out / "session.png").stat().st_size > 20_000
     assert s["last_level"] in ("OK", "WARN", "ERROR")  # read back from estimator/estimate

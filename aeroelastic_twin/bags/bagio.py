@@ -8,6 +8,8 @@ importing rosbags and mcap).
   ``clock_cdr``, ``diagnostic_array_cdr``); ``header_stamp_ns`` for log time = stamp.
 - ``iter_raw``: every message in log-time order (for the player).
 - ``read_session``: decode the sensor topics in bulk into a ``SessionData``.
+- ``bag_rig``: the rig parameters a bag was made with (``custom_data``, ``RIG_KEY``), so that
+  ``analyse`` runs the model-based margin without ``--config``.
 
 Complete bags are read with rosbags' Reader, MCAP payloads in bulk through the ``mcap``
 library (summary, chunks). A folder without metadata.yaml or whose MCAP file was cut short
@@ -31,6 +33,7 @@ from aeroelastic_twin.bags import cdr
 from aeroelastic_twin.bags.storage import (
     McapStorage,
     Sqlite3Storage,
+    embedded_metadata,
     metadata_yaml,
     qos_profiles,
     scan_mcap,
@@ -61,6 +64,11 @@ STORAGES = ("mcap", "sqlite3")
 
 #: Messages decoded per batch (bounds memory on hour-long bags).
 BATCH = 200_000
+
+#: custom_data keys (metadata.yaml, rosbag2 format 9: a map of string to string) of the rig a
+#: bag was made with: its full parameter set as YAML (physics.parameters layout) and its name.
+RIG_KEY = "aeroelastic_twin.rig"
+RIG_NAME_KEY = "aeroelastic_twin.rig_name"
 
 
 class BagWarning(UserWarning):
@@ -119,6 +127,8 @@ class BagWriter:
     path : folder to create; an existing path is refused (nothing is written over).
     storage : 'mcap' (default; Foxglove's ``mcap`` writer) or 'sqlite3' (stdlib sqlite3).
     namespace : pushed in front of relative topic names given to ``add_topic``/``write``.
+    rig : RigParameters the session was made with, stored in ``custom_data`` (``RIG_KEY``,
+        read back by ``bag_rig``); None stores none.
 
     Log times are whatever the caller gives (ns since the epoch of its clock): the receive
     time for a recorder, or the header stamp (``header_stamp_ns``) for one time base.
@@ -128,7 +138,8 @@ class BagWriter:
     an exception the bag is closed with what was written.
     """
 
-    def __init__(self, path: str | Path, *, storage: str = "mcap", namespace: str = "") -> None:
+    def __init__(self, path: str | Path, *, storage: str = "mcap", namespace: str = "",
+                 rig: Any = None) -> None:
         self.path = Path(path)
         if storage not in STORAGES:
             raise BagError(f"storage = {storage!r}: must be one of {', '.join(STORAGES)}")
@@ -136,6 +147,7 @@ class BagWriter:
             raise FileExistsError(f"bag folder {self.path} exists already; not writing over it")
         self.storage = storage
         self.namespace = namespace
+        self.custom_data = rig_custom_data(rig) if rig is not None else {}
         self._store: McapStorage | Sqlite3Storage | None = None
         self._topics: dict[str, Any] = {}
         self.message_count = 0
@@ -161,7 +173,7 @@ class BagWriter:
         """Finish the storage file and write metadata.yaml."""
         if self._store is not None:
             store, self._store = self._store, None
-            text = metadata_yaml(store, self.storage)
+            text = metadata_yaml(store, self.storage, self.custom_data)
             store.close(text)
             (self.path / "metadata.yaml").write_text(text)
 
@@ -325,11 +337,13 @@ def diagnostic_array_cdr(t_s: float, statuses: Sequence[dict[str, Any]]) -> byte
 
 
 def write_session(path: str | Path, session: SessionData, *, storage: str = "mcap",
-                  namespace: str = "", clock: bool = False, frame_id: str = FRAME_ID) -> int:
+                  namespace: str = "", clock: bool = False, frame_id: str = FRAME_ID,
+                  rig: Any = None) -> int:
     """Write the sensor signals of ``session`` to a new bag; returns the message count.
 
     Header stamps are ``session.start_time_ns`` + t; log times equal them. Empty signals
-    give no topic.
+    give no topic. ``rig``: the RigParameters the session was made with (stored, see
+    ``BagWriter``), None when unknown (a lab import).
     """
     t0 = int(session.start_time_ns)
     series: dict[str, tuple[np.ndarray, list[bytes]]] = {}
@@ -351,9 +365,76 @@ def write_session(path: str | Path, session: SessionData, *, storage: str = "mca
         series["/clock"] = (stamps_ns(session.pitch.t, t0), clock_cdr(session.pitch.t, t0))
     if not series:
         raise DataError("session has no samples to write")
-    with BagWriter(path, storage=storage, namespace=namespace) as bag:
+    with BagWriter(path, storage=storage, namespace=namespace, rig=rig) as bag:
         bag.write_interleaved(series)
         return bag.message_count
+
+
+# ------------------------------------------------------------------------ the bag's rig
+def rig_custom_data(params: Any) -> dict[str, str]:
+    """The custom_data entries that carry ``params`` (RigParameters): YAML text, name."""
+    import yaml
+
+    return {RIG_KEY: yaml.safe_dump(params.to_dict(), sort_keys=False), RIG_NAME_KEY: str(params.name)}
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def bag_custom_data(path: str | Path) -> dict[str, Any]:
+    """A bag's custom_data: from metadata.yaml, else (no metadata.yaml, or a single storage
+    file) from the metadata its closed storage file carries; {} when none is found."""
+    import yaml
+
+    p = Path(path)
+    meta = p / "metadata.yaml" if p.is_dir() else None
+    if meta is not None and meta.is_file():
+        texts = [meta.read_text(encoding="utf-8", errors="replace")]
+    else:
+        files = sorted([*p.glob("*.mcap"), *p.glob("*.db3")]) if p.is_dir() else [p]
+        texts = [t for t in map(embedded_metadata, files) if t]
+    for text in texts:
+        try:
+            doc = yaml.safe_load(text)
+        except yaml.YAMLError:
+            continue  # rosbags reports an unreadable metadata.yaml when the bag is read
+        info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+        custom = info.get("custom_data") if isinstance(info, dict) else None
+        if isinstance(custom, dict):
+            return custom
+    return {}
+
+
+def bag_rig(path: str | Path) -> tuple[Any, str]:
+    """The RigParameters a bag was made with (custom_data ``RIG_KEY``), and a reason.
+
+    Returns (params, "") when the bag carries a readable rig; (None, "") when it carries
+    none (ros2 bag record, a lab import); (None, one-line reason naming the field, the
+    value and its unit) when the entry is there but unreadable: not YAML, not a mapping,
+    or a parameter that fails the rig's checks (NaN, negative, missing). Never raises for
+    the entry's content: the caller goes on without the model.
+    """
+    import yaml
+
+    from aeroelastic_twin.errors import ConfigFileError, ParameterError
+    from aeroelastic_twin.physics.parameters import parameters_from_dict
+
+    custom = bag_custom_data(path)
+    if RIG_KEY not in custom:
+        return None, ""
+    text, name = custom[RIG_KEY], custom.get(RIG_NAME_KEY, "")
+    where = f"bag {path}: custom_data {RIG_KEY}" + (f" ({name})" if name else "")
+    if not isinstance(text, str):
+        return None, f"{where} = {text!r}: expected the rig YAML as a string, got {type(text).__name__}"
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        return None, _one_line(f"{where}: not valid YAML: {exc}")
+    try:
+        return parameters_from_dict(data, source=where), ""
+    except (ConfigFileError, ParameterError, TypeError, ValueError) as exc:
+        return None, _one_line(f"{where}: {exc}" if where not in str(exc) else str(exc))
 
 
 # --------------------------------------------------------------------------- reading

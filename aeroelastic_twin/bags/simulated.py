@@ -4,7 +4,8 @@ The same rig simulator and sensor models as the simulator node; blocks of sample
 encoded in bulk and written interleaved by time. Time base (docs/bags.md): header stamps
 are ``start_time_ns`` + simulation time, log times equal the stamps, and every message
 carries the live rig's frame_id, so players and viewers that use log time (ros2 bag play,
-Foxglove) and tools that use stamps see the same session.
+Foxglove) and tools that use stamps see the same session. The rig parameters go into the
+bag's custom_data (bagio.RIG_KEY), so ``analyse`` finds the model without ``--config``.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ def simulate_to_bag(params, schedule, out: Path, *, turbulence: float = 0.0,
     """Simulate ``schedule`` and write the bag ``out``; returns a summary dict.
 
     ``start_time_ns``: the real time of the session's start (ns since 1970-01-01 UTC);
-    default now, rounded down to the second.
+    default now, rounded down to the second. The bag carries ``params`` (bagio.bag_rig).
     """
     import time
 
@@ -40,7 +41,7 @@ def simulate_to_bag(params, schedule, out: Path, *, turbulence: float = 0.0,
     block = int(round(BLOCK_S * sensors.encoder_rate_hz))
     t0 = int(start_time_ns) if start_time_ns is not None else time.time_ns() // 10**9 * 10**9
     wall = time.perf_counter()
-    with bagio.BagWriter(out, storage=storage, namespace=namespace) as bag:
+    with bagio.BagWriter(out, storage=storage, namespace=namespace, rig=params) as bag:
         starts = range(0, n_total, block)
         for k0 in progress(starts, "simulating", total=len(starts), enabled=show_progress):
             b = sim.advance(min(block, n_total - k0))

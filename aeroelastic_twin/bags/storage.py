@@ -5,7 +5,9 @@ with the stdlib), metadata.yaml, QoS profiles, and reading what a killed recorde
 - ``qos_profiles``: a topic's offered QoS in rosbag2's metadata form (format version 9).
 - ``McapStorage`` / ``Sqlite3Storage``: one storage file each, with ``add_topic``,
   ``write``, ``flush`` (the data written so far survives a SIGKILL) and ``close``.
-- ``metadata_yaml``: the rosbag2 ``metadata.yaml`` text of a finished bag.
+- ``metadata_yaml``: the rosbag2 ``metadata.yaml`` text of a finished bag (with its
+  ``custom_data``; the same text goes into the storage file: the MCAP ``rosbag2`` metadata
+  record's ``serialized_metadata``, the SQLite3 ``metadata`` table).
 - ``scan_mcap`` / ``scan_sqlite3``: every readable message of a storage file with no
   metadata.yaml, or an MCAP file cut short, as (log time ns, topic, type, CDR) records.
 
@@ -296,8 +298,9 @@ class Sqlite3Storage(_Storage):
         self._db.close()
 
 
-def metadata_yaml(storage: _Storage, storage_id: str) -> str:
-    """rosbag2 metadata.yaml (version 9) of a closed storage file."""
+def metadata_yaml(storage: _Storage, storage_id: str, custom_data: dict[str, str] | None = None) -> str:
+    """rosbag2 metadata.yaml (version 9) of a closed storage file; ``custom_data`` is
+    rosbag2's map of string to string for the writer's own facts (the rig, bagio)."""
     start = storage.start_ns or 0
     duration = max(0, (storage.end_ns or 0) - start)
     count = sum(t.count for t in storage.topics.values())
@@ -319,10 +322,36 @@ def metadata_yaml(storage: _Storage, storage_id: str) -> str:
         "compression_mode": "",
         "relative_file_paths": [storage.file.name],
         "files": [{"path": storage.file.name, **span(), "message_count": count}],
-        "custom_data": {},
+        "custom_data": dict(custom_data or {}),
         "ros_distro": "jazzy",
     }
     return yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
+
+
+def embedded_metadata(path: Path) -> str | None:
+    """The metadata.yaml text a closed storage file carries (MCAP: the ``rosbag2`` metadata
+    record's ``serialized_metadata``; SQLite3: the ``metadata`` table's last row), None if
+    it has none (a file cut short, or one written without it)."""
+    if path.suffix == ".db3":
+        try:
+            db = sqlite3.connect(path)
+            try:
+                row = db.execute("SELECT metadata FROM metadata ORDER BY id DESC LIMIT 1").fetchone()
+            finally:
+                db.close()
+        except sqlite3.DatabaseError:  # not a rosbag2 file, or one without the table
+            return None
+        return str(row[0]) if row else None
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as fh:
+            for rec in make_reader(fh).iter_metadata():
+                if rec.name == "rosbag2" and "serialized_metadata" in rec.metadata:
+                    return rec.metadata["serialized_metadata"]
+    except Exception:  # noqa: BLE001 - a file cut short has no summary to find the record by
+        return None
+    return None
 
 
 # ------------------------------------------------------------------------------ salvage

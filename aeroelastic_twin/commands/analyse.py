@@ -4,8 +4,13 @@ Splits the session into constant-speed segments; per segment, modal frequencies 
 damping (SSI-cov) or LCO amplitude, RMS, mean and frequency; the flutter speed predicted
 as speed rises; the LCO onset speed (up and down sweeps apart). Writes, into ``--out``
 (default ``<BAG>_analysis``): analysis.json, segments.csv, modes.png (damping and
-frequency vs speed) and bifurcation.png (measured, with the model's when ``--config`` is
-given); ``--rrd FILE`` also logs the session and results to a Rerun recording.
+frequency vs speed) and bifurcation.png (measured, with the model's when there is a rig
+model); ``--rrd FILE`` also logs the session and results to a Rerun recording.
+
+The rig model (model-based flutter margin, mode guidance, the model's curves) is the one
+the bag carries (written by ``simulate`` and the live ``session``: custom_data
+aeroelastic_twin.rig), else none; ``--config RIG.yaml`` overrides it. analysis.json says
+which was used (``rig_model``: source bag, config or none, name, and why there is none).
 """
 from __future__ import annotations
 
@@ -24,7 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", nargs="+", help="rosbag2 folder (ours, ros2 bag record, or import-mat); several "
                    "bags, a folder of bags or summaries: the campaign's bifurcation diagram")
-    p.add_argument("--config", help="rig YAML of the model to compare with (path or shipped name)")
+    p.add_argument("--config", help="rig YAML of the model to compare with (path or shipped name); "
+                   "default: the rig stored in the bag, if any")
     p.add_argument("--namespace", default="", help="namespace of the sensor topics")
     p.add_argument("--out", help="output folder (created; default <BAG>_analysis)")
     p.add_argument("--rrd", help="also write a Rerun .rrd recording here")
@@ -55,12 +61,8 @@ def run(args: argparse.Namespace) -> int:
     settings = AnalysisSettings(**{k: v for k, v in (("settle_s", args.settle),
                                                        ("min_segment_s", args.min_segment))
                                    if v is not None})
-    params = None
-    if args.config:
-        from aeroelastic_twin.physics.parameters import load_parameters
-
-        params = load_parameters(args.config)
     bag = Path(args.bag[0])
+    params, rig_model, rig_note = choose_rig(bag, args.config)
     out = Path(args.out) if args.out else bag.with_name(bag.name + "_analysis")
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"--out {out} is a file, not a folder")
@@ -71,18 +73,20 @@ def run(args: argparse.Namespace) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", bagio.BagWarning)
         session = bagio.read_session(bag, namespace=args.namespace)
-    for w in caught:
-        print(f"aeroelastic-twin analyse: warning: {w.message}", file=sys.stderr)
+    warned = [str(w.message) for w in caught] + ([rig_model["reason"]] if rig_model.get("unreadable") else [])
+    for w in warned:
+        print(f"aeroelastic-twin analyse: warning: {w}", file=sys.stderr)
     from aeroelastic_twin.session.quality import QualityRules
 
     result = analyse_session(session, settings, params=params,
-                             quality_rules=QualityRules.without(args.no_rule))
+                             quality_rules=QualityRules.without(args.no_rule), rig_note=rig_note)
     for note in result.notes:  # masked samples, offsets, short records: on stderr too
         if note.startswith("data quality: "):
             print(f"aeroelastic-twin analyse: warning: {note}", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     payload = result.to_dict()
-    payload["warnings"] = [str(w.message) for w in caught]
+    payload["warnings"] = warned
+    payload["rig_model"] = rig_model
     files = {"json": str(out / "analysis.json"), "csv": str(out / "segments.csv")}
     if not args.no_plots:
         from aeroelastic_twin.viz.plotting import plot_analysis
@@ -99,7 +103,39 @@ def run(args: argparse.Namespace) -> int:
         print_json(payload)
     else:
         print(summary_text(result, out))
+        print(f"rig model: {rig_note}")
     return 0
+
+
+def choose_rig(bag: Path, config: str | None) -> tuple[Any, dict[str, Any], str]:
+    """The rig model of an analysis: ``--config`` if given, else the one the bag carries.
+
+    Returns (RigParameters or None, the JSON ``rig_model`` record, a short note for the
+    model-based method's reason). A bag's unreadable rig is reported (``unreadable`` and
+    ``reason``), never raised: the analysis goes on without the model.
+    """
+    from aeroelastic_twin.bags.bagio import bag_rig
+
+    stored, why = bag_rig(bag)
+    if config:
+        from aeroelastic_twin.physics.parameters import load_parameters
+
+        params = load_parameters(config)
+        record = {"source": "config", "name": params.name, "config": str(config)}
+        note = f"from --config {config} ({params.name})"
+        if stored is not None:
+            record["overrides_bag"] = stored.name
+            note += ("; the bag carries the same rig" if stored == params
+                     else f", overriding the bag's ({stored.name})")
+        elif why:
+            record["bag_reason"] = why
+        return params, record, note
+    if stored is not None:
+        return stored, {"source": "bag", "name": stored.name}, f"from the bag ({stored.name})"
+    if why:
+        return None, {"source": "none", "name": "", "unreadable": True, "reason": why}, why
+    why = "none given (analyse --config RIG.yaml) and none stored in the bag"
+    return None, {"source": "none", "name": "", "reason": why}, why
 
 
 def summary_text(result: Any, out: Path) -> str:

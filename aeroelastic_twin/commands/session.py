@@ -144,7 +144,7 @@ def _write_node_params(out: Path, args, cfg_file: str, speeds: list[float],
         "rerun_logger": _write_params(params_dir / "rerun_logger.yaml", "rerun_logger", {
             "output": str((out / "session.rrd").resolve()), "rig_config": cfg_file}),
         "recorder": _write_params(params_dir / "recorder.yaml", "recorder", {
-            "output": str((out / "bag").resolve())}),
+            "output": str((out / "bag").resolve()), "rig_config": cfg_file}),
     }
 
 

@@ -309,7 +309,8 @@ def fuse_flutter_predictions(rows: Sequence[SpeedModes], rho: float, *, params: 
                              settings: FusionSettings | None = None,
                              stable_speeds_mps: Sequence[float] | None = None,
                              model_based: MethodResult | None = None,
-                             calm_speeds_mps: Sequence[float] | None = None) -> FusedPrediction:
+                             calm_speeds_mps: Sequence[float] | None = None,
+                             rig_note: str = "") -> FusedPrediction:
     """Checked, fused, constrained flutter speed from modes identified at several speeds.
 
     Parameters
@@ -326,6 +327,8 @@ def fuse_flutter_predictions(rows: Sequence[SpeedModes], rho: float, *, params: 
     calm_speeds_mps : speeds flown without a limit cycle (m/s, dwell_analysis.calm_speeds):
         a headline below the highest of them gets a warning (not the constraint: there the
         flutter mode's decay need not have been measured).
+    rig_note : where ``params`` came from (e.g. "from the bag (abdelkefi2013)") or, without
+        them, why there is no model; added to the model-based method's reason.
 
     Returns
     -------
@@ -371,8 +374,14 @@ def fuse_flutter_predictions(rows: Sequence[SpeedModes], rho: float, *, params: 
     elif params is not None and s.model_based:
         methods.append(model_based_method(rows, params, s))
     elif s.model_based:  # said, so that a user who left out the rig knows what is missing
-        methods.append(MethodResult("model-based", reason="no rig model given (analyse --config RIG.yaml)"))
+        methods.append(MethodResult("model-based", reason=f"no rig model: {rig_note}" if rig_note
+                                    else "no rig model given (analyse --config RIG.yaml)"))
     methods = [_constrain(m, U_s, s.max_band_rel) for m in methods]
+    if rig_note and params is not None:
+        from dataclasses import replace
+
+        methods = [replace(m, reason=f"{m.reason}; rig model {rig_note}") if m.method == "model-based"
+                   else m for m in methods]
     fused = _fuse(methods, U_s, notes, track_info, s.band_calibration, s.narrow_half_width)
     return _calm_checked(fused, calm_speeds_mps)
 

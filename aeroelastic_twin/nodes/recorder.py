@@ -18,6 +18,10 @@ open chunk; SQLite3: a commit), so a recorder killed with SIGKILL leaves a bag t
 (metadata.yaml written), after the messages DDS already delivered (``drain_progress``,
 ros_common.DRAIN_LIMIT_S). An existing folder is refused.
 
+Rig: ``rig_config`` (the session's rig YAML) goes into the bag's custom_data
+(bagio.RIG_KEY) when the bag is closed, so that ``analyse BAG`` runs the model-based margin
+without ``--config``. A bag of a killed recorder has no closing metadata, hence no rig.
+
 /diagnostics: status ``aeroelastic_twin: recorder`` every ``diagnostics_period_s``: messages
 recorded and the queue lag of the pitch stream (:class:`QueueLag`), WARN past ``lag_warn_s``.
 """
@@ -43,6 +47,7 @@ from aeroelastic_twin.nodes.ros_common import (
     run_node,
     subscription_qos,
 )
+from aeroelastic_twin.physics.parameters import load_parameters
 
 #: Topics recorded by default: the sensor interface, /clock, estimator outputs, diagnostics
 #: and the tunnel commands (interface.ALL_TOPICS).
@@ -57,6 +62,8 @@ SPECS: tuple[ParamSpec, ...] = (
               "empty: ./bag_<YYYYmmdd_HHMMSS>"),
     ParamSpec("storage", "mcap", "storage plugin of the bag (rosbag2 storage_identifier)",
               choices=("mcap", "sqlite3")),
+    ParamSpec("rig_config", "", "rig the session runs (a path or a file name in config/), stored "
+              "in the bag's custom_data so that analyse uses its model; empty: none stored"),
     ParamSpec("flush_period_s", 1.0, "push pending data to disk this often (bounds the loss "
               "of a SIGKILL)", "s", (0.05, 60.0)),
     ParamSpec("log_time", "header", "log time of stamped messages: their header stamp (one "
@@ -107,7 +114,9 @@ class RecorderNode(Node):
         if unknown:
             raise ParameterError(f"parameter topics = {unknown}: not known topics; each must be "
                                  f"one of {list(DEFAULT_TOPICS)}.")
-        self.bag = BagWriter(output, storage=str(v["storage"]))
+        # loaded (and checked) before the bag is created: a bad rig leaves no empty folder
+        rig = load_parameters(v["rig_config"]) if v["rig_config"] else None
+        self.bag = BagWriter(output, storage=str(v["storage"]), rig=rig)
         self.bag.open()
         self.counts: dict[str, int] = {}
         self._closed = False

@@ -228,7 +228,7 @@ def dwell_settings(settings: AnalysisSettings):
 
 def analyse_session(session: SessionData, settings: AnalysisSettings | None = None, *,
                     params: Any = None, show_progress: bool | None = None,
-                    quality_rules: Any = None) -> SessionAnalysis:
+                    quality_rules: Any = None, rig_note: str = "") -> SessionAnalysis:
     """Analyse a whole session (see the module docstring).
 
     Parameters
@@ -238,6 +238,7 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
     params : RigParameters of a model: its eigenvalues guide mode selection and its flutter
         speed, root locus and LCO branch are reported next to the measurement.
     quality_rules : session.quality.QualityRules masking invalid samples (defaults if None).
+    rig_note : where ``params`` came from, or why there are none (fusion's ``rig_note``).
     """
     from aeroelastic_twin.progress import progress
     from aeroelastic_twin.session.quality import lco_reconstruction_notes, session_quality, short_record_check
@@ -269,7 +270,7 @@ def analyse_session(session: SessionData, settings: AnalysisSettings | None = No
     if seg_settings is not settings:
         quality_notes = quality_notes + short_record_check(results, session.source, settings.min_segment_s)
     quality_notes = quality_notes + lco_reconstruction_notes(results, session, reports)
-    predictions, notes, fused = _predictions(results, settings, params)
+    predictions, notes, fused = _predictions(results, settings, params, rig_note)
     forecast = _forecast(results, fused)
     onset, bracket, lowest_down = _onset(results)
     model_info = model_summary(params, results) if params is not None else {}
@@ -309,8 +310,8 @@ def _forecast(results: list[SegmentResult], fused: Any) -> Any:
     return forecast_bifurcation(rows, fused.flutter_speed_mps, flutter_speed_std_mps=fused.std_mps)
 
 
-def _predictions(results: list[SegmentResult], settings: AnalysisSettings, params: Any = None
-                 ) -> tuple[list[dict[str, Any]], list[str], Any]:
+def _predictions(results: list[SegmentResult], settings: AnalysisSettings, params: Any = None,
+                 rig_note: str = "") -> tuple[list[dict[str, Any]], list[str], Any]:
     """Fused flutter predictions after each new up-sweep speed (subcritical segments only).
 
     Each is ``fusion.fuse_flutter_predictions`` of the modes identified so far, the code
@@ -333,7 +334,7 @@ def _predictions(results: list[SegmentResult], settings: AnalysisSettings, param
             continue
         calm = calm_speeds([d for d in dwells if d[0].end_s <= seg.end_s])
         fused = fuse_flutter_predictions(list(by_speed.values()), settings.rho, params=params, settings=fs,
-                                         calm_speeds_mps=calm)
+                                         calm_speeds_mps=calm, rig_note=rig_note)
         d = fused.to_dict()
         d["after_speed_mps"] = float(seg.speed_mps)
         d["n_speeds"] = len(by_speed)
