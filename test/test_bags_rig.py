@@ -14,6 +14,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -186,3 +187,27 @@ def test_a_campaign_lists_each_bags_rig_and_warns_when_they_differ(short_bags: d
                                  {"bag": "other", "source": "bag", "name": "bristol_model1"}]
     assert doc["rig_warnings"] == ["the bags carry different rigs: abdelkefi2013 in mcap; bristol_model1 in other"]
     assert "the bags carry different rigs" in capsys.readouterr().err
+
+
+def test_a_killed_recorders_mcap_bag_still_carries_its_rig(tmp_path: Path) -> None:
+    """The rig also goes into an MCAP metadata record when the bag opens: a recorder killed
+    before it closed the bag (no metadata.yaml, no summary, no footer) leaves it readable.
+    The closed file indexes both records (Foxglove's reader, no code shared with ours)."""
+    from mcap.reader import make_reader
+
+    from aeroelastic_twin.interface import PITCH
+
+    params = load_parameters("abdelkefi2013.yaml")
+    bag = bagio.BagWriter(tmp_path / "live", rig=params).open()
+    t = np.arange(200) * 1e-3
+    bag.write_series(PITCH, bagio.stamps_ns(t), bagio.jointstate_cdr(t, "pitch", np.zeros(200), np.zeros(200)))
+    bag.flush()
+    killed = tmp_path / "killed"
+    shutil.copytree(tmp_path / "live", killed)  # what a SIGKILL leaves: the file as flushed
+    assert not (killed / "metadata.yaml").exists()
+    assert bagio.bag_rig(killed) == (params, "")
+    bag.close()
+    with open(next((tmp_path / "live").glob("*.mcap")), "rb") as fh:
+        names = [m.name for m in make_reader(fh).iter_metadata()]
+    assert names == ["aeroelastic_twin", "rosbag2"]
+    assert bagio.bag_rig(tmp_path / "live") == (params, "")

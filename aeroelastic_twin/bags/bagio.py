@@ -33,6 +33,7 @@ from aeroelastic_twin.bags import cdr
 from aeroelastic_twin.bags.storage import (
     McapStorage,
     Sqlite3Storage,
+    early_metadata,
     embedded_metadata,
     metadata_yaml,
     qos_profiles,
@@ -69,6 +70,8 @@ BATCH = 200_000
 #: bag was made with: its full parameter set as YAML (physics.parameters layout) and its name.
 RIG_KEY = "aeroelastic_twin.rig"
 RIG_NAME_KEY = "aeroelastic_twin.rig_name"
+#: Name of the MCAP metadata record holding the same entries, written when the bag opens.
+EARLY_METADATA = "aeroelastic_twin"
 
 
 class BagWarning(UserWarning):
@@ -160,6 +163,9 @@ class BagWriter:
         except FileExistsError as exc:
             raise FileExistsError(f"bag folder {self.path} exists already; not writing over it") from exc
         self._store = McapStorage(self.path) if self.storage == "mcap" else Sqlite3Storage(self.path)
+        if self.custom_data and isinstance(self._store, McapStorage):
+            # at once, so that the bag of a killed recorder still carries its rig
+            self._store.write_metadata(EARLY_METADATA, self.custom_data)
         return self
 
     def __enter__(self) -> BagWriter:
@@ -403,6 +409,11 @@ def bag_custom_data(path: str | Path) -> dict[str, Any]:
         custom = info.get("custom_data") if isinstance(info, dict) else None
         if isinstance(custom, dict):
             return custom
+    if meta is None or not meta.is_file():  # a killed recorder's MCAP: the record written at open
+        for f in sorted(p.glob("*.mcap")) if p.is_dir() else ([p] if p.suffix == ".mcap" else []):
+            early = early_metadata(f, EARLY_METADATA)
+            if early:
+                return early
     return {}
 
 

@@ -137,7 +137,15 @@ class McapStorage(_Storage):
         self._pending: list[tuple[int, int, bytes]] = []  # (channel id, log time ns, data)
         self._pending_bytes = 0
         self._chunk_indexes: list[bytes] = []
+        self._meta_indexes: list[bytes] = []
         self._counts: dict[int, int] = {}
+
+    def write_metadata(self, name: str, entries: dict[str, str]) -> None:
+        """A metadata record now (indexed in the summary at close): what is written at
+        open survives a SIGKILL, which the closing rosbag2 record does not (early_metadata)."""
+        rec = _record(0x0C, _string(name) + _string_map(entries))
+        self._meta_indexes.append(_record(0x0D, struct.pack("<QQ", self._fh.tell(), len(rec)) + _string(name)))
+        self._fh.write(rec)
 
     def add_topic(self, name: str, msgtype: str, msgdef: str, digest: str,
                   qos: list[dict[str, Any]]) -> _Topic:
@@ -230,7 +238,8 @@ class McapStorage(_Storage):
                                           len(self.topics), 0, 1, len(self._chunk_indexes),
                                           self.start_ns or 0, self.end_ns or 0)
                         + struct.pack("<I", len(counts)) + counts)
-        fh.write(b"".join(self._defs) + stats + b"".join(self._chunk_indexes) + meta_index)
+        fh.write(b"".join(self._defs) + stats + b"".join(self._chunk_indexes)
+                 + b"".join(self._meta_indexes) + meta_index)
         fh.write(_record(0x02, struct.pack("<QQI", summary_start, 0, 0)) + MAGIC)
         fh.close()
 
@@ -352,6 +361,25 @@ def embedded_metadata(path: Path) -> str | None:
     except Exception:  # noqa: BLE001 - a file cut short has no summary to find the record by
         return None
     return None
+
+
+def early_metadata(path: Path, name: str) -> dict[str, str]:
+    """The entries of the metadata record ``name`` written at the start of an MCAP file
+    (McapStorage.write_metadata), read by scanning from its start: also in a file cut
+    short. {} when there is none before the first chunk or message."""
+    from mcap.records import Chunk, Message, Metadata
+    from mcap.stream_reader import StreamReader
+
+    try:
+        with open(path, "rb") as fh:
+            for rec in StreamReader(fh, record_size_limit=path.stat().st_size).records:
+                if isinstance(rec, Metadata) and rec.name == name:
+                    return dict(rec.metadata)
+                if isinstance(rec, (Chunk, Message)):
+                    break
+    except Exception:  # noqa: BLE001 - not an MCAP file, or damaged before the record
+        pass
+    return {}
 
 
 # ------------------------------------------------------------------------------ salvage
