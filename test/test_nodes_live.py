@@ -7,6 +7,7 @@ k * dt, Imu orientation_covariance[0] = -1) and issue 5's list of what must be s
 from __future__ import annotations
 
 import collections
+import json
 import os
 import shutil
 import signal
@@ -355,9 +356,18 @@ def test_rerun_logger_writes_expected_entities(ros_env, repo_root, tmp_path):
     env = _env(ros_env, repo_root)
     rrd = tmp_path / "s.rrd"
     log = _start("rerun_logger", env, tmp_path, f"output:={rrd}")
+    # the logger's own /diagnostics status, heard by a probe: OK while the samples come, WARN
+    # once the encoder has been silent for stale_after_s (2 s) after the simulator's end
+    probe = subprocess.Popen([sys.executable, "-c", DIAG_PROBE, "150"], env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
     sim = _start("simulator", env, tmp_path, "stop_after_s:=3.0", "wait_for_subscribers:=1", "wait_timeout_s:=120.0",
                  "schedule.times_s:=[0.0, 3.0]", "schedule.speeds_mps:=[8.0, 9.0]")
     assert _wait(sim, 150, tmp_path, "simulator") == 0
+    heard, _ = probe.communicate(timeout=160)
+    statuses = json.loads(heard.strip().splitlines()[-1])
+    oks = [st for st in statuses if st[0] == 0 and st[2] > 0]
+    assert oks and "logging to" in oks[0][1], statuses
+    assert statuses[-1][0] == 1 and statuses[-1][1].startswith("no encoder/pitch samples for "), statuses
     _wait_until_drained(log, tmp_path, "rerun_logger")  # every sample taken before SIGINT
     assert _stop(log, tmp_path, "rerun_logger") == 0
     rows: collections.Counter = collections.Counter()
@@ -370,6 +380,26 @@ def test_rerun_logger_writes_expected_entities(ros_env, repo_root, tmp_path):
     # eigenvalues logged as U ramps 8 -> 9 m/s in steps of 0.05 m/s: about 20 frames
     assert 15 <= rows["/model/eigenvalues"] <= 25
     assert rows["/sensors/pitch/phase_portrait"] >= 3
+
+
+DIAG_PROBE = """
+import json, sys, time, rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from aeroelastic_twin.nodes.ros_common import CONTROL_QOS
+rclpy.init()
+n = rclpy.create_node('diag_probe')
+seen = []
+def on(m):
+    for st in m.status:
+        if st.name == 'aeroelastic_twin: rerun logger':
+            rows = int(next((kv.value for kv in st.values if kv.key == 'encoder_samples'), '0'))
+            seen.append((st.level[0], st.message, rows))
+n.create_subscription(DiagnosticArray, '/diagnostics', on, CONTROL_QOS)
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end and not (any(s[2] > 0 for s in seen) and seen[-1][0] == 1):
+    rclpy.spin_once(n, timeout_sec=0.1)
+print(json.dumps(seen), flush=True)
+"""
 
 
 # -- two hosts: network namespaces joined by a veth pair ----------------------------------

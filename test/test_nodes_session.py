@@ -48,6 +48,11 @@ def test_short_session_writes_bag_rrd_report_and_summary(ros_env, ros_domain_id,
     assert s["faults"] == []
     assert s["diagnostics"]["aeroelastic_twin: flutter margin"]["worst"] in ("WARN", "ERROR")
     assert "aeroelastic_twin: simulator" in s["diagnostics"]
+    # the Rerun logger reports too: OK while the samples come (its WARN, if any, is the
+    # silence after the simulator's end)
+    logger = s["diagnostics"]["aeroelastic_twin: rerun logger"]
+    assert logger["counts"].get("OK", 0) >= 10
+    assert all("no encoder/pitch samples" in e["message"] for e in logger["episodes"])
     assert "- none: every node ended with code 0" in (out / "report.md").read_text()
     # large chunks (issue 17: 2,375 chunks before): one per scalar entity for a file
     # written in less than its 30 s flush latency, plus the one at close at most

@@ -11,14 +11,21 @@ sample) is logged every 0.5 s and the model's eigenvalues whenever the airspeed 
 ``eigen_speed_step_mps``. The estimate is read from ``estimator/estimate`` by
 ``interface.estimate_from_message``.
 Entities: rerun_io.SCALARS, EIGENVALUES, PHASE_PORTRAIT (docs/interfaces.md).
+
+/diagnostics: status ``aeroelastic_twin: rerun logger`` every ``diagnostics_period_s``:
+encoder samples received, rows and chunks logged (a file's rows come in 30 s batches), where
+to, malformed messages dropped, the wall age of the newest encoder sample; WARN when the
+encoder's samples stopped for ``stale_after_s`` after the first (the recording then has a
+gap the viewer shows as a flat line) or messages were dropped since the last status.
 """
 from __future__ import annotations
 
+import time
 from collections import deque
 from pathlib import Path
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
@@ -26,6 +33,7 @@ from sensor_msgs.msg import Imu, JointState
 from aeroelastic_twin import interface
 from aeroelastic_twin.interface import ACCEL, ESTIMATE, PITCH, PLUNGE, SPEED
 from aeroelastic_twin.nodes.ros_common import (
+    CONTROL_QOS,
     DATA_SUB_QOS,
     ParamSpec,
     declare,
@@ -54,7 +62,14 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("phase_decimation", 10, "phase portrait: every n-th encoder sample", "1", (1, 1000)),
     ParamSpec("eigen_speed_step_mps", 0.05, "log eigenvalues when U moved this much", "m/s",
               (0.0, 100.0)),
+    ParamSpec("diagnostics_period_s", 1.0, "publish the logger's status on /diagnostics this "
+              "often (wall time)", "s", (0.05, 60.0)),
+    ParamSpec("stale_after_s", 2.0, "the status turns WARN when no encoder sample came for this "
+              "long (wall time) after the first", "s", (0.1, 3600.0)),
 )
+
+#: Name of the logger's status on /diagnostics.
+DIAG_NAME = "aeroelastic_twin: rerun logger"
 
 #: Estimate fields -> entity
 _ESTIMATE_ENTITIES = {
@@ -104,7 +119,14 @@ class RerunLoggerNode(Node):
             # stream (a TRANSIENT_LOCAL subscription would not match a volatile one).
             self.create_subscription(msg_type, topic, self._guard(callback), DATA_SUB_QOS)
         self.create_timer(0.5, self._flush)
-        self.get_logger().info(f"logging to {out or v['connect_url'] or v['serve_address']}")
+        self._target = str(out or v["connect_url"] or f"{v['serve_address']}:{v['serve_port']}")
+        self._stale_after = float(v["stale_after_s"])
+        self._pitch_arrival: float | None = None  # monotonic wall time of the newest encoder sample
+        self.pitch_received = 0
+        self._rejected_seen = 0
+        self._pub_diag = self.create_publisher(DiagnosticArray, interface.DIAGNOSTICS, CONTROL_QOS)
+        self.create_timer(float(v["diagnostics_period_s"]), self._publish_diagnostics)
+        self.get_logger().info(f"logging to {self._target}")
 
     def _guard(self, callback):
         """A malformed message from any peer is counted and dropped, never fatal."""
@@ -122,6 +144,8 @@ class RerunLoggerNode(Node):
         if self._phase_n % self._dec == 0:
             self._phase.append((m.position[0], m.velocity[0]))
         self._last_t = t
+        self._pitch_arrival = time.monotonic()
+        self.pitch_received += 1
 
     def _on_plunge(self, m: JointState) -> None:
         self.batch.add("sensors/plunge/h", stamp_ns(m.header.stamp) * 1e-9, m.position[0])
@@ -146,6 +170,34 @@ class RerunLoggerNode(Node):
             x = float(getattr(e, name))
             if np.isfinite(x):
                 self.batch.add(entity, e.stamp_s, x)
+
+    def status(self) -> tuple[int, str, dict[str, str]]:
+        """(DiagnosticStatus level, message, values) of the logger now."""
+        age = time.monotonic() - self._pitch_arrival if self._pitch_arrival is not None else float("nan")
+        rows = sum(self.batch.rows.values())
+        values = {"output": self._target, "encoder_samples": str(self.pitch_received), "rows_logged": str(rows),
+                  "scalar_chunks": str(self.batch.chunks), "malformed_dropped": str(self.rejected),
+                  "encoder_age_s": f"{age:.3g}"}
+        notes = []
+        if age > self._stale_after:
+            notes.append(f"no encoder/pitch samples for {age:.1f} s (the recording has a gap)")
+        if self.rejected > self._rejected_seen:
+            notes.append(f"{self.rejected - self._rejected_seen} malformed messages dropped")
+        self._rejected_seen = self.rejected
+        level = DiagnosticStatus.WARN if notes else DiagnosticStatus.OK
+        return level, "; ".join(notes) or (f"logging to {self._target}: {self.pitch_received} encoder samples "
+                                           f"received, {rows} rows logged"), values
+
+    def _publish_diagnostics(self) -> None:
+        if self._closed:
+            return
+        level, message, values = self.status()
+        st = DiagnosticStatus(level=level, name=DIAG_NAME, hardware_id=interface.HARDWARE_ID, message=message,
+                              values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        msg = DiagnosticArray(status=[st])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = interface.FRAME_ID
+        self._pub_diag.publish(msg)
 
     def _flush(self, force: bool = False) -> None:
         if self._closed:
