@@ -148,7 +148,7 @@ def run_session(spec: dict) -> dict:
 def table(rows: list[dict]) -> str:
     lines = [f"{'rig':16s} {'n':>3s} {'median|e|':>9s} {'worst|e|':>8s} {'coverage':>8s} "
              f"{'nulls':>5s} {'viol.':>5s} {'false onset':>11s} {'forecast hits':>13s} "
-             f"{'narrow band: n, worst|e|':>24s}  methods used"]
+             f"{'narrow band: n, worst|e|':>24s} {'calm warned':>11s}  methods used"]
     for rig in sorted({r["rig"] for r in rows}) + ["all"]:
         sel = [r for r in rows if rig in ("all", r["rig"])]
         err = np.array([abs(r["error"]) for r in sel if math.isfinite(r["error"])])
@@ -168,7 +168,7 @@ def table(rows: list[dict]) -> str:
         lines.append(f"{rig:16s} {len(sel):3d} {med:>9s} {worst:>8s} {cov:>8s} "
                      f"{sum(not math.isfinite(r['error']) for r in sel):5d} "
                      f"{sum(r['violation'] for r in sel):5d} {sum(r['false_onset'] for r in sel):11d} "
-                     f"{hits:>13s} {sure_txt:>24s}  "
+                     f"{hits:>13s} {sure_txt:>24s} {sum(r.get('calm_warned', False) for r in sel):11d}  "
                      + ", ".join(f"{k} {v}" for k, v in sorted(used.items())))
     return "\n".join(lines)
 
