@@ -29,6 +29,14 @@ def test_short_session_writes_bag_rrd_report_and_summary(ros_env, ros_domain_id,
     # every sample of 45 s of tunnel time (two 22 s dwells and a 1 s ramp) was recorded
     assert s["samples"] == {"pitch": 45000, "plunge": 22500, "accel": 22500, "airspeed": 900}
     assert s["estimates"] >= 40
+    # one time base: the /diagnostics that came before the first sample were logged at the
+    # node's wall clock, 57 years after the samples (stamps start at 0): the bag's duration
+    # was 1.8e18 ns; now they are held and written at the first sample's stamp
+    import yaml
+
+    info = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["starting_time"]["nanoseconds_since_epoch"] == 0
+    assert 44.9e9 <= info["duration"]["nanoseconds"] <= 45.1e9
     # above U_f the rig oscillates towards its LCO: at 1.055 U_f its amplitude lies between
     # docs/model.md's checked 0.0189 rad (1.02 U_f) and 0.0594 rad (1.25 U_f); after 22 s it may
     # still be growing, so only the upper bound is firm

@@ -9,7 +9,8 @@ Time base (``log_time``): by default the log time of a message stamped with a sa
 is the sample time, whichever clock the session runs on. Other messages (the Float64
 commands; /diagnostics, stamped by each publisher's own clock) get the node clock's time if
 ``use_sim_time`` is true (it follows /clock), else the newest sample stamp recorded before
-them: one time base in every case. ``log_time:=receive``
+them (held until the first sample comes, then written at its stamp): one time base in
+every case. ``log_time:=receive``
 stamps every message with its receive time on the node clock, as ``ros2 bag record`` does.
 
 Crash safety: every ``flush_period_s`` the pending data is pushed to the file (MCAP: the
@@ -76,6 +77,8 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("lag_warn_s", 0.5, "the status turns WARN when pitch samples reach the recorder "
               "this much later than the earliest-delivered one did", "s", (0.001, 60.0)),
 )
+#: Unstamped messages held at most before the first sample (then written on the node clock).
+EARLY_LIMIT = 10_000
 #: Name of the recorder's status on /diagnostics.
 DIAG_NAME = "aeroelastic_twin: recorder"
 
@@ -122,6 +125,8 @@ class RecorderNode(Node):
         self._closed = False
         self._header_time = v["log_time"] == "header"
         self._newest = [-1]  # newest header stamp written (ns), shared by the callbacks
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._early: list[tuple[str, bytes]] = []  # unstamped messages before the first sample
         self.lag = QueueLag()
         self._lag_warn_s = float(v["lag_warn_s"])
         self._pub_diag = self.create_publisher(DiagnosticArray, interface.DIAGNOSTICS, CONTROL_QOS)
@@ -154,25 +159,42 @@ class RecorderNode(Node):
                 write(full, now().nanoseconds, data)
                 counts[full] += 1
         elif rel not in SAMPLE_STAMPED:
+            early = self._early
+
             def on_message(data: bytes) -> None:
-                write(full, self._unstamped_time(), data)
                 counts[full] += 1
+                if self._newest[0] < 0 and not self._sim_time and len(early) < EARLY_LIMIT:
+                    early.append((full, bytes(data)))  # no sample time yet: held (_release_early)
+                    return
+                write(full, self._unstamped_time(), data)
         else:
             newest = self._newest
 
             def on_message(data: bytes) -> None:
                 t = header_stamp_ns(data)
+                if self._early:
+                    self._release_early(t)
                 write(full, t, data)
                 counts[full] += 1
                 if t > newest[0]:
                     newest[0] = t
         return on_message
 
+    def _release_early(self, t_ns: int) -> None:
+        """Write the unstamped messages held before the first sample at ``t_ns`` (its stamp),
+        in arrival order: the node clock's wall time there put 10 /diagnostics of a live
+        session 57 years after its samples (sample time starts at 0), and the bag's
+        duration with them."""
+        held, self._early[:] = list(self._early), []
+        for full, data in held:
+            self.bag.write_raw(full, t_ns, data)
+
     def _unstamped_time(self) -> int:
         """Log time (ns) of a message without a header in 'header' mode: the node clock with
         use_sim_time (it follows /clock), else the newest stamp recorded so far, so that
-        the bag keeps one time base (the node clock before any stamped message)."""
-        if self.get_parameter("use_sim_time").value or self._newest[0] < 0:
+        the bag keeps one time base (messages before any stamped one are held until it
+        comes, up to EARLY_LIMIT; the node clock only when none ever came)."""
+        if self._sim_time or self._newest[0] < 0:
             return self.get_clock().now().nanoseconds
         return self._newest[0]
 
@@ -206,6 +228,10 @@ class RecorderNode(Node):
         if self._closed:
             return
         self._closed = True
+        if self._early:  # no sample ever came: wall time (the node clock: not sim time) is all there is
+            now = time.time_ns()
+            for full, data in self._early:
+                self.bag.write_raw(full, now, data)
         self.bag.close()
         total = sum(self.counts.values())
         detail = ", ".join(f"{t}: {n}" for t, n in self.counts.items() if n)

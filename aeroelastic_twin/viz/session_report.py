@@ -4,6 +4,7 @@ overview plot, report.md and the printed summary.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -55,13 +56,14 @@ def _recorded_estimates(bag: Path) -> list:
 
 #: Episodes kept per status in the report: the first ones say what went wrong first.
 MAX_EPISODES = 8
+_NUMBER = re.compile(r"[-+]?\d+(\.\d*)?([eE][-+]?\d+)?")
 
 
 def diagnostics_digest(bag: Path) -> dict:
     """What the nodes said on /diagnostics, as the recorder wrote it: per status name, the
     messages counted by level, the worst of OK/WARN/ERROR, and the WARN/ERROR/STALE episodes (one
-    starts when the level rises to WARN or above, or the message's first clause changes
-    there; the first MAX_EPISODES kept), with their log time (s) from the bag's first
+    starts at WARN or above when the level changes or the message says something not said
+    since it came, numbers aside; the first MAX_EPISODES kept), with their log time (s) from the bag's first
     message. The ERROR of a limit cycle above flutter is an episode too: the report says
     what the operator saw."""
     from aeroelastic_twin.bags.bagio import iter_raw, typestore
@@ -82,11 +84,14 @@ def diagnostics_digest(bag: Path) -> dict:
             d["counts"][name] = d["counts"].get(name, 0) + 1
             if code <= 2:  # OK < WARN < ERROR; STALE (no fresh input: also at the end) apart
                 d["worst_code"] = max(d["worst_code"], code)
-            clause = st.message.split(";")[0]
-            if code > 0 and last.get(st.name) != (code, clause) and len(d["episodes"]) < MAX_EPISODES:
+            # its clauses, numbers aside: "margin 0.24 < 0.3" is "margin 0.16 < 0.3"
+            clauses = {_NUMBER.sub("#", c.strip()) for c in st.message.split(";")}
+            was_code, was = last.get(st.name, (0, set()))
+            new = code != was_code or not clauses <= was  # a level change, or something new said
+            if code > 0 and new and len(d["episodes"]) < MAX_EPISODES:
                 d["episodes"].append({"t_s": round((t_ns - t0) * 1e-9, 2), "level": name,
                                       "message": st.message[:300]})
-            last[st.name] = (code, clause)
+            last[st.name] = (code, clauses | was if code == was_code else clauses)  # said since the level came
     for d in out.values():
         d["worst"] = LEVEL_NAMES.get(d.pop("worst_code"), "?")
     return out
@@ -240,8 +245,8 @@ def text_summary(s: dict) -> str:
                          f"(confidence {fc.get('confidence', 0.0):.2f})")
     for f in g("faults") or []:
         lines.append(f"  FAULT: {f}")
-    for name, d in (g("diagnostics") or {}).items():
-        first = d["episodes"][0] if d["episodes"] else None
+    for name, d in (g("diagnostics") or {}).items():  # the first episode at the worst level
+        first = next((e for e in d["episodes"] if e["level"] == d["worst"]), None)
         lines.append(f"  /diagnostics {name}: worst {d['worst']}"
                      + (f", first at {first['t_s']:g} s: {first['message'][:120]}" if first else ""))
     if g("error"):
