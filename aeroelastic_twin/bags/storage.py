@@ -228,7 +228,9 @@ class McapStorage(_Storage):
     def close(self, metadata: str) -> None:
         self._write_chunk()
         fh = self._fh
-        meta = _record(0x0C, _string("rosbag2") + _string_map({"serialized_metadata": metadata}))
+        # as rosbag2's own MCAP plugin writes it (it also looks up ROS_DISTRO there)
+        meta = _record(0x0C, _string("rosbag2") + _string_map({"serialized_metadata": metadata,
+                                                               "ROS_DISTRO": "jazzy"}))
         meta_index = _record(0x0D, struct.pack("<QQ", fh.tell(), len(meta)) + _string("rosbag2"))
         fh.write(meta)
         fh.write(_record(0x0F, struct.pack("<I", 0)))  # data end (no data-section CRC)
