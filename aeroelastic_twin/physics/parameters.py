@@ -238,8 +238,10 @@ def load_parameters(path: str | Path) -> RigParameters:
             from aeroelastic_twin.resources import config_path
 
             p = config_path(str(path))
-        except (ImportError, FileNotFoundError) as exc:
+        except ImportError as exc:
             raise ConfigFileError(f"config file {str(path)!r} not found: {exc}") from exc
+        except FileNotFoundError as exc:  # its message names the file and every place looked
+            raise ConfigFileError(str(exc)) from exc
     try:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:  # a folder, no permission, binary bytes
