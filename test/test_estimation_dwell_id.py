@@ -195,6 +195,31 @@ def test_stationary_response_with_spikes_and_stuck_bursts_has_no_event(model):
         y[k, 0] += 20 * y[:, 0].std()
     period = int(RATE / 2.57)
     assert detect_decay_events(y, RATE, period, SETTINGS, n_cap=int(19 * RATE)) == []
+    # nor with the ring test: a jump of the stationary response leaves most of it after a ring fit
+    lam = _poles(model)[0]
+    assert detect_decay_events(y, RATE, period, SETTINGS, n_cap=int(19 * RATE), ring_pole=lam) == []
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_a_pluck_over_the_previous_ring_is_found_as_in_a_sweep_window(model, seed, monkeypatch):
+    """A sweep window plucked every 20 s (test_estimation_sweep.py): at 0.95 U_f (pole
+    -0.066 + 17.23i 1/s) the 20 s from 20 s of a record with 3 mm releases at 0.7 and 20.7 s.
+    The window opens on the first ring's tail and the second rings through it, so its last
+    third (the first-pass background) is mostly that ring: the old detector found no event
+    on seeds 0-7. Against the residual of its fitted ring (dwell_id._ring_score) the pluck
+    is one event, at its release, and identify_dwell fits it. (Its fit's stds there come
+    from re-fits against that ringing last third: 0.055 1/s or none, for errors of
+    0.003-0.010 1/s; the sweep windows' stds are calibrated apart: test_estimation_sweep.py.)"""
+    speed = 0.95 * flutter_speed(model).flutter_speed_mps
+    monkeypatch.setattr(sys.modules[__name__], "U", speed)
+    lam = _poles(model)[0]
+    y = _record(model, [(0.7, _release(model, 3e-3)), (20.7, _release(model, 3e-3))], 40.0, seed)[int(20 * RATE):]
+    period = int(RATE * 2 * np.pi / lam.imag)
+    events = detect_decay_events(y, RATE, period, DwellIdSettings(), int(19 * RATE), ring_pole=lam)
+    assert len(events) == 1 and abs(events[0].start / RATE - 0.7) < period / RATE
+    s = DwellIdSettings(decay_ring_test=True)  # as dwell_analysis sets it for sweep windows
+    assert "free decay fitted over 0.7" in identify_dwell(_ssi_input(y, s), y, s, _reference(model))[1]
+    assert "free decay" not in _identify(model, y)[1]  # constant dwells: the ring test is off
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])

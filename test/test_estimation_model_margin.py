@@ -49,6 +49,13 @@ def test_bad_reweighting_settings_are_a_one_line_error_naming_the_field(kw, fiel
     assert "\n" not in str(err.value)
 
 
+def test_a_negative_absolute_std_is_a_one_line_error_with_its_value_and_unit():
+    obs = [(8.0, np.array([-0.1 + 15.7j]), np.array([0.01]), np.array([0.01]), [8.0], [0.0], [-0.02])]
+    with pytest.raises(ParameterError, match=r"absolute decay-rate stds \[-0.02\] 1/s") as err:
+        model_margin(load_parameters("abdelkefi2013.yaml"), obs)
+    assert "\n" not in str(err.value)
+
+
 def _bristol_poles(M, U: float) -> np.ndarray:
     return oscillatory_eigenvalues(np.linalg.eigvals(M.state_matrix(U)))[0]
 
@@ -94,3 +101,24 @@ def test_the_speed_spread_of_a_reading_enters_its_std():
             chi2[stated].append(m.chi2_per_dof)
     assert 0.5 < np.mean(chi2[True]) < 1.5
     assert min(chi2[False]) > 5
+
+
+def test_an_absolute_decay_rate_std_is_not_rescaled_by_the_reweighting():
+    """Readings of abdelkefi2013's poles (springs off, prior c_a 20 % high) with absolute
+    errors drawn with stds 0.03 and 0.5 1/s (the flutter mode's are about absolute on sweep
+    windows, docs/estimation.md "Slow sweeps"), floors off, those stds stated as their
+    absolute part (the 7th entry): after 2 reweighting passes chi^2/dof is near its
+    expectation for honest stds, 1 (1.03, as with no pass). Stated without it (the old
+    observations) the passes rescale them by |Re lambda_m| / |Re lambda|: 6.4."""
+    truth = load_parameters("abdelkefi2013.yaml").replace(effects={})
+    prior = truth.replace(c_a=truth.c_a * 1.2)
+    M = AeroelasticModel(truth)
+    rng = np.random.default_rng(3)
+    obs = []
+    for U in np.linspace(0.55, 0.9, 8) * flutter_speed(M).flutter_speed_mps:
+        lam = oscillatory_eigenvalues(np.linalg.eigvals(M.state_matrix(U)))[0]
+        sd = np.array([0.03, 0.5])
+        obs.append((U, lam + sd * rng.standard_normal(2), sd, 0.002 * np.abs(lam.imag), np.full(2, U), np.zeros(2), sd))
+    kw = {"decay_floor_per_s": 0.0, "decay_floor_rel": 0.0, "reweight_passes": 2}
+    assert 0.5 < model_margin(prior, obs, **kw).chi2_per_dof < 1.5
+    assert model_margin(prior, [o[:6] for o in obs], **kw).chi2_per_dof > 3

@@ -6,7 +6,9 @@ plunge plucks every 20 s, Dryden turbulence 0.03 m/s, seed 1. Reference: the con
 linear flutter speed (physics.flutter, 10.90 m/s; docs/model.md). Before the sweep windows
 (estimation.dwell_analysis) the ramp held no run of min_segment_s and the answer was null
 ("identified modes at 1 speed"). Seeds 1-9 of this schedule: -3.1 .. +4.3 %, the truth
-inside the band in 9 of 9 (docs/estimation.md "Slow sweeps"); seed 1 is the +4.3 %.
+inside the band in 9 of 9 (docs/estimation.md "Slow sweeps"); seed 1 is the +4.3 %. With the
+ring test of the free decays and the sweep windows' std allowance (issue 12, session 9):
+-2.2 .. +4.3 %, 9 of 9.
 """
 from __future__ import annotations
 
@@ -50,6 +52,34 @@ def test_a_slow_sweep_predicts_flutter_with_the_truth_in_the_band(sweep_analysis
     assert fp["flutter_speed_low_mps"] <= truth <= fp["flutter_speed_high_mps"]
     assert fp["flutter_speed_low_mps"] > fp["highest_stable_speed_mps"]  # above every speed flown stable
     assert not math.isfinite(result.lco_onset_speed_mps)  # the sweep ends at 0.95 U_f: no LCO
+
+
+def test_the_sweep_windows_find_their_plucks_and_their_stds_cover_the_rigs_poles(sweep_analysis):
+    """Each sweep window's flutter mode against the rig's (physics.flutter eigenvalues of the
+    config, the simulated rig, at the pole's own speed: DwellModes.pole_speeds_mps), z =
+    (identified - true) Re lambda / std. The old detector found the window's pluck in 2 of
+    the 10 windows (its first-pass background, the last third, is the pluck's own ring:
+    dwell_id.DwellIdSettings.decay_ring_test), now 9; the old stds gave rms z 1.70 and
+    max |z| 3.03 (seed 1 is the hardest of 1-9: over their 90 windows 1.32, now 1.04), with
+    the sweep allowance (sweep_decay_std_per_s, calibrated on sweep seeds 11-19) 1.39 and
+    2.17, and the stds are absolute (the model update's reweighting leaves them as they are)."""
+    from aeroelastic_twin.physics.flutter import eigenvalues
+
+    result, params = sweep_analysis
+    model = AeroelasticModel(params)
+    z, found = [], 0
+    for r in result.segments:
+        if not r.segment.sweep or r.modes is None:
+            continue
+        found += "free decay" in r.note
+        m = r.modes
+        j = int(np.argmax(m.eigenvalues.real))
+        lam = np.asarray(eigenvalues(model, float(m.pole_speeds_mps[j])))
+        true = lam[np.argmin(np.abs(lam - m.eigenvalues[j]))]
+        z.append((m.eigenvalues[j].real - true.real) / m.decay_rate_std[j])
+        assert m.decay_rate_std_abs[j] == m.decay_rate_std[j]
+    assert len(z) == 10 and found >= 8
+    assert np.sqrt(np.mean(np.square(z))) < 1.5 and np.max(np.abs(z)) < 2.5
 
 
 # -- each reading at its own speed (issue 12, session 8) ------------------------------------

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -468,8 +468,6 @@ def _bridged(tr: np.ndarray, xr: np.ndarray, rail: np.ndarray, s: DwellAnalysisS
     that fit for ``characterize`` (state, frequency, cycle spread), and the fit is the
     amplitude; samples missing at the ends of ``window`` (s) count as lost. ``fit`` is None
     without holes. Raises DataError as characterize does."""
-    from dataclasses import replace
-
     from aeroelastic_twin.estimation.lco_prediction import BLOCK_CYCLES, HOLE_SPACINGS, clipped_amplitude
     from aeroelastic_twin.nonlinear.lco import characterize
 
@@ -646,7 +644,7 @@ def analyse_dwell(rec: DwellRecord, span: DwellSpan, settings: DwellAnalysisSett
     span : the dwell (SpeedSegmenter). settings : DwellAnalysisSettings.
     reference : the model's two poles at the dwell's speed (1/s, ``model_reference``).
     """
-    from aeroelastic_twin.estimation.dwell_id import at_speeds, identify_ssi, with_free_decay
+    from aeroelastic_twin.estimation.dwell_id import at_speeds, identify_ssi, with_free_decay, with_sweep_allowance
 
     s = settings
     t0, t1 = _settled(span, s.settle_s)  # kept whole: holes are bridged by _lco_characters
@@ -679,10 +677,14 @@ def analyse_dwell(rec: DwellRecord, span: DwellSpan, settings: DwellAnalysisSett
             # each free decay's speed: the airspeed at the bin centres of the rows it is fitted on
             speed = span.speed_at(span.start_s + (np.arange(y_decay.shape[0]) + 0.5) / s.decay_rate_hz)
             try:
-                modes, why = with_free_decay(y_decay, dset, modes, reference, speed=speed)
+                # a sweep window's background is the previous pluck's ring: the ring test
+                dwin = replace(dset, decay_ring_test=True) if span.sweep else dset
+                modes, why = with_free_decay(y_decay, dwin, modes, reference, speed=speed)
             except DataError as exc:  # the free decays add to the SSI modes; their failure keeps them
                 why = f"free decays not used: {exc}"
             note = "; ".join(x for x in (note, why) if x)
+    if modes is not None and span.sweep:
+        modes = with_sweep_allowance(modes, dset.sweep_decay_std_per_s)
     return DwellAnalysis((t0, t1), id_window, lco, is_lco, modes, note)
 
 

@@ -18,6 +18,9 @@ estimator share (pure numpy/scipy).
    floors) on the tuning seeds (docs/estimation.md, "Free-decay stds: calibrated"). With
    ``decay_tail_ratio`` < 1 a fit starts once the envelope has fallen below that fraction
    of the peak (off by default: see docs/estimation.md, "The low bias on bristol_model1").
+   In a sweep window (``decay_ring_test``) a rise that fails the threshold is still an event
+   when it passes it against the residual of its own fitted ring (``_ring_score``), and the
+   window's decay-rate stds get a calibrated absolute allowance (``with_sweep_allowance``).
 3. given the airspeed per sample (``with_free_decay(..., speed=)``) and SSI modes read at
    their window's speed (``at_speeds``), each pole carries the speed it was read at
    (``DwellModes``): a decay's the mean over the samples it was fitted on, a combined
@@ -36,6 +39,7 @@ from aeroelastic_twin.estimation.modal_id import (
     ModalIdSettings,
     background_scatter,
     combine_estimates_weighted,
+    decay_fit_response,
     half_difference,
     identify_free_decay,
     identify_free_decay_checked,
@@ -105,6 +109,18 @@ class DwellIdSettings:
         against 0.7) but True stays the default: with False independent report seed 111
         became null (the flutter mode's damping std check), the median 2.52 -> 2.88 %
         (docs/estimation.md "Free-decay stds near flutter").
+    decay_ring_test : a jump of the envelope (the rise test passed) below the threshold is
+        still an event when it passes the threshold against the residual of its own
+        fitted ring (``detect_decay_events``' ring_pole, ``_ring_score``). On for sweep
+        windows only (dwell_analysis.analyse_dwell): there the previous pluck rings through
+        the window's last third, and decays were found in 24 of 90 windows of sweep
+        seeds 1-9 (82 with it). On the constant dwells of campaign tuning seeds 0-39 it
+        found decays in 149 of 209 rows instead of 103, and both medians were worse
+        (abdelkefi2013 1.71 -> 1.82 %, bristol_model1 2.12 -> 2.37 %): off there.
+    sweep_decay_std_per_s : added in quadrature to a sweep window's decay-rate stds, which
+        are then absolute (1/s; ``with_sweep_allowance``, applied by
+        dwell_analysis.analyse_dwell; 0: off): 0.015, calibrated on tuning sweep seeds 11-19
+        (docs/estimation.md "Slow sweeps").
     """
 
     rate_hz: float = 100.0
@@ -128,6 +144,8 @@ class DwellIdSettings:
     decay_half_fallback: bool = True
     decay_fallback_std_factor: float = 1.4
     decay_heavy_min_rel_std: tuple[float, float] = (0.25, 0.08)
+    decay_ring_test: bool = False
+    sweep_decay_std_per_s: float = 0.015
 
 
 def dwell_input(t_h: np.ndarray, h: np.ndarray, t_a: np.ndarray, alpha: np.ndarray,
@@ -274,14 +292,37 @@ class DwellModes(ModalEstimate):
         the readings (m/s). On a sweep window a pluck's decay is read below the window's
         mean speed when the pluck comes early.
     pole_speed_std_mps : (n_modes,) spread (std) of the airspeed over those samples (m/s).
+    decay_rate_std_abs : (n_modes,) the part of decay_rate_std (in quadrature) that does
+        not scale with the decay rate (1/s; empty: none), e.g. a sweep window's
+        calibrated allowance (``with_sweep_allowance``); the model update keeps it as it is
+        when it re-evaluates the relative part at the model's poles.
     """
 
     pole_speeds_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))
     pole_speed_std_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    decay_rate_std_abs: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def to_dict(self) -> dict:
         return {**super().to_dict(), "pole_speeds_mps": self.pole_speeds_mps.tolist(),
-                "pole_speed_std_mps": self.pole_speed_std_mps.tolist()}
+                "pole_speed_std_mps": self.pole_speed_std_mps.tolist(),
+                "decay_rate_std_abs": self.decay_rate_std_abs.tolist()}
+
+
+def with_sweep_allowance(modes: DwellModes, std_per_s: float) -> DwellModes:
+    """A sweep window's modes with ``std_per_s`` (1/s) added in quadrature to every decay-rate
+    std (and the damping std with it), the whole std marked absolute (``decay_rate_std_abs``).
+
+    Why (docs/estimation.md "Slow sweeps"): a sweep window holds one pluck's ring over the
+    previous one's and no stretch of stationary response to measure the background on.
+    On tuning sweep seeds 11-19 the flutter mode's decay-rate errors were absolute (rms
+    0.023-0.032 1/s in every third of the decay rates, corr(|error|, |Re lambda|) -0.01)
+    and 1.22 of its stds (rms z; 9 % beyond 2); 0.015 1/s is the smallest allowance (steps
+    of 0.005) with rms z <= 1 and at most 5 % beyond 2 (0.92, 3 %)."""
+    if std_per_s <= 0:
+        return modes
+    dstd = np.hypot(modes.decay_rate_std, std_per_s)
+    return replace(modes, decay_rate_std=dstd, damping_std=dstd / np.abs(modes.eigenvalues),
+                   decay_rate_std_abs=dstd)
 
 
 def at_speeds(modes: ModalEstimate, speeds_mps: np.ndarray, std_mps: np.ndarray) -> DwellModes:
@@ -363,40 +404,81 @@ def _scores(y: np.ndarray, period: int, outside: np.ndarray | None) -> np.ndarra
     return np.array(out)
 
 
-def _rises(score: np.ndarray, threshold: float, rise: float) -> list[int]:
+def _rises(score: np.ndarray, threshold: float, rise: float, ringing=None) -> list[int]:
     """Blocks where the envelope jumps: above ``threshold`` and ``rise`` times the higher
     of the two blocks before (the background's median before the record), at least
     three blocks after the previous rise (a hit mid-block raises the next block too).
-    The higher, not the lower: two modes beating in one decay dip and rise again."""
+    The higher, not the lower: two modes beating in one decay dip and rise again.
+    ``ringing(b)``, if given, may admit a jump below ``threshold`` (``_ring_score``)."""
     found: list[int] = []
     for b in range(score.size):
         if found and b < found[-1] + 3:
             continue
         before = score[max(b - 2, 0):b]
         floor = float(before.max()) if before.size else _RAYLEIGH_MEDIAN
-        if score[b] > threshold and score[b] >= rise * floor:
+        if score[b] >= rise * floor and (score[b] > threshold or (ringing is not None and ringing(b))):
             found.append(b)
     return found
 
 
+def _ring_score(y: np.ndarray, b: int, rate_hz: float, period: int, pole: complex, n_cap: int) -> float:
+    """Envelope of blocks b, b+1 of ``y`` ([h, alpha] at rate_hz) over the std of what is
+    left once a ring from ``pole`` (1/s, the least-damped identified mode; refitted) is
+    fitted from block b+1 on, over at most ``n_cap`` samples (-; the largest over the
+    channels; 0 when the fit fails or the span is under 8 periods).
+
+    On a slow sweep plucked every window the flutter mode rings through the whole window,
+    so the window's last third (the first-pass background) is mostly the ring itself: on
+    sweep seed 1 (test_estimation_sweep.py) 8 of its 10 plucks peaked at 2.3-5.2 against it,
+    below the threshold 5.7, though each rose 2-4x within a period; against the residual of
+    the fitted ring they score 7-19. A stationary response that happens to jump is no decay: the fit
+    leaves most of it, and its score stays near what the background gives it."""
+    k0 = (b + 1) * period
+    part = y[k0:k0 + n_cap] - np.median(y, axis=0)
+    if part.shape[0] < 8 * period or not (pole.real < 0 < pole.imag):
+        return 0.0
+    try:
+        fit = identify_free_decay(part, rate_hz, np.array([pole]))
+    except DataError:
+        return 0.0
+    rest = part - decay_fit_response(part, rate_hz, fit.eigenvalues)
+    out = 0.0
+    for c in range(y.shape[1]):
+        sigma = float(np.median(block_envelope(rest[:, c], period))) / _RAYLEIGH_MEDIAN
+        peak = block_envelope(y[:, c] - np.median(y[:, c]), period)[b:b + 2]
+        if sigma > 0 and peak.size:
+            out = max(out, float(peak.max()) / sigma)
+    return out
+
+
 def detect_decay_events(y: np.ndarray, rate_hz: float, period: int, s: DwellIdSettings,
-                        n_cap: int) -> list[DecayEvent]:
+                        n_cap: int, ring_pole: complex | None = None) -> list[DecayEvent]:
     """Every free decay in ``y`` ([h, alpha] at rate_hz): a sudden rise of the envelope
     (per ``period`` samples, ``block_envelope``) to above s.decay_min_ratio * sqrt(2)
     background stds, anywhere in the dwell. Each runs from the sample after its peak to
     where its envelope falls to s.decay_end_ratio times the background's median
     envelope (0: not used), the next event's rise, or ``n_cap`` samples, whichever comes
-    first; events shorter than s.decay_min_s are dropped."""
+    first; events shorter than s.decay_min_s are dropped. With ``ring_pole`` (1/s, the
+    least-damped identified mode) a jump that fails the threshold is still an event when it
+    passes it against the residual of its own fitted ring (``_ring_score``: the background
+    of a sweep window is the previous ring)."""
     threshold = s.decay_min_ratio * np.sqrt(2)
     # first pass: the background of the dwell's last third (a lightly damped pluck at the
     # start rings through most of the dwell, and the whole record's median is mostly that
     # decay: 8 mm at 0.9 U_f scored 5.0 < 5.7); the second measures it away from the events
     nb = y.shape[0] // period
     outside = np.arange(nb) >= nb - nb // 3
+    ring: dict[int, float] = {}  # a jump's ring score does not depend on the background
+
+    def ringing(b: int) -> bool:
+        if b not in ring:
+            ring[b] = _ring_score(y, b, rate_hz, period, ring_pole, n_cap)
+        return ring[b] > threshold
+
     for _pass in range(2):
         per_channel = _scores(y, period, outside)
         score = per_channel.max(axis=0)
-        rises = _rises(score, threshold, s.decay_rise_ratio)
+        rises = _rises(score, threshold, s.decay_rise_ratio, None if ring_pole is None else ringing)
         outside = np.ones(score.size, bool)
         for b in rises:
             below = np.flatnonzero(score[b:] < 2 * _RAYLEIGH_MEDIAN)
@@ -587,7 +669,8 @@ def fit_decay_events(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate, re
     beta = float(np.min(rates[rates > 0])) if np.any(rates > 0) else 0.1
     n_cap = int(rate * min(max(4.0 / beta, 3.0), s.decay_max_s))
     period = _period_samples(modes, rate)
-    events = detect_decay_events(y, rate, period, s, n_cap)
+    events = detect_decay_events(y, rate, period, s, n_cap,
+                                 ring_pole=_least_damped(modes) if s.decay_ring_test else None)
     background = _background(y, events, period)
     fits, last = [], ""
     for e in events:
@@ -595,6 +678,13 @@ def fit_decay_events(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate, re
         fits.append(fit)
         last = why or last
     return events, fits, last
+
+
+def _least_damped(modes: ModalEstimate) -> complex | None:
+    """The least-damped decaying pole of ``modes`` (1/s), None if none decays."""
+    lam = np.asarray(modes.eigenvalues, complex)
+    ok = np.isfinite(lam) & (lam.real < 0) & (lam.imag > 0)
+    return complex(lam[ok][np.argmax(lam[ok].real)]) if ok.any() else None
 
 
 def _fitted_start(y: np.ndarray, e: DecayEvent, s: DwellIdSettings, period: int) -> int:

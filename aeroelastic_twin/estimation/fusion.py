@@ -88,7 +88,11 @@ class FusionSettings:
         are too small (rms z 1.28 over 99 windows) and their errors absolute, not relative
         (the same with the springs removed), while the reweighting scales a reading's std by
         |Re lambda_model| / |Re lambda|: near flutter it trusts readings more damped than the
-        model (docs/estimation.md "Why the reweighting is off").
+        model (docs/estimation.md "Why the reweighting is off"). Session 9 made the sweep
+        windows' stds honest and absolute (dwell_id.with_sweep_allowance, kept unscaled by
+        the reweighting): sweep seeds 1-9 with it +1.7 % median, but seed 1 +6.6 % (truth in
+        its band); campaign tuning seeds 0-39 worst better (11.68 -> 8.28 %, 5.56 -> 4.34 %)
+        but bristol_model1's coverage 19 -> 18 of 20 and abdelkefi2013 4 -> 7 nulls: still 0.
     n_draws : Monte Carlo draws of the data-driven bands. seed : their seed.
     band_calibration : factor on the fused sigma: the 95th percentile of
         |U_true - U_fused| / sigma over 1.96 on the tuning seeds 0-39 of
@@ -139,6 +143,9 @@ class SpeedModes:
     pole_speeds_mps : (k,) the speed each pole was read at (m/s; the mean over its
         readings' samples, dwell_id.DwellModes; NaN or missing: ``speed_mps``).
     pole_speed_std_mps : (k,) the airspeed's spread over those samples (m/s; 0 if missing).
+    decay_rate_std_abs : (k,) the part of decay_rate_std that does not scale with the decay
+        rate (1/s; 0 if missing: dwell_id.DwellModes), kept as it is by the model update's
+        reweighting.
     The tracking, checks, data-driven methods and the constraint use ``speed_mps``; the
     model update evaluates each pole's model eigenvalue at its own speed.
     """
@@ -151,6 +158,7 @@ class SpeedModes:
     stability: np.ndarray
     pole_speeds_mps: np.ndarray | None = None
     pole_speed_std_mps: np.ndarray | None = None
+    decay_rate_std_abs: np.ndarray | None = None
 
     @classmethod
     def from_estimate(cls, speed_mps: float, modes: Any) -> "SpeedModes":
@@ -163,7 +171,8 @@ class SpeedModes:
                    np.asarray(getattr(modes, "frequency_std_hz", nan), float),
                    np.asarray(getattr(modes, "damping_std", nan), float),
                    np.asarray(getattr(modes, "stability", np.ones(n)), float),
-                   getattr(modes, "pole_speeds_mps", None), getattr(modes, "pole_speed_std_mps", None))
+                   getattr(modes, "pole_speeds_mps", None), getattr(modes, "pole_speed_std_mps", None),
+                   getattr(modes, "decay_rate_std_abs", None))
 
     def pole_speeds(self, ks: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Speeds (m/s) and speed spreads (m/s) of poles ``ks``: their own, else the row's and 0."""
@@ -498,8 +507,10 @@ def _model_based(rows, good, others, params, s: FusionSettings) -> MethodResult:
         r = rows[i]
         ks = [j] + ([second[i]] if i in second else [])
         # each pole at the speed it was read at (a sweep window's pluck comes early: below the mean)
+        absolute = np.zeros(len(ks)) if r.decay_rate_std_abs is None else np.nan_to_num(
+            _arr(np.asarray(r.decay_rate_std_abs, float), ks))
         obs.append((r.speed_mps, r.eigenvalues[ks], _arr(r.decay_rate_std, ks),
-                    2 * np.pi * _arr(r.frequency_std_hz, ks), *r.pole_speeds(ks)))
+                    2 * np.pi * _arr(r.frequency_std_hz, ks), *r.pole_speeds(ks), absolute))
     if not obs:
         return MethodResult(name, reason="no well-identified mode to update the model from")
     try:

@@ -541,6 +541,14 @@ def identify_free_decay(y: np.ndarray, sample_rate_hz: float, initial: np.ndarra
         duration_s=y.shape[0] / sample_rate_hz, method="free-decay")
 
 
+def decay_fit_response(y: np.ndarray, sample_rate_hz: float, lam: np.ndarray) -> np.ndarray:
+    """The least-squares fit to ``y`` (N, l) of a constant plus damped sinusoids at the
+    poles ``lam`` (1/s) from its first sample, per channel (units of y)."""
+    y = np.asarray(y, dtype=float).reshape(len(y), -1)
+    B = _decay_basis(np.arange(y.shape[0]) / sample_rate_hz, np.atleast_1d(np.asarray(lam, complex)))
+    return B @ np.linalg.lstsq(B, y, rcond=None)[0]
+
+
 def _correlated_mean(xa: float, sa: float, xb: float, sb: float, rho: float) -> tuple[float, float, float]:
     """Minimum-variance mean of two estimates with stds sa, sb and error correlation rho
     (-), its std and the weight of a in it; the smaller-std estimate alone where rho makes a

@@ -17,7 +17,9 @@ i.e. a low U_f (bristol_model1 tuning seeds, docs/estimation.md "Model-based mar
 the first fit the stds are re-evaluated at the fitted model's pole lambda_m: the relative
 std times |Re lambda_m| (the ratio |Re lambda_m| / |Re lambda| limited to
 1/``max_std_rescale``..``max_std_rescale``), the floors at lambda_m, and the fit is repeated
-(iteratively reweighted least squares).
+(iteratively reweighted least squares). The part of a std an observation states as absolute
+(a sweep window's, dwell_id.with_sweep_allowance: its errors do not scale with the decay rate)
+is kept as it is.
 
 Each pole's speed: an observation may give every pole the speed it was read at (the mean
 airspeed over its readings' samples, dwell_id.DwellModes) and that speed's spread; the
@@ -94,11 +96,14 @@ class ModelMargin:
 
 
 def _stds(lam: np.ndarray, ref: np.ndarray, s_re: np.ndarray, s_im: np.ndarray, floor_abs: float,
-          floor_rel: float, imag_rel: float, max_rescale: float) -> tuple[np.ndarray, np.ndarray]:
+          floor_rel: float, imag_rel: float, max_rescale: float, s_abs: np.ndarray | float = 0.0
+          ) -> tuple[np.ndarray, np.ndarray]:
     """Real and imaginary stds (1/s) of identified poles ``lam`` evaluated at the poles ``ref``
-    (the identified ones, or the model's): relative decay-rate std times |Re ref|, floors at ref."""
+    (the identified ones, or the model's): relative decay-rate std times |Re ref|, floors at ref.
+    ``s_abs`` (1/s): the part of ``s_re`` (in quadrature) that is absolute, kept unscaled."""
     scale = np.clip(np.abs(ref.real) / np.maximum(np.abs(lam.real), 1e-12), 1.0 / max_rescale, max_rescale)
-    sr = np.hypot(s_re * scale, floor_abs + floor_rel * np.abs(ref.real))
+    s_rel = np.sqrt(np.maximum(s_re**2 - np.square(s_abs), 0.0))
+    sr = np.hypot(np.hypot(s_rel * scale, s_abs), floor_abs + floor_rel * np.abs(ref.real))
     si = np.hypot(s_im, imag_rel * np.abs(ref.imag))
     return sr, si
 
@@ -115,6 +120,7 @@ class _Obs:
     s_im: np.ndarray
     speeds: np.ndarray
     speed_std: np.ndarray
+    s_abs: np.ndarray = 0.0
     sr: np.ndarray = None
     si: np.ndarray = None
 
@@ -168,9 +174,11 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
     ----------
     params : prior RigParameters (from the config).
     observations : (speed m/s, eigenvalues (k,) 1/s, real std (k,) 1/s, imag std (k,) 1/s
-        [, pole speeds (k,) m/s [, pole speed spreads (k,) m/s]]) per speed; NaN stds use
-        the floors. Each pole's model eigenvalue is evaluated at its own speed (the mean
-        over the samples it was read on; default the row's), and |d lambda_model / dU|
+        [, pole speeds (k,) m/s [, pole speed spreads (k,) m/s [, absolute part of the real
+        std (k,) 1/s]]]) per speed; NaN stds use the floors. The absolute part (in
+        quadrature; 0 by default) is not rescaled by the reweighting. Each pole's model
+        eigenvalue is evaluated at its own speed (the mean over the samples it was read on;
+        default the row's), and |d lambda_model / dU|
         times its speed spread is added to its stds in quadrature (the prior model's
         derivative on the first fit, the fitted model's on the reweighting passes).
     prior_rel_std : {name: relative std} of the free parameters; DEFAULT_PRIOR_REL_STD.
@@ -206,7 +214,12 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
         sd_u = np.where(np.isfinite(sd_u) & (sd_u > 0), sd_u, 0.0)
         if np.any(u_k <= 0) or np.any(~np.isfinite(u_k)):
             raise ParameterError(f"model update: pole speeds {u_k.tolist()} m/s must be positive.")
-        obs.append(_Obs(float(U), lam[ok], s_re, s_im, u_k, sd_u))
+        # the absolute part of the decay-rate std (a sweep window's allowance): not rescaled
+        s_abs = np.broadcast_to(np.asarray(o[6], float), lam.shape)[ok] if len(o) > 6 else np.zeros(ok.sum())
+        if np.any(s_abs < 0):
+            raise ParameterError(f"model update: absolute decay-rate stds {s_abs.tolist()} 1/s must be >= 0.")
+        s_abs = np.minimum(np.nan_to_num(s_abs, nan=0.0, posinf=0.0), s_re)
+        obs.append(_Obs(float(U), lam[ok], s_re, s_im, u_k, sd_u, s_abs))
     if not obs:
         raise DataError("model update: no finite identified eigenvalue.")
     n_data = 2 * sum(o.lam.size for o in obs)
@@ -226,7 +239,7 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
                     continue
                 ref = m
             sr, si = _stds(o.lam, ref, o.s_re, o.s_im, decay_floor_per_s, decay_floor_rel, imag_floor_rel,
-                           1.0 if model is None else max_std_rescale)
+                           1.0 if model is None else max_std_rescale, o.s_abs)
             d = _speed_derivative(model or prior_model, o.speeds, o.lam, o.speed_std)
             o.sr, o.si = np.hypot(sr, np.abs(d.real) * o.speed_std), np.hypot(si, np.abs(d.imag) * o.speed_std)
 
