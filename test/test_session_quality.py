@@ -265,6 +265,76 @@ def test_no_false_alarm_on_clean_simulations(speed: float, seed: int) -> None:
         assert rep.warning() is None, (speed, key, rep.counts)
 
 
+# A stiff small rig unlike the shipped ones (bench_campaign --random-rig seed 2008's drawn
+# rig, rounded, linear): uncoupled 14.8 / 15.1 Hz, U_f 24.39 m/s (physics.flutter).
+STIFF_RIG = dict(b=0.0336, a=-0.404, rho=1.204, m_w=1.086, m_T=4.723, I_a=6.088e-4, c_a=0.0332,
+                 c_h=0.0496, k_a0=5.454, k_h=41039.0, x_a=0.344, span=0.6)
+
+
+@pytest.fixture(scope="module")
+def stiff_pluck() -> dict:
+    """A 6 mm plunge pluck of STIFF_RIG at 0.8 U_f, 12 s, as the rig simulator records it
+    (1 kHz encoder, 500 Hz plunge and accelerometer, default noise, no gusts)."""
+    from aeroelastic_twin.physics.flutter import flutter_speed
+    from aeroelastic_twin.physics.model import AeroelasticModel
+    from aeroelastic_twin.physics.parameters import RigParameters
+    from aeroelastic_twin.rig.schedule import SpeedSchedule
+    from aeroelastic_twin.rig.sensors import SensorConfig
+    from aeroelastic_twin.rig.simulator import RigSimulator
+
+    params = RigParameters(**STIFF_RIG)
+    U_f = flutter_speed(AeroelasticModel(params)).flutter_speed_mps
+    assert U_f == pytest.approx(24.39, abs=0.05)
+    schedule = SpeedSchedule.steps([round(0.8 * U_f, 2)], 12.0, 0.0)
+    b = RigSimulator(params, SensorConfig(), schedule, plucks=[(0.0, 0.006)], seed=2008).run(12.0)
+    return {"pitch": (b.t, b.pitch), "accel": (b.accel_t, b.accel)}
+
+
+def test_no_false_spikes_on_a_stiff_rigs_pluck(stiff_pluck: dict) -> None:
+    """The curvature of a 15 Hz pluck at 1 kHz / 500 Hz is no spike. Before the spike limit
+    allowed for it (the local range; the burst's standoff from the cubic through its
+    neighbours) the peaks of the pluck's first 0.6 s were masked: 62 accelerometer samples
+    here; on that campaign seed (noisier, gusts) pitch and accelerometer on every pluck."""
+    for key, angle in (("pitch", True), ("accel", False)):
+        t, x = stiff_pluck[key]
+        _, rep = check_channel(t, x, angle=angle)
+        assert rep.counts.get("spike", 0) == 0, (key, rep.counts, rep.spans_s[:3])
+
+
+@pytest.mark.parametrize("f_hz", [15.0, 20.0, 25.0])
+def test_no_false_spikes_on_a_fast_clean_cycle(f_hz: float) -> None:
+    """A clean steady cycle at 15-25 Hz sampled at 500 Hz (the plunge and accelerometer
+    rate): the 11-sample burst median cut every peak by more than 5 % of the spread, and 702,
+    1600, 2500 of the 5000 samples were masked (14-50 %: a 15 Hz limit cycle's plunge
+    amplitude called a reconstruction)."""
+    t = np.arange(5000) / 500.0
+    x = 0.01 * np.sin(2 * np.pi * f_hz * t) + 2e-5 * np.random.default_rng(SEED).standard_normal(t.size)
+    _, rep = check_channel(t, x)
+    assert rep.counts["spike"] == 0, rep.counts
+    # 15 % of the amplitude out of two peaks: still masked (a 5-sample median does not see
+    # a spike smaller than one sample's step on a steep flank, nor one pointing into a
+    # fast peak: as before)
+    i, j = 1000 + int(np.argmax(x[1000:1100])), 2500 + int(np.argmax(x[2500:2600]))
+    x[[i, j]] += 0.0015
+    _, rep = check_channel(t, x)
+    assert rep.counts["spike"] == 2 and not rep.valid[i] and not rep.valid[j], rep.counts
+
+
+def test_spikes_in_a_stiff_rigs_pluck_still_masked(stiff_pluck: dict) -> None:
+    """A single sample and a 3-sample burst off by 20 % of the pluck's pitch amplitude, at
+    its peaks in the first 0.5 s, are still masked (and nothing else)."""
+    t, x = stiff_pluck["pitch"]
+    x = x.copy()
+    first = np.flatnonzero(t < 0.5)
+    peaks = first[np.argsort(-np.abs(x[first]))]
+    i, j = int(peaks[0]), int(next(p for p in peaks if abs(p - peaks[0]) > 20))
+    amp = float(np.max(np.abs(x[first])))
+    x[i] += 0.2 * amp * np.sign(x[i])
+    x[j:j + 3] += 0.2 * amp * np.sign(x[j])
+    mask, rep = check_channel(t, x, angle=True)
+    assert rep.counts["spike"] == 4, rep.counts
+
+
 # ---------------------------------------------------------------- rules and the live checker
 
 

@@ -255,11 +255,16 @@ class RecordScale:
         return self._scale
 
 
+#: Half-width (samples) of the local range in the spike limit (``_spikes``); at most the
+#: live masker's lookahead (online.MASK_LOOKAHEAD, 16), so live and offline see the same range.
+SPIKE_LOCAL = 10
+
+
 def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules, record: SpikeScale | None = None) -> np.ndarray:
     """Single samples far from the running median of their valid neighbours. ``record``: the
     scale of the whole record so far (the live detector, whose ``x`` is a short window): the
     limit is then the larger of the window's and the record's."""
-    from scipy.ndimage import median_filter
+    from scipy.ndimage import maximum_filter1d, median_filter, minimum_filter1d
 
     out = np.zeros(x.size, bool)
     idx = np.flatnonzero(valid)
@@ -271,14 +276,26 @@ def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules, record: Spike
     sigma, spread = own.sigma, own.spread
     if record is not None:
         sigma, spread = max(sigma, record.sigma), max(spread, record.spread)
-    limit = max(rules.spike_k * sigma, rules.spike_floor * spread, 4.0 * _quantum(v))
-    if limit <= 0:
+    floor = max(rules.spike_k * sigma, rules.spike_floor * spread, 4.0 * _quantum(v))
+    # A smooth cycle's own curvature leaves a residual of A (w dt)^2 / 2 at its peaks: a
+    # 10-15 Hz pluck at 1 kHz / 500 Hz, in a record quiet otherwise (small sigma and spread),
+    # passed the record-wide limit and its first 0.3-0.7 s were masked (bench_campaign
+    # --random-rig seeds 2007, 2008, 2016; the shipped rigs' 2-7 Hz leave 4-16x less). The
+    # range over +-SPIKE_LOCAL samples is about SPIKE_LOCAL^2 such residuals (2 A once it
+    # holds half a cycle), so spike_floor of it allows for the curvature up to fs/f ~ 14,
+    # while a spike's own height is in its window: it is still told when it exceeds
+    # spike_floor of that (as in a limit cycle).
+    w = 2 * SPIKE_LOCAL + 1
+    local = maximum_filter1d(v, w, mode="nearest") - minimum_filter1d(v, w, mode="nearest")
+    limit = np.maximum(floor, rules.spike_floor * local)
+    if not np.any(limit > 0):
         return out
     out[idx[np.abs(r) > limit]] = True
     # a burst of 3-5 glitched samples holds the 5-sample median: an 11-sample median of the
     # samples left sees past it (bench_sensor_faults.py: bursts of 1-5 samples left the LCO
     # amplitude up to 15 % off, flagged but unmasked)
-    keep = idx[np.abs(r) <= limit]
+    kept = np.abs(r) <= limit
+    keep, limit = idx[kept], limit[kept]
     if keep.size >= 11:
         r2 = x[keep] - median_filter(x[keep], size=11, mode="nearest")
         starts, ends = _runs(np.abs(r2) > limit)
@@ -292,11 +309,30 @@ def _spikes(x: np.ndarray, valid: np.ndarray, rules: QualityRules, record: Spike
             # bursts of 3-4 samples were kept (bench_sensor_faults tuning seed 21: 38 of 83).
             # (Not the running median's motion: it jumps across a gap in the stamps too.)
             slope = 0.0
-            if a >= 2 and b + 1 < keep.size and keep[a - 1] - keep[a - 2] == 1 and keep[b + 1] - keep[b] == 1:
+            lim = limit[a - 1:b + 1].min()
+            both = a >= 2 and b + 1 < keep.size and keep[a - 1] - keep[a - 2] == 1 and keep[b + 1] - keep[b] == 1
+            if both:
                 slope = 0.5 * ((x[keep[a - 1]] - x[keep[a - 2]]) + (x[keep[b + 1]] - x[keep[b]]))
-            if abs(x[keep[b]] - x[keep[a - 1]] - slope * (b - a + 1)) <= limit:
-                out[keep[a:b]] = True
+            if abs(x[keep[b]] - x[keep[a - 1]] - slope * (b - a + 1)) > lim:
+                continue
+            if both and _standoff(x, keep[a - 2], b - a) <= lim:
+                # the 11-sample median cuts a smooth cycle's peak by ~4.5 A (w dt)^2: at 15 Hz
+                # and 500 Hz that passed the limit and the peaks of every pluck were masked
+                # (bench_campaign --random-rig seeds 2008, 2016); a burst stands off the smooth
+                # curve through its neighbours, a peak does not
+                continue
+            out[keep[a:b]] = True
     return out
+
+
+def _standoff(x: np.ndarray, i0: int, n: int) -> float:
+    """Largest |x| distance of the ``n`` samples from i0 + 2 on to the cubic through the two
+    samples each side of them (x[i0], x[i0 + 1] and x[i0 + n + 2], x[i0 + n + 3]). A
+    cycle stays within ~6 A (w dt)^4 of it: 0.4 % of A at fs/f = 40, 6 % at 20 (a 25 Hz
+    cycle at 500 Hz), under the limit there (5 % of the local range, ~2 A)."""
+    k = np.array([0, 1, n + 2, n + 3])
+    c = np.polyfit(k, x[i0 + k], 3)
+    return float(np.max(np.abs(x[i0 + 2:i0 + 2 + n] - np.polyval(c, np.arange(2, n + 2)))))
 
 
 def invalid_samples(x: np.ndarray, valid: np.ndarray, rules: QualityRules,

@@ -23,8 +23,10 @@ amplitudes and frequencies. Each rule below finds one kind and can be turned off
            warned, not masked: the samples are real readings, and the LCO analysis fits
            the cycle to the samples off the rail (estimation.lco_prediction.clipped_amplitude).
 ``spike``  samples further than ``spike_k`` robust standard deviations of the residual to
-           a 5-sample running median from it (and at least ``spike_floor`` of the spread);
-           then the same limit to an 11-sample running median of the samples left (bursts).
+           a 5-sample running median from it (and at least ``spike_floor`` of the spread
+           and of the range over the 21 samples around it: a fast cycle's curvature);
+           then the same limit to an 11-sample running median of the samples left (bursts
+           that stand off the cubic through their neighbours, not a cycle's peak).
 
 Masked samples are replaced by a cubic spline through the valid ones where the gap is at
 most ``max_fill_s`` long; longer gaps are removed. The rules' detector (``QualityRules``,
