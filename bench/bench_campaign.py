@@ -26,7 +26,7 @@ factor and the free-decay background std were chosen there: docs/estimation.md, 
 identified quantity is wrong").
 
     .venv/bin/python bench/bench_campaign.py [--sessions N] [--first-seed S] [--workers 2] [--tune] [--json F]
-        [--rig bristol_model1] [--linear-truth] [--no-turbulence] [--random-rig]
+        [--rig bristol_model1] [--linear-truth] [--no-turbulence] [--random-rig] [--shapes]
 
 ``--rig``, ``--linear-truth``, ``--no-turbulence`` are diagnoses of a bias
 (docs/estimation.md, "The low bias on bristol_model1"): one rig's seeds only, the hidden
@@ -41,6 +41,9 @@ k_a2/k_a0 20-200 (super- and subcritical rigs). Draws without flutter in 5-30 m/
 with divergence below 1.5 U_f) are drawn again and counted. The analysis gets the drawn
 rig as its prior; the hidden truth differs from it by the same factors, and the schedule,
 pluck, noise and turbulence are those of the same seed's shipped-rig session.
+
+``--shapes`` turns on the model update's fit of the flutter mode's shape and its readings
+(docs/estimation.md, "The flutter mode's shape"; off by default).
 """
 from __future__ import annotations
 
@@ -221,11 +224,13 @@ def true_criticality(spec: dict) -> str:
 
 def run_session(spec: dict) -> dict:
     """Simulate and analyse one session; the outcome row."""
-    from aeroelastic_twin.session.analysis import analyse_session
+    from aeroelastic_twin.session.analysis import AnalysisSettings, analyse_session
 
     t0 = time.perf_counter()
     session, prior, U_f, speeds = simulate_session(spec)
-    res = analyse_session(session, params=prior, show_progress=False)
+    # --shapes: the flutter mode's shape read and fitted by the model update (off by default)
+    settings = AnalysisSettings(mode_shapes=bool(spec.get("model_shapes")))
+    res = analyse_session(session, settings, params=prior, show_progress=False)
     f = res.fused
     U, lo, hi, U_s = f.flutter_speed_mps, f.low_mps, f.high_mps, f.highest_stable_speed_mps
     label = spec["rig"].split(".")[0]
@@ -300,6 +305,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-turbulence", action="store_true", help="diagnosis: turbulence 0 m/s")
     ap.add_argument("--random-rig", action="store_true",
                     help="rigs drawn around the shipped ones (draw_rig); seeds from 2000")
+    ap.add_argument("--shapes", action="store_true",
+                    help="the model update also fits the flutter mode's shape (FusionSettings.model_shapes)")
     args = ap.parse_args(argv)
     # tuning seeds 0-11 (0..n-1 with --sessions n); report seeds from 1000
     n = args.sessions or (12 if args.tune else 36)
@@ -311,7 +318,7 @@ def main(argv=None) -> int:
         print(f"random rigs: {sum(sp['rejected_rigs'] for sp in specs)} draws rejected (no flutter in "
               f"{RANDOM_FLUTTER_MPS[0]:g}-{RANDOM_FLUTTER_MPS[1]:g} m/s or divergence below 1.5 U_f) "
               f"for {len(specs)} kept")
-    specs = [dict(sp, linear_truth=args.linear_truth,
+    specs = [dict(sp, linear_truth=args.linear_truth, model_shapes=args.shapes,
                   turbulence_mps=0.0 if args.no_turbulence else sp["turbulence_mps"])
              for sp in specs if args.rig is None or sp["rig"].startswith(args.rig)]
     t0 = time.perf_counter()

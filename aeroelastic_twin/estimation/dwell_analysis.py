@@ -66,6 +66,7 @@ class DwellAnalysisSettings:
     decay_max_s: float = 30.0
     sweep_window_s: float = 20.0
     sweep_max_change: float = 0.10
+    mode_shapes: bool = False
 
     @classmethod
     def of(cls, settings: Any) -> DwellAnalysisSettings:
@@ -79,7 +80,11 @@ class DwellAnalysisSettings:
         return DwellIdSettings(rate_hz=self.id_rate_hz, settle_s=self.id_settle_s,
                                block_rows=self.block_rows, n_segments=self.id_segments,
                                free_decay=self.free_decay, decay_rate_hz=self.decay_rate_hz,
-                               decay_min_ratio=self.decay_min_ratio, decay_max_s=self.decay_max_s)
+                               decay_min_ratio=self.decay_min_ratio, decay_max_s=self.decay_max_s,
+                               # the flutter mode's shape readings (docs/estimation.md "The
+                               # flutter mode's shape"): only when the model update fits them
+                               **({"decay_shape_skip_s": 0.5, "ssi_shape_min_std": (0.0, 0.01)}
+                                  if self.mode_shapes else {}))
 
 
 @dataclass(frozen=True)

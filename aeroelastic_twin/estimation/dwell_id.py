@@ -46,6 +46,7 @@ from aeroelastic_twin.estimation.modal_id import (
     identify_modes,
     resample_uniform,
 )
+from aeroelastic_twin.estimation.mode_shape import combine_readings, decay_shape, ssi_shapes
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,12 @@ class DwellIdSettings:
         are then absolute (1/s; ``with_sweep_allowance``, applied by
         dwell_analysis.analyse_dwell; 0: off): 0.015, calibrated on tuning sweep seeds 11-19
         (docs/estimation.md "Slow sweeps").
+    decay_shape_skip_s : each mode's shape alpha / h is read from every decay from this
+        long after its release (s; mode_shape.decay_shape: abdelkefi2013's pitch-like mode,
+        decaying at 16-18 1/s, has fallen to 1e-4 by 0.5 s); negative: not read. A mode
+        no decay reads keeps the SSI reading.
+    ssi_shape_min_std : floors (ln|r| -, phase rad) of the SSI shape's jackknife stds
+        (mode_shape.ssi_shapes), in quadrature; a negative first entry: not read.
     """
 
     rate_hz: float = 100.0
@@ -146,6 +153,8 @@ class DwellIdSettings:
     decay_heavy_min_rel_std: tuple[float, float] = (0.25, 0.08)
     decay_ring_test: bool = False
     sweep_decay_std_per_s: float = 0.015
+    decay_shape_skip_s: float = -1.0
+    ssi_shape_min_std: tuple[float, float] = (-1.0, 0.01)
 
 
 def dwell_input(t_h: np.ndarray, h: np.ndarray, t_a: np.ndarray, alpha: np.ndarray,
@@ -175,7 +184,10 @@ def identify_ssi(y: np.ndarray, s: DwellIdSettings, reference: np.ndarray | None
     if y.shape[0] < 8 * s.block_rows:
         return None, f"window {y.shape[0] / s.rate_hz:.1f} s too short for identification at {s.rate_hz} Hz"
     try:
-        return _floored(identify_modes(y, s.rate_hz, mset, reference=reference), s), ""
+        modes = _floored(identify_modes(y, s.rate_hz, mset, reference=reference), s)
+        if s.ssi_shape_min_std[0] >= 0:
+            modes = replace(modes, shape_readings=ssi_shapes(modes, y, s.ssi_shape_min_std))
+        return modes, ""
     except (DataError, SolverError, np.linalg.LinAlgError) as exc:
         # A heavily damped second mode may not be excited: keep the least-damped one.
         try:
@@ -693,6 +705,29 @@ def _fitted_start(y: np.ndarray, e: DecayEvent, s: DwellIdSettings, period: int)
                       int(s.decay_tail_min_s * s.decay_rate_hz))
 
 
+def _shape_readings(y: np.ndarray, s: DwellIdSettings, events: list[DecayEvent], poles: np.ndarray,
+                    background: np.ndarray, ssi: tuple) -> tuple:
+    """Per pole of ``poles``: its shape alpha / h from every event of ``y`` ([h, alpha] at
+    s.decay_rate_hz), the poles held fixed (mode_shape.decay_shape), combined over the
+    events (mode_shape.combine_readings). Where no event gives one, and for every pole
+    when ``y`` has no pitch and plunge pair or s.decay_shape_skip_s is negative (off), the
+    SSI reading ``ssi`` (per pole, identify_ssi; None without) is kept."""
+    if y.shape[1] != 2 or s.decay_shape_skip_s < 0:
+        return tuple(ssi)
+    out = []
+    for k in range(np.size(poles)):
+        got = []
+        for e in events:
+            try:
+                got.append(decay_shape(y[e.start:e.end], s.decay_rate_hz, poles, k, background,
+                                       skip_s=s.decay_shape_skip_s))
+            except DataError:
+                continue
+        g = combine_readings(got)
+        out.append(g if g is not None or k >= len(ssi) else ssi[k])  # SSI's reads the same mode
+    return tuple(out)
+
+
 def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
                     reference: np.ndarray | None, speed: np.ndarray | None = None) -> tuple[ModalEstimate, str]:
     """``modes`` combined with the free decays found anywhere in ``y`` ([h, alpha] at
@@ -733,7 +768,10 @@ def with_free_decay(y: np.ndarray, s: DwellIdSettings, modes: ModalEstimate,
         decay, birge, decay_speeds = _combine_events([fits[i] for i in fitted], modes, ev_speeds)
     combined, weight_ssi, source = combine_estimates_weighted(modes, paired_poles(decay, modes),
                                                               correlation=s.ssi_decay_correlation)
-    combined = replace(combined, amplitude_dependence=main.amplitude_dependence, pluck_decay=pluck)
+    combined = replace(combined, amplitude_dependence=main.amplitude_dependence, pluck_decay=pluck,
+                       shape_readings=_shape_readings(y, s, events, combined.eigenvalues,
+                                                      _background(y, events, _period_samples(modes, rate)),
+                                                      tuple(modes.shape_readings)))
     if tracked:
         combined = at_speeds(combined, *_combined_speeds(modes, weight_ssi, source, decay_speeds))
     spans = ", ".join(f"{events[i].start / rate:.1f}-{events[i].end / rate:.1f} s" for i in fitted)

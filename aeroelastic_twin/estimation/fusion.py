@@ -110,6 +110,20 @@ class FusionSettings:
         seeds 0-39 the 11 sessions at or under 5 % had |error| <= 4.1 %: not a guarantee.
     stable_decay_sigmas : a speed counts as flown stable (the constraint U_s) when the
         flutter mode's identified decay rate exceeds this many of its stds (-).
+    model_shapes : the model update also fits the tracked mode's shape alpha / h read at
+        each dwell (SpeedModes.shape_readings: free decays, else SSI; model_margin
+        ``shapes``). Off: its phase needs the pitch and plunge samples on one clock. On the
+        campaign's tuning seeds 0-39 (one clock) abdelkefi2013 went from 1.71 / 11.68 % /
+        15 of 16 / 4 nulls to 0.48 / 1.48 % / 20 of 20 / 0 (median / worst / coverage /
+        nulls); on bench_independent, whose pitch and plunge clocks run off by up to 2e-4
+        each with nominal stamps, tuning seeds 130, 132 and 136 read +11.0, -7.0 and +32.8 %
+        with the truth outside (130 with the clocks' errors set to 0: +1.2 %, inside):
+        docs/estimation.md "The flutter mode's shape".
+    model_shape_floors : floors of the shape's stds, (ln|alpha / h| -, phase rad), added in
+        quadrature: model form (model_margin ``shape_floors``).
+    model_shape_correction_rel : model_margin ``shape_correction_rel`` (-).
+    model_shape_timing_std_s : model_margin ``shape_timing_std_s``: the timing error between
+        the pitch and plunge samples allowed for (s).
     """
 
     max_frequency_jump: float = 0.08
@@ -129,6 +143,10 @@ class FusionSettings:
     band_calibration: float = 0.92
     narrow_half_width: float = 0.05
     stable_decay_sigmas: float = 2.0
+    model_shapes: bool = False
+    model_shape_floors: tuple[float, float] = (0.005, 0.005)
+    model_shape_correction_rel: float = 0.3
+    model_shape_timing_std_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -146,6 +164,8 @@ class SpeedModes:
     decay_rate_std_abs : (k,) the part of decay_rate_std that does not scale with the decay
         rate (1/s; 0 if missing: dwell_id.DwellModes), kept as it is by the model update's
         reweighting.
+    shape_readings : per pole a mode_shape.ShapeReading (alpha / h from the dwell's free
+        decays, else from SSI) or None; () without.
     The tracking, checks, data-driven methods and the constraint use ``speed_mps``; the
     model update evaluates each pole's model eigenvalue at its own speed.
     """
@@ -159,6 +179,7 @@ class SpeedModes:
     pole_speeds_mps: np.ndarray | None = None
     pole_speed_std_mps: np.ndarray | None = None
     decay_rate_std_abs: np.ndarray | None = None
+    shape_readings: tuple = ()
 
     @classmethod
     def from_estimate(cls, speed_mps: float, modes: Any) -> "SpeedModes":
@@ -172,7 +193,8 @@ class SpeedModes:
                    np.asarray(getattr(modes, "damping_std", nan), float),
                    np.asarray(getattr(modes, "stability", np.ones(n)), float),
                    getattr(modes, "pole_speeds_mps", None), getattr(modes, "pole_speed_std_mps", None),
-                   getattr(modes, "decay_rate_std_abs", None))
+                   getattr(modes, "decay_rate_std_abs", None),
+                   tuple(getattr(modes, "shape_readings", ()) or ()))
 
     def pole_speeds(self, ks: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Speeds (m/s) and speed spreads (m/s) of poles ``ks``: their own, else the row's and 0."""
@@ -501,7 +523,7 @@ def _model_based(rows, good, others, params, s: FusionSettings) -> MethodResult:
     from aeroelastic_twin.estimation.model_margin import model_margin
 
     name = "model-based"
-    obs = []
+    obs, shapes = [], []
     second, _ = _second_track(rows, good, others, s) if len(good) >= s.min_speeds else ({}, "")
     for i, j in good.items():
         r = rows[i]
@@ -511,11 +533,17 @@ def _model_based(rows, good, others, params, s: FusionSettings) -> MethodResult:
             _arr(np.asarray(r.decay_rate_std_abs, float), ks))
         obs.append((r.speed_mps, r.eigenvalues[ks], _arr(r.decay_rate_std, ks),
                     2 * np.pi * _arr(r.frequency_std_hz, ks), *r.pole_speeds(ks), absolute))
+        g = r.shape_readings[j] if s.model_shapes and len(r.shape_readings) > j else None
+        if g is not None:  # the tracked mode's shape read at that dwell, at that pole's speed
+            shapes.append((float(r.pole_speeds([j])[0][0]), complex(r.eigenvalues[j]), g))
     if not obs:
         return MethodResult(name, reason="no well-identified mode to update the model from")
     try:
         mm = model_margin(params, obs, decay_floor_per_s=s.model_decay_floor_per_s,
-                          decay_floor_rel=s.model_decay_floor_rel, reweight_passes=s.model_reweight_passes)
+                          decay_floor_rel=s.model_decay_floor_rel, reweight_passes=s.model_reweight_passes,
+                          shapes=shapes, shape_floors=s.model_shape_floors,
+                          shape_correction_rel=s.model_shape_correction_rel,
+                          shape_timing_std_s=s.model_shape_timing_std_s)
     except (DataError, ParameterError, SolverError) as exc:
         return MethodResult(name, reason=f"model update failed: {exc}")
     reason = mm.check_failure()

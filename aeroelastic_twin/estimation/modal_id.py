@@ -118,6 +118,14 @@ class ModalEstimate:
     amplitude_dependence: tuple = ()
     #: the pluck's flutter-mode pitch envelope (bifurcation_forecast.PluckDecay) or None
     pluck_decay: object = None
+    #: dwell identification: per mode a mode_shape.ShapeReading (alpha / h from the dwell's
+    #: free decays, else from SSI: dwell_id.identify_ssi, with_free_decay) or None
+    shape_readings: tuple = ()
+    #: SSI only: (l,) std of each channel the record was scaled by (units of the channel)
+    #: and (segments, l, n_modes) the jackknife's mode shapes (NaN where a segment failed),
+    #: so that shapes can be read in the channels' units with a spread
+    channel_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    jackknife_shapes: np.ndarray = field(default_factory=lambda: np.empty((0, 0, 0), complex))
 
     @property
     def decay_rates(self) -> np.ndarray:
@@ -329,16 +337,19 @@ def identify_modes(y: np.ndarray, sample_rate_hz: float, settings: ModalIdSettin
     nan = np.full(lam.size, np.nan)
     f_std, z_std, s_std = nan.copy(), nan.copy(), nan.copy()
     jack = np.empty((0, lam.size), complex)
+    jack_shapes = np.empty((0, y.shape[1], lam.size), complex)
     if settings.n_segments >= 3:
         jack = np.full((n_seg, lam.size), np.nan + 0j)
+        jack_shapes = np.full((n_seg, y.shape[1], lam.size), np.nan + 0j)
         for s in range(n_seg):
             R_s = (total - S[s]) / (cnt - counts[s])
             try:
-                lam_s, _, _ = _select(_poles_all_orders(R_s, i, settings.orders, dt, skip), settings, f_max,
-                                      lam)
+                lam_s, shapes_s, _ = _select(_poles_all_orders(R_s, i, settings.orders, dt, skip), settings,
+                                             f_max, lam)
             except DataError:
                 continue
             jack[s] = lam_s
+            jack_shapes[s] = shapes_s
         ok = np.all(np.isfinite(jack), axis=1)
         if ok.sum() >= 3:
             J = jack[ok]
@@ -360,6 +371,8 @@ def identify_modes(y: np.ndarray, sample_rate_hz: float, settings: ModalIdSettin
         sample_rate_hz=float(sample_rate_hz),
         duration_s=y.shape[0] / sample_rate_hz,
         jackknife_eigenvalues=jack,
+        channel_scale=std,
+        jackknife_shapes=jack_shapes,
     )
 
 

@@ -41,6 +41,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from aeroelastic_twin.errors import DataError, NoFlutterError, ParameterError, SolverError
+from aeroelastic_twin.estimation.mode_shape import model_shape, pitch_stiffness_shift
 from aeroelastic_twin.physics.flutter import flutter_speed, oscillatory_eigenvalues
 from aeroelastic_twin.physics.model import AeroelasticModel
 
@@ -59,6 +60,7 @@ class ModelMargin:
     relative std} (-). flutter_speed_mps, low_mps, high_mps : U_f of the updated model and
     its 95 % band (m/s). prior_flutter_speed_mps : U_f of the prior model (m/s).
     chi2_per_dof : of the data residuals (-). n_modes_observed : modes used.
+    n_shapes_observed : mode shapes (alpha / h readings) used.
     """
 
     params: Any
@@ -72,6 +74,7 @@ class ModelMargin:
     n_modes_observed: int
     max_chi2_per_dof: float = 25.0
     max_rel_band: float = 0.3
+    n_shapes_observed: int = 0
 
     def check_failure(self) -> str:
         """'' when the update passes its checks, else why not."""
@@ -92,7 +95,8 @@ class ModelMargin:
                 "flutter_speed_mps": self.flutter_speed_mps, "flutter_speed_low_mps": self.low_mps,
                 "flutter_speed_high_mps": self.high_mps,
                 "prior_flutter_speed_mps": self.prior_flutter_speed_mps,
-                "chi2_per_dof": self.chi2_per_dof, "n_modes_observed": self.n_modes_observed}
+                "chi2_per_dof": self.chi2_per_dof, "n_modes_observed": self.n_modes_observed,
+                "n_shapes_observed": self.n_shapes_observed}
 
 
 def _stds(lam: np.ndarray, ref: np.ndarray, s_re: np.ndarray, s_im: np.ndarray, floor_abs: float,
@@ -157,6 +161,37 @@ def _speed_derivative(model: AeroelasticModel, speeds: np.ndarray, lam: np.ndarr
     return out
 
 
+def _shape_terms(params: Any, prior_model: AeroelasticModel, shapes: Sequence[tuple],
+                 floors: tuple[float, float], correction_rel: float, timing_std_s: float) -> list[tuple]:
+    """(speed m/s, pole 1/s, ratio rad/m, ln|r| std, phase std rad, pitch amplitude^2 rad^2)
+    per usable shape reading: stds with the floors, ``correction_rel`` times what the
+    springs' stiffness shift moves the prior model's shape and (phase) |Im pole| times the
+    timing std, in quadrature."""
+    if not (math.isfinite(timing_std_s) and timing_std_s >= 0):
+        raise ParameterError(f"model update: shape_timing_std_s = {timing_std_s!r} s must be finite and >= 0.")
+    fl, fp = (float(v) for v in floors)
+    if not (math.isfinite(fl) and math.isfinite(fp) and fl >= 0 and fp >= 0):
+        raise ParameterError(f"model update: shape_floors = {floors!r} (-, rad) must be finite and >= 0.")
+    if not (math.isfinite(correction_rel) and correction_rel >= 0):
+        raise ParameterError(f"model update: shape_correction_rel = {correction_rel!r} (-) must be >= 0.")
+    out = []
+    for u, pole, g in shapes:
+        r, a2 = complex(g.ratio), float(g.pitch_amplitude2_rad2)
+        if not (math.isfinite(u) and u > 0 and np.isfinite(r) and r != 0 and math.isfinite(a2) and a2 >= 0
+                and math.isfinite(g.log_std) and math.isfinite(g.phase_std)):
+            continue  # an unusable reading adds nothing
+        r0, _ = model_shape(prior_model, u, pole)
+        shift = pitch_stiffness_shift(params, a2)
+        r1, _ = model_shape(AeroelasticModel(params.replace(k_a0=params.k_a0 + shift)), u, pole)
+        moved = r1 / r0 if np.isfinite(r0) and np.isfinite(r1) and r0 != 0 else 1.0
+        sl = math.sqrt(g.log_std ** 2 + fl ** 2 + (correction_rel * math.log(abs(moved))) ** 2)
+        sp = math.sqrt(g.phase_std ** 2 + fp ** 2 + (correction_rel * float(np.angle(moved))) ** 2
+                       + (abs(complex(pole).imag) * timing_std_s) ** 2)
+        if sl > 0 and sp > 0:
+            out.append((float(u), complex(pole), r, sl, sp, a2))
+    return out
+
+
 def _flutter(params: Any) -> float:
     try:
         return float(flutter_speed(AeroelasticModel(params)).flutter_speed_mps)
@@ -167,7 +202,9 @@ def _flutter(params: Any) -> float:
 def model_margin(params: Any, observations: Sequence[tuple], *,
                  prior_rel_std: dict[str, float] | None = None, decay_floor_per_s: float = 0.01,
                  decay_floor_rel: float = 0.05, imag_floor_rel: float = 0.002, reweight_passes: int = 2,
-                 max_std_rescale: float = 3.0) -> ModelMargin:
+                 max_std_rescale: float = 3.0, shapes: Sequence[tuple] = (),
+                 shape_floors: tuple[float, float] = (0.005, 0.005),
+                 shape_correction_rel: float = 0.3, shape_timing_std_s: float = 0.0) -> ModelMargin:
     """Update the model from identified modes and give its flutter speed with a band.
 
     Parameters
@@ -187,6 +224,16 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
         (0: at the identified poles only, the old weighting).
     max_std_rescale : limit of the factor |Re lambda_model| / |Re lambda_identified| on a
         decay-rate std (-): a reading near zero damping keeps some weight.
+    shapes : (speed m/s, pole 1/s, mode_shape.ShapeReading) per mode shape read: the
+        model's alpha / h of its mode nearest the pole at that speed, with k_a0 raised by
+        mode_shape.pitch_stiffness_shift at the reading's pitch amplitude, is fitted to the
+        reading's ln|alpha / h| and phase.
+    shape_floors : (ln|r| -, phase rad) added in quadrature to every shape std (model form).
+    shape_correction_rel : a further std, this fraction of what the springs' stiffness
+        shift moves the prior model's shape (-): the shift is a single-degree-of-freedom
+        estimate.
+    shape_timing_std_s : std of the timing error between the pitch and plunge samples (s):
+        a delay tau moves the phase of alpha / h by |Im lambda| tau, which joins the phase std.
     """
     if not (isinstance(reweight_passes, int) and reweight_passes >= 0):
         raise ParameterError(f"model update: reweight_passes = {reweight_passes!r} (-) must be a whole number >= 0.")
@@ -222,7 +269,9 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
         obs.append(_Obs(float(U), lam[ok], s_re, s_im, u_k, sd_u, s_abs))
     if not obs:
         raise DataError("model update: no finite identified eigenvalue.")
-    n_data = 2 * sum(o.lam.size for o in obs)
+    prior_model = AeroelasticModel(params)
+    shp = _shape_terms(params, prior_model, shapes, shape_floors, shape_correction_rel, shape_timing_std_s)
+    n_data = 2 * sum(o.lam.size for o in obs) + 2 * len(shp)
 
     def build(logx: np.ndarray):
         return params.replace(**{n: float(v) for n, v in zip(names, np.exp(logx))})
@@ -258,12 +307,19 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
                     continue
                 m = lm[int(np.argmin(np.abs(lm - o.lam[k])))]
                 out += [(m.real - o.lam[k].real) / o.sr[k], (m.imag - o.lam[k].imag) / o.si[k]]
+        if shp:
+            q = build(logx)
+            for u, pole, r, sl, sp, a2 in shp:
+                rm, _ = model_shape(AeroelasticModel(q.replace(k_a0=q.k_a0 + pitch_stiffness_shift(q, a2))), u, pole)
+                if not np.isfinite(rm) or rm == 0:
+                    out += [1e3, 1e3]
+                    continue
+                out += [math.log(abs(rm) / abs(r)) / sl, float(np.angle(rm / r)) / sp]
         return np.array(out)
 
     def residuals(logx: np.ndarray) -> np.ndarray:
         return np.concatenate([data_res(logx), (logx - np.log(x0)) / sig_p])
 
-    prior_model = AeroelasticModel(params)
     try:
         weigh(None)
         sol = least_squares(residuals, np.log(x0), method="trf", x_scale=sig_p)
@@ -295,4 +351,4 @@ def model_margin(params: Any, observations: Sequence[tuple], *,
         params=new, updated={n: float(getattr(new, n)) for n in names},
         rel_std={n: float(math.sqrt(cov[k, k])) for k, n in enumerate(names)},
         flutter_speed_mps=U_f, low_mps=lo, high_mps=hi, prior_flutter_speed_mps=_flutter(params),
-        chi2_per_dof=chi2_dof, n_modes_observed=sum(o.lam.size for o in obs))
+        chi2_per_dof=chi2_dof, n_modes_observed=sum(o.lam.size for o in obs), n_shapes_observed=len(shp))

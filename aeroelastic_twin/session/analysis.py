@@ -72,6 +72,9 @@ class AnalysisSettings(DwellAnalysisSettings):
     sweep_window_s : a stretch between dwells at least this long (a slow sweep) is cut into
         windows of this length (s; 0: off). sweep_max_change : a window is analysed as a
         dwell at its mean speed if its speed changes by at most this fraction of it (-).
+    mode_shapes : also read the flutter mode's shape alpha / h at each dwell and fit it in the
+        model update (docs/estimation.md "The flutter mode's shape"); off: it needs pitch and
+        plunge on one clock (a 1 ms skew moves its phase by one reading's std).
     """
 
     # the dwell fields and their defaults are DwellAnalysisSettings' (one copy, live and offline)
@@ -324,7 +327,7 @@ def _predictions(results: list[SegmentResult], settings: AnalysisSettings, param
     notes: list[str] = []
     dwells = [(r.segment, r.is_lco, r.modes) for r in results]
     usable = usable_dwells(dwells)  # the live rows too
-    fs = FusionSettings(seed=0)
+    fs = FusionSettings(seed=0, model_shapes=settings.mode_shapes)
     out: list[dict[str, Any]] = []
     fused = None
     by_speed: dict[float, SpeedModes] = {}
