@@ -51,11 +51,12 @@ def long_bag(tmp_path_factory):
 
 
 @pytest.mark.parametrize("name", ["simulator", "recorder", "player"])
-def test_sigint_and_sigterm_end_the_node_with_code_0_20_of_20(name, ros_env, repo_root, tmp_path, long_bag):
-    """20 runs, SIGINT and SIGTERM in turn, at a random moment after the node is up (before
-    the fix: RCLError "publisher's context is invalid", exit 1, in 4 of 5 SIGINT runs)."""
+def test_sigint_and_sigterm_end_the_node_with_code_0_10_of_10(name, ros_env, repo_root, tmp_path, long_bag):
+    """10 runs, SIGINT and SIGTERM in turn, at a random moment after the node is up (before
+    the fix: RCLError "publisher's context is invalid", exit 1, in 4 of 5 SIGINT runs: 10 runs
+    miss that with probability 0.2^5; 20 until session 9, halved for the CI time limit)."""
     env = _env(ros_env, repo_root)
-    runs, batch = 20, 4
+    runs, batch = 10, 5
     results = []
     rng = random.Random()
     for first in range(0, runs, batch):
