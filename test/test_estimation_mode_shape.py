@@ -30,6 +30,23 @@ def _poles(M, U):
     lam = oscillatory_eigenvalues(np.linalg.eigvals(M.state_matrix(U)))[0]
     return lam[np.argsort(np.abs(lam.imag))]
 
+def _hidden_rig_readings(pitch_delay_s: float):
+    """abdelkefi2013 without springs as prior; the hidden rig (c_a x 1.35, k_a0 x 0.97,
+    k_h x 0.98), its U_f, its exact flutter-mode poles at 0.5-0.85 U_f with typical stds,
+    and that mode's exact alpha / h with the pitch samples ``pitch_delay_s`` late."""
+    prior = load_parameters("abdelkefi2013.yaml").replace(effects={})
+    truth = prior.replace(c_a=prior.c_a * 1.35, k_a0=prior.k_a0 * 0.97, k_h=prior.k_h * 0.98)
+    Mt = AeroelasticModel(truth)
+    U_f = flutter_speed(Mt).flutter_speed_mps
+    obs, shapes = [], []
+    for U in np.linspace(0.5, 0.85, 5) * U_f:
+        lam = _poles(Mt, U)[:1]
+        obs.append((U, lam, 0.3 * np.abs(lam.real), 0.002 * np.abs(lam.imag)))
+        r = model_shape(Mt, U, lam[0])[0] * np.exp(-1j * lam[0].imag * pitch_delay_s)
+        shapes.append((U, complex(lam[0]), ShapeReading(r, 0.005, 0.005, 0.0)))
+    return prior, U_f, obs, shapes
+
+
 
 def _pluck(M, U, h0=0.003, rate=200.0, seconds=20.0):
     """Exact free response [h, alpha] of the linear model released from h = h0 at rest."""
@@ -104,15 +121,7 @@ def test_the_flutter_mode_shape_pins_what_its_poles_do_not():
     one combination of c_a and k_a0). With the same mode's exact alpha / h at those speeds
     (stds 0.5 %, 5 mrad) it is within 0.5 % (measured +0.03 %) and the band covers the truth.
     Old code: model_margin had no ``shapes``."""
-    prior = load_parameters("abdelkefi2013.yaml").replace(effects={})
-    truth = prior.replace(c_a=prior.c_a * 1.35, k_a0=prior.k_a0 * 0.97, k_h=prior.k_h * 0.98)
-    Mt = AeroelasticModel(truth)
-    U_f = flutter_speed(Mt).flutter_speed_mps
-    obs, shapes = [], []
-    for U in np.linspace(0.5, 0.85, 5) * U_f:
-        lam = _poles(Mt, U)[:1]
-        obs.append((U, lam, 0.3 * np.abs(lam.real), 0.002 * np.abs(lam.imag)))
-        shapes.append((U, complex(lam[0]), ShapeReading(model_shape(Mt, U, lam[0])[0], 0.005, 0.005, 0.0)))
+    prior, U_f, obs, shapes = _hidden_rig_readings(0.0)
     alone = model_margin(prior, obs, decay_floor_rel=0.2, reweight_passes=0)
     both = model_margin(prior, obs, decay_floor_rel=0.2, reweight_passes=0, shapes=shapes)
     assert abs(alone.flutter_speed_mps / U_f - 1) > 0.03
@@ -160,16 +169,7 @@ def test_a_timing_error_between_the_channels_is_allowed_for():
     0.16 rad): stated as on one clock the update is pulled 3 % or more off with the truth
     outside its band (measured -14.7 %, and chi^2/dof 0.51: the fit does not show it); with
     shape_timing_std_s = 10 ms the band covers it (-2.7 %, 8.58-10.26 m/s for 9.68)."""
-    prior = load_parameters("abdelkefi2013.yaml").replace(effects={})
-    truth = prior.replace(c_a=prior.c_a * 1.35, k_a0=prior.k_a0 * 0.97, k_h=prior.k_h * 0.98)
-    Mt = AeroelasticModel(truth)
-    U_f = flutter_speed(Mt).flutter_speed_mps
-    obs, shapes = [], []
-    for U in np.linspace(0.5, 0.85, 5) * U_f:
-        lam = _poles(Mt, U)[:1]
-        obs.append((U, lam, 0.3 * np.abs(lam.real), 0.002 * np.abs(lam.imag)))
-        r = model_shape(Mt, U, lam[0])[0] * np.exp(-1j * lam[0].imag * 0.01)
-        shapes.append((U, complex(lam[0]), ShapeReading(r, 0.005, 0.005, 0.0)))
+    prior, U_f, obs, shapes = _hidden_rig_readings(0.01)
     stated = model_margin(prior, obs, decay_floor_rel=0.2, reweight_passes=0, shapes=shapes)
     allowed = model_margin(prior, obs, decay_floor_rel=0.2, reweight_passes=0, shapes=shapes,
                            shape_timing_std_s=0.01)

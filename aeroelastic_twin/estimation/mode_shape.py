@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aeroelastic_twin.errors import DataError, ParameterError
+from aeroelastic_twin.estimation.modal_id import _decay_basis
 
 
 @dataclass(frozen=True)
@@ -57,14 +58,6 @@ class ShapeReading:
     log_std: float
     phase_std: float
     pitch_amplitude2_rad2: float
-
-
-def _basis(t: np.ndarray, lam: np.ndarray) -> np.ndarray:
-    cols = [np.ones_like(t)]
-    for v in lam:
-        e = np.exp(v.real * t)
-        cols += [e * np.cos(v.imag * t), e * np.sin(v.imag * t)]
-    return np.column_stack(cols)
 
 
 def _amplitudes(B: np.ndarray, y: np.ndarray, k: int) -> np.ndarray:
@@ -106,7 +99,7 @@ def decay_shape(y: np.ndarray, rate_hz: float, poles: np.ndarray, k: int, backgr
     ringing = [j for j in range(lam.size) if j == k or -lam[j].real * skip_s < 4.6]
     kk = ringing.index(k)
     t = np.arange(part.shape[0]) / rate_hz
-    B = _basis(t, lam[ringing])
+    B = _decay_basis(t, lam[ringing])
     A = _amplitudes(B, part, kk)
     if abs(A[0]) == 0:
         raise DataError("mode shape: the mode's plunge amplitude is zero.")
